@@ -1,0 +1,3 @@
+//! The subcommands of `loopd-client` that talk to a server.
+
+pub mod stream;

@@ -1,0 +1,349 @@
+//! `loopd-client stream`: send a dataset's frames with poses from a TUM trajectory file as
+//! keyframes, print what the server sends back, and write the server's final trajectory.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use loopd_proto::v1 as pb;
+use nalgebra::Isometry3;
+use tokio::sync::mpsc;
+
+use crate::dataset::{self, Dataset};
+use crate::link::stream::{LinkConfig, LinkEvent, LinkStats};
+use crate::link::{self, LinkError};
+
+/// Arguments of `loopd-client stream`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StreamArgs {
+    /// gRPC address of the loopd server.
+    #[arg(long, default_value = "http://127.0.0.1:50051", env = "LOOPD_SERVER")]
+    pub server: String,
+    /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Calibration file overriding the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Poses of the frames: a TUM trajectory (`timestamp tx ty tz qx qy qz qw`, world_from_camera).
+    #[arg(long)]
+    pub poses: PathBuf,
+    /// Largest gap between a frame's timestamp and its pose's, seconds.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_pose_dt: f64,
+    /// Send every N-th frame as a keyframe.
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// Send at most this many keyframes.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Session name (default: the dataset folder's name).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Map to join (sessions of one map are matched against each other).
+    #[arg(long)]
+    pub map: Option<String>,
+    /// Continue an existing session instead of creating one (resends are acknowledged again).
+    #[arg(long)]
+    pub session: Option<String>,
+    /// Keyframes in flight before waiting for acknowledgements.
+    #[arg(long, default_value_t = 16)]
+    pub max_in_flight: usize,
+    /// Give up when the server stays unreachable this many seconds.
+    #[arg(long, default_value_t = 60)]
+    pub reconnect_secs: u64,
+    /// Write the server's final trajectory here (TUM format).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress bar (for logs and scripts).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The pose of the trajectory sample nearest to `t` within `max_dt`.
+fn pose_at(poses: &[(f64, Isometry3<f64>)], t: f64, max_dt: f64) -> Option<Isometry3<f64>> {
+    let i = poses.partition_point(|(s, _)| *s < t);
+    let mut best: Option<(f64, Isometry3<f64>)> = None;
+    for j in [i.wrapping_sub(1), i] {
+        if let Some((s, p)) = poses.get(j) {
+            let dt = (s - t).abs();
+            if dt <= max_dt && best.is_none_or(|(b, _)| dt < b) {
+                best = Some((dt, *p));
+            }
+        }
+    }
+    best.map(|(_, p)| p)
+}
+
+fn pose_to_wire(p: &Isometry3<f64>) -> pb::Pose {
+    let q = p.rotation.quaternion();
+    let t = p.translation.vector;
+    pb::Pose {
+        tx: t.x,
+        ty: t.y,
+        tz: t.z,
+        qx: q.i,
+        qy: q.j,
+        qz: q.k,
+        qw: q.w,
+    }
+}
+
+fn pose_from_wire(p: &pb::Pose) -> Isometry3<f64> {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        p.qw, p.qx, p.qy, p.qz,
+    ));
+    Isometry3::from_parts(nalgebra::Translation3::new(p.tx, p.ty, p.tz), q)
+}
+
+/// Writes a server trajectory as TUM text.
+pub fn write_trajectory(path: &Path, t: &pb::Trajectory) -> anyhow::Result<()> {
+    let poses: Vec<(f64, Isometry3<f64>)> = t
+        .poses
+        .iter()
+        .filter_map(|p| {
+            p.world_from_camera
+                .as_ref()
+                .map(|w| (p.timestamp, pose_from_wire(w)))
+        })
+        .collect();
+    dataset::write_tum_trajectory(path, &poses)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn session_name(args: &StreamArgs) -> String {
+    args.name.clone().unwrap_or_else(|| {
+        args.dataset
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "loopd-client".into())
+    })
+}
+
+/// Runs the command.
+pub fn run(args: StreamArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(run_async(args)).map(|_| ())
+}
+
+/// The command's work; returns the link totals.
+pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
+    if args.every == 0 {
+        anyhow::bail!("--every must be at least 1");
+    }
+    let ds: Dataset = dataset::open(&args.dataset, args.calib.as_deref())?;
+    let mut poses = dataset::read_tum_trajectory(&args.poses)?;
+    poses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let endpoint = link::endpoint(&args.server)?;
+    let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
+
+    let session_id = match &args.session {
+        Some(id) => {
+            client
+                .get_session(pb::GetSessionRequest {
+                    session_id: id.clone(),
+                })
+                .await
+                .map_err(|status| LinkError::Refused {
+                    call: "GetSession",
+                    status,
+                })?;
+            id.clone()
+        }
+        None => {
+            let c = &ds.camera;
+            let req = pb::CreateSessionRequest {
+                name: session_name(&args),
+                intrinsics: Some(pb::CameraIntrinsics {
+                    fx: c.fx,
+                    fy: c.fy,
+                    cx: c.cx,
+                    cy: c.cy,
+                    distortion: c.distortion.clone(),
+                    width: c.width,
+                    height: c.height,
+                }),
+                map: args.map.clone().unwrap_or_default(),
+            };
+            let s = client
+                .create_session(req)
+                .await
+                .map_err(|status| LinkError::Refused {
+                    call: "CreateSession",
+                    status,
+                })?
+                .into_inner();
+            eprintln!("session {} (map {})", s.id, s.map);
+            s.id
+        }
+    };
+
+    // Frames that get a pose, in order.
+    let mut selected = Vec::new();
+    let mut without_pose = 0usize;
+    for f in ds.frames.iter().step_by(args.every) {
+        match pose_at(&poses, f.timestamp_s, args.max_pose_dt) {
+            Some(p) => selected.push((f.clone(), p)),
+            None => without_pose += 1,
+        }
+        if args.limit.is_some_and(|l| selected.len() >= l) {
+            break;
+        }
+    }
+    if without_pose > 0 {
+        eprintln!(
+            "{without_pose} frames skipped: no pose within {} s in {}",
+            args.max_pose_dt,
+            args.poses.display()
+        );
+    }
+    if selected.is_empty() {
+        anyhow::bail!(
+            "no frame of {} has a pose in {} within {} s; check the trajectory's timestamps or raise --max-pose-dt",
+            args.dataset.display(),
+            args.poses.display(),
+            args.max_pose_dt
+        );
+    }
+
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(selected.len() as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} acked ({per_sec}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+
+    let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight);
+    let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
+    let link_config = LinkConfig {
+        session_id: session_id.clone(),
+        max_in_flight: args.max_in_flight.max(1),
+        reconnect_deadline: Duration::from_secs(args.reconnect_secs),
+    };
+    let link_task = tokio::spawn(crate::link::stream::run(
+        endpoint.clone(),
+        link_config,
+        kf_rx,
+        ev_tx,
+    ));
+
+    let sid = session_id.clone();
+    let producer = tokio::spawn(async move {
+        for (f, pose) in selected {
+            let image = tokio::fs::read(&f.image_path)
+                .await
+                .with_context(|| format!("reading frame {}", f.image_path.display()))?;
+            let kf = pb::Keyframe {
+                session_id: sid.clone(),
+                keyframe_id: f.index as u64,
+                timestamp: f.timestamp_s,
+                image,
+                world_from_camera: Some(pose_to_wire(&pose)),
+                depth: None,
+            };
+            if kf_tx.send(kf).await.is_err() {
+                break;
+            }
+        }
+        Ok::<_, anyhow::Error>(())
+    });
+
+    while let Some(ev) = ev_rx.recv().await {
+        match ev {
+            LinkEvent::Acked { .. } => bar.inc(1),
+            LinkEvent::Rejected {
+                keyframe_id,
+                code,
+                message,
+            } => {
+                bar.inc(1);
+                bar.println(format!(
+                    "keyframe {keyframe_id} rejected (code {code}): {message}"
+                ));
+            }
+            LinkEvent::LoopClosed(l) => bar.println(format!(
+                "loop closed: keyframe {} ↔ {}/{} ({} inliers, similarity {:.3})",
+                l.query_keyframe_id,
+                l.match_session_id,
+                l.match_keyframe_id,
+                l.inliers,
+                l.similarity
+            )),
+            LinkEvent::TrajectoryUpdate(t) => bar.println(format!(
+                "trajectory revision {} ({} keyframes)",
+                t.revision,
+                t.poses.len()
+            )),
+            LinkEvent::Reconnecting {
+                reason,
+                unacknowledged,
+            } => bar.println(format!(
+                "link dropped ({reason}); reconnecting, {unacknowledged} keyframes to resend"
+            )),
+        }
+    }
+    producer.await??;
+    let stats = link_task.await??;
+    bar.finish_and_clear();
+    eprintln!(
+        "{} keyframes acknowledged ({} as resends), {} rejected, {} reconnects",
+        stats.acknowledged, stats.duplicates, stats.rejected, stats.reconnects
+    );
+
+    if let Some(out) = &args.out {
+        let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
+        let t = client
+            .get_trajectory(pb::GetTrajectoryRequest {
+                session_id: session_id.clone(),
+            })
+            .await
+            .map_err(|status| LinkError::Refused {
+                call: "GetTrajectory",
+                status,
+            })?
+            .into_inner();
+        write_trajectory(out, &t)?;
+        eprintln!(
+            "trajectory revision {} with {} keyframes written to {}",
+            t.revision,
+            t.poses.len(),
+            out.display()
+        );
+    }
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_lookup_takes_the_nearest_sample_within_the_gap() {
+        let p = |x: f64| Isometry3::translation(x, 0.0, 0.0);
+        let poses = vec![(1.0, p(1.0)), (2.0, p(2.0)), (3.0, p(3.0))];
+        assert_eq!(pose_at(&poses, 2.004, 0.01).unwrap().translation.x, 2.0);
+        assert_eq!(pose_at(&poses, 2.996, 0.01).unwrap().translation.x, 3.0);
+        assert!(pose_at(&poses, 2.5, 0.01).is_none());
+        assert!(pose_at(&poses, 0.0, 0.01).is_none());
+        assert!(pose_at(&poses, 9.0, 0.01).is_none());
+    }
+
+    #[test]
+    fn wire_pose_round_trips() {
+        let q = nalgebra::UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3);
+        let p = Isometry3::from_parts(nalgebra::Translation3::new(1.0, 2.0, 3.0), q);
+        let back = pose_from_wire(&pose_to_wire(&p));
+        assert!((back.translation.vector - p.translation.vector).norm() < 1e-12);
+        assert!(back.rotation.angle_to(&p.rotation) < 1e-12);
+    }
+}

@@ -1,0 +1,13 @@
+//! loopd's bundled client.
+//!
+//! - [`dataset`]: image sequences (TUM RGB-D, EuRoC, KITTI odometry, plain folders) with their calibration.
+//! - [`camera`]: undistortion and crop of input images for the odometry.
+//! - [`vo`]: DPVO-style monocular visual odometry.
+//! - [`link`]: the gRPC link to a loopd server: session creation, keyframe streaming with
+//!   acknowledgements, reconnection and resending, and the server's corrections.
+
+pub mod camera;
+pub mod commands;
+pub mod dataset;
+pub mod link;
+pub mod vo;

@@ -1,0 +1,90 @@
+//! The gRPC link to a loopd server.
+//!
+//! [`stream::run`] keeps one `StreamKeyframes` stream open, sends keyframes with a bounded number
+//! in flight, and holds each one until the server acknowledges it (the server acknowledges only
+//! after its commit). If the link drops it reconnects with backoff and resends every
+//! unacknowledged keyframe; the server acknowledges an identical resend again, so nothing is lost
+//! or stored twice.
+
+pub mod stream;
+
+use std::time::Duration;
+
+use loopd_proto::v1::loop_closure_client::LoopClosureClient;
+use tonic::transport::{Channel, Endpoint};
+
+/// Errors of the link.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The URL is not a valid gRPC endpoint.
+    #[error("invalid server URL `{url}`: {reason} (expected e.g. http://127.0.0.1:50051)")]
+    BadUrl {
+        /// The URL given.
+        url: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// The server could not be reached within the reconnect deadline.
+    #[error("cannot reach the loopd server at {url} ({reason}); is `loopd serve` running there?")]
+    Unreachable {
+        /// The server URL.
+        url: String,
+        /// The last connection error.
+        reason: String,
+    },
+    /// The server answered a call with an error.
+    #[error("the server refused {call}: {status}")]
+    Refused {
+        /// The call.
+        call: &'static str,
+        /// The server's status.
+        status: tonic::Status,
+    },
+}
+
+/// The endpoint for `url`, with keep-alive so a dead link is noticed.
+pub fn endpoint(url: &str) -> Result<Endpoint, LinkError> {
+    let bad = |reason: String| LinkError::BadUrl {
+        url: url.to_string(),
+        reason,
+    };
+    let e = Endpoint::from_shared(url.to_string()).map_err(|e| bad(e.to_string()))?;
+    Ok(e.connect_timeout(Duration::from_secs(5))
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(10))
+        .keep_alive_while_idle(true))
+}
+
+/// Connects, retrying with exponential backoff until `deadline` has passed.
+pub async fn connect(
+    endpoint: &Endpoint,
+    deadline: Duration,
+) -> Result<LoopClosureClient<Channel>, LinkError> {
+    let start = std::time::Instant::now();
+    let mut wait = Duration::from_millis(100);
+    loop {
+        match endpoint.connect().await {
+            Ok(ch) => {
+                return Ok(LoopClosureClient::new(ch)
+                    .max_decoding_message_size(usize::MAX)
+                    .max_encoding_message_size(usize::MAX));
+            }
+            Err(e) => {
+                if start.elapsed() >= deadline {
+                    return Err(LinkError::Unreachable {
+                        url: endpoint.uri().to_string(),
+                        reason: format!(
+                            "{e}: {}",
+                            std::error::Error::source(&e)
+                                .map(|s| s.to_string())
+                                .unwrap_or_default()
+                        ),
+                    });
+                }
+                tracing::debug!(error = %e, wait_ms = wait.as_millis() as u64, "connect failed; retrying");
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+}

@@ -1,0 +1,74 @@
+//! Odometry parameters, with DPVO's `config/default.yaml` values as defaults.
+//!
+//! DPVO measures flow at 1/4 resolution (`RES = 4`); this odometry works on full-resolution
+//! images, so every pixel threshold taken from DPVO is multiplied by [`DPVO_RES`].
+
+/// DPVO's feature-map resolution divisor: its pixel quantities are in 1/4-res pixels.
+pub const DPVO_RES: f64 = 4.0;
+
+/// Parameters of [`super::Odometry`].
+#[derive(Debug, Clone)]
+pub struct VoConfig {
+    /// Patches per frame (DPVO `PATCHES_PER_FRAME`, default.yaml: 96).
+    pub patches_per_frame: usize,
+    /// Frames a patch is connected to, forward and backward (DPVO `PATCH_LIFETIME`: 13).
+    pub patch_lifetime: usize,
+    /// Poses optimised by bundle adjustment (DPVO `OPTIMIZATION_WINDOW`: 10).
+    pub optimization_window: usize,
+    /// Edges whose patch comes from a keyframe older than this many keyframes are dropped
+    /// (DPVO `REMOVAL_WINDOW`: 22).
+    pub removal_window: usize,
+    /// Keyframe removal threshold in full-resolution pixels: DPVO's `KEYFRAME_THRESH` (15, in
+    /// 1/4-res pixels) × 4.
+    pub keyframe_thresh_px: f64,
+    /// DPVO `KEYFRAME_INDEX` (4): the candidate for removal is keyframe n − 4.
+    pub keyframe_index: usize,
+    /// Damping of the constant-velocity motion model (DPVO `MOTION_DAMPING`: 0.5).
+    pub motion_damping: f64,
+    /// Frames accepted before initialisation (DPVO: 8).
+    pub init_frames: usize,
+    /// Updates run at initialisation and at termination (DPVO: 12).
+    pub init_updates: usize,
+    /// Before initialisation, a frame whose median flow to the previous one is below this is
+    /// dropped (DPVO: 2.0 1/4-res px → 8 full-res px).
+    pub init_min_flow_px: f64,
+    /// Gauss–Newton iterations per update (DPVO: 2).
+    pub ba_iterations: usize,
+    /// Lucas–Kanade patch radius in pixels at every pyramid level (7×7 patches).
+    pub lk_radius: usize,
+    /// Pyramid levels (level 0 = full resolution).
+    pub pyramid_levels: usize,
+    /// Forward–backward check: an edge is rejected when tracking back lands farther than this from
+    /// the patch centre (full-res px).
+    pub fb_max_px: f64,
+    /// Photometric residual scale σ (grey levels) of the confidence 1 / (1 + (rms/σ)²).
+    pub photometric_sigma: f64,
+    /// Huber threshold on the reprojection residual (full-res px).
+    pub huber_px: f64,
+    /// Seed for patch selection and initial depths.
+    pub seed: u64,
+}
+
+impl Default for VoConfig {
+    fn default() -> Self {
+        Self {
+            patches_per_frame: 96,
+            patch_lifetime: 13,
+            optimization_window: 10,
+            removal_window: 22,
+            keyframe_thresh_px: 15.0 * DPVO_RES,
+            keyframe_index: 4,
+            motion_damping: 0.5,
+            init_frames: 8,
+            init_updates: 12,
+            init_min_flow_px: 2.0 * DPVO_RES,
+            ba_iterations: 2,
+            lk_radius: 3,
+            pyramid_levels: 4,
+            fb_max_px: 1.0,
+            photometric_sigma: 10.0,
+            huber_px: 2.0,
+            seed: 0,
+        }
+    }
+}

@@ -1,0 +1,136 @@
+//! `loopd eval ate|rpe|plot`: the command-line front end (wired into the `loopd` binary).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::{Args, Subcommand, ValueEnum};
+
+use crate::associate::associate;
+use crate::metrics::{Alignment, DeltaUnit, MetricResult, ape_translation, rpe_translation};
+use crate::trajectory::{Trajectory, read_euroc_csv, read_kitti, read_tum};
+
+/// File format pair, as evo's subcommands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Both files TUM.
+    Tum,
+    /// Both files KITTI (associated by row).
+    Kitti,
+    /// Reference EuRoC csv, estimate TUM.
+    Euroc,
+}
+
+/// Inputs shared by every subcommand.
+#[derive(Clone, Debug, Args)]
+pub struct Inputs {
+    /// Reference trajectory.
+    #[arg(long = "ref")]
+    pub reference: PathBuf,
+    /// Estimated trajectory.
+    #[arg(long)]
+    pub est: PathBuf,
+    /// File formats.
+    #[arg(long, value_enum, default_value = "tum")]
+    pub format: Format,
+    /// Alignment of the estimate onto the reference.
+    #[arg(long, value_enum, default_value = "none")]
+    pub align: Alignment,
+    /// Maximum timestamp difference for association (s).
+    #[arg(long, default_value_t = 0.01)]
+    pub t_max_diff: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `loopd eval rpe` arguments.
+#[derive(Clone, Debug, Args)]
+pub struct RpeArgs {
+    /// Common inputs.
+    #[command(flatten)]
+    pub inputs: Inputs,
+    /// Delta between the poses of a pair.
+    #[arg(long, default_value_t = 1.0)]
+    pub delta: f64,
+    /// Unit of the delta: frames (`f`) or metres of reference path (`m`).
+    #[arg(long, value_enum, default_value = "f")]
+    pub delta_unit: DeltaUnit,
+}
+
+/// `loopd eval plot` arguments.
+#[derive(Clone, Debug, Args)]
+pub struct PlotArgs {
+    /// Common inputs (the alignment is applied before plotting).
+    #[command(flatten)]
+    pub inputs: Inputs,
+    /// Output file; `.png` or `.svg`.
+    #[arg(long, short)]
+    pub output: PathBuf,
+}
+
+/// `loopd eval <cmd>`.
+#[derive(Clone, Debug, Subcommand)]
+pub enum EvalCommand {
+    /// Absolute pose error (translation), like `evo_ape`.
+    Ate(Inputs),
+    /// Relative pose error (translation), like `evo_rpe`.
+    Rpe(RpeArgs),
+    /// Plot the trajectories (top view and x/y/z over time).
+    Plot(PlotArgs),
+}
+
+/// Reads and associates a reference/estimate pair.
+pub fn load_pair(inp: &Inputs) -> anyhow::Result<(Trajectory, Trajectory)> {
+    let read = |p: &Path, f: fn(&Path) -> Result<Trajectory, crate::EvalError>| {
+        f(p).with_context(|| format!("reading {}", p.display()))
+    };
+    let (r, e) = match inp.format {
+        Format::Tum => (read(&inp.reference, read_tum)?, read(&inp.est, read_tum)?),
+        Format::Kitti => (read(&inp.reference, read_kitti)?, read(&inp.est, read_kitti)?),
+        Format::Euroc => (read(&inp.reference, read_euroc_csv)?, read(&inp.est, read_tum)?),
+    };
+    Ok(associate(&r, &e, inp.t_max_diff, 0.0)?)
+}
+
+fn print(name: &str, res: &MetricResult, json: bool) -> anyhow::Result<()> {
+    if json {
+        let v = serde_json::json!({
+            "metric": name,
+            "stats": res.stats,
+            "num_pairs": res.num_pairs,
+            "alignment_scale": res.alignment_scale,
+            "alignment": res.alignment,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        let s = &res.stats;
+        println!("{name} (translation, m), {} pairs, alignment scale {:.10}", res.num_pairs, res.alignment_scale);
+        for (k, v) in [("rmse", s.rmse), ("mean", s.mean), ("median", s.median), ("std", s.std), ("min", s.min), ("max", s.max), ("sse", s.sse)] {
+            println!("{k:>8}\t{v:.6}");
+        }
+    }
+    Ok(())
+}
+
+/// Runs one `loopd eval` subcommand.
+pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
+    match cmd {
+        EvalCommand::Ate(inp) => {
+            let (r, e) = load_pair(&inp)?;
+            let res = ape_translation(&r, &e, inp.align)?;
+            print("APE", &res, inp.json)
+        }
+        EvalCommand::Rpe(a) => {
+            let (r, e) = load_pair(&a.inputs)?;
+            let res = rpe_translation(&r, &e, a.inputs.align, a.delta, a.delta_unit)?;
+            print("RPE", &res, a.inputs.json)
+        }
+        EvalCommand::Plot(a) => {
+            let (r, e) = load_pair(&a.inputs)?;
+            let (aligned, _) = crate::metrics::align(&r, &e, a.inputs.align)?;
+            crate::plot::plot_trajectories(&r, &aligned, &a.output)?;
+            tracing::info!(output = %a.output.display(), "wrote plot");
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,219 @@
+//! Alignment, APE and RPE (translation part) with evo's statistics.
+//!
+//! - Alignment (evo `PosePath3D.align`): Umeyama on positions only, estimate → reference, then
+//!   the estimate's translations are multiplied by `s` and every pose is left-multiplied by
+//!   `[R|t]`.
+//! - APE translation: `e_k = ‖p_est,k − p_ref,k‖` over all associated poses.
+//! - RPE translation: for index pairs `(i, j)` chosen on the reference (every `delta` frames, or
+//!   each time the travelled path reaches `delta` metres, evo ≥ 1.3x: the first pose always starts
+//!   a pair), `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The
+//!   inverse is evo's `se3_inverse` (`[Rᵀ, −Rᵀt]`).
+//! - Statistics: rmse `√(Σe²/n)`, mean, median, population std, min, max, sse `Σe²`.
+
+use loopd_geometry::umeyama;
+use nalgebra::{Matrix3, Matrix4};
+use serde::Serialize;
+
+use crate::error::EvalError;
+use crate::trajectory::Trajectory;
+
+/// Alignment of the estimate onto the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Alignment {
+    /// No alignment.
+    None,
+    /// Rigid (SE(3)) Umeyama.
+    Se3,
+    /// Similarity (Sim(3)) Umeyama.
+    Sim3,
+}
+
+/// Unit of the RPE delta.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeltaUnit {
+    /// Frames (index distance).
+    #[value(name = "f")]
+    Frames,
+    /// Metres of travelled reference path.
+    #[value(name = "m")]
+    Meters,
+}
+
+/// evo's statistics of an error array.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Stats {
+    /// √(mean e²).
+    pub rmse: f64,
+    /// Mean.
+    pub mean: f64,
+    /// Median (mean of the two middle values for even n).
+    pub median: f64,
+    /// Population standard deviation.
+    pub std: f64,
+    /// Minimum.
+    pub min: f64,
+    /// Maximum.
+    pub max: f64,
+    /// Σ e².
+    pub sse: f64,
+}
+
+impl Stats {
+    /// Statistics of `e` (must be non-empty).
+    pub fn from_errors(e: &[f64]) -> Self {
+        let n = e.len() as f64;
+        let sse: f64 = e.iter().map(|v| v * v).sum();
+        let mean = e.iter().sum::<f64>() / n;
+        let var = e.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+        let mut s = e.to_vec();
+        s.sort_by(f64::total_cmp);
+        let m = s.len();
+        let median = if m % 2 == 1 { s[m / 2] } else { 0.5 * (s[m / 2 - 1] + s[m / 2]) };
+        Self {
+            rmse: (sse / n).sqrt(),
+            mean,
+            median,
+            std: var.sqrt(),
+            min: s[0],
+            max: s[m - 1],
+            sse,
+        }
+    }
+}
+
+/// Result of a metric.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MetricResult {
+    /// Statistics.
+    pub stats: Stats,
+    /// Number of associated poses (APE) or pose pairs (RPE).
+    pub num_pairs: usize,
+    /// Alignment scale (1 without Sim(3)).
+    pub alignment_scale: f64,
+    /// 4×4 alignment `reference_from_estimate` (row-major), scale included.
+    pub alignment: [[f64; 4]; 4],
+    /// Per-pose or per-pair errors (m).
+    pub errors: Vec<f64>,
+}
+
+/// Aligns `est` onto `reference` (positions only); returns the aligned estimate and the 4×4
+/// `reference_from_estimate` similarity.
+pub fn align(reference: &Trajectory, est: &Trajectory, how: Alignment) -> Result<(Trajectory, Matrix4<f64>), EvalError> {
+    if how == Alignment::None {
+        return Ok((est.clone(), Matrix4::identity()));
+    }
+    let sim = umeyama(&est.positions(), &reference.positions(), how == Alignment::Sim3)?;
+    let r: Matrix3<f64> = sim.rotation_matrix();
+    let mut rigid = Matrix4::identity();
+    rigid.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    rigid.fixed_view_mut::<3, 1>(0, 3).copy_from(&sim.translation);
+    let poses = est
+        .poses
+        .iter()
+        .map(|p| {
+            let mut q = *p;
+            for k in 0..3 {
+                q[(k, 3)] *= sim.scale;
+            }
+            rigid * q
+        })
+        .collect();
+    Ok((Trajectory { stamps: est.stamps.clone(), poses }, sim.to_matrix()))
+}
+
+fn to_rows(m: &Matrix4<f64>) -> [[f64; 4]; 4] {
+    let mut a = [[0.0; 4]; 4];
+    for (i, row) in a.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = m[(i, j)];
+        }
+    }
+    a
+}
+
+/// APE on the translation part of already associated trajectories.
+pub fn ape_translation(reference: &Trajectory, est: &Trajectory, how: Alignment) -> Result<MetricResult, EvalError> {
+    if reference.len() != est.len() {
+        return Err(EvalError::LengthMismatch(reference.len(), est.len()));
+    }
+    let (aligned, t) = align(reference, est, how)?;
+    let errors: Vec<f64> =
+        aligned.positions().iter().zip(reference.positions()).map(|(a, b)| (a - b).norm()).collect();
+    if errors.is_empty() {
+        return Err(EvalError::NoPairs(0.0));
+    }
+    let s = t.fixed_view::<3, 3>(0, 0).determinant().cbrt();
+    Ok(MetricResult { stats: Stats::from_errors(&errors), num_pairs: errors.len(), alignment_scale: s, alignment: to_rows(&t), errors })
+}
+
+/// evo's `se3_inverse`: `[Rᵀ, −Rᵀt]`.
+fn se3_inverse(p: &Matrix4<f64>) -> Matrix4<f64> {
+    let rt = p.fixed_view::<3, 3>(0, 0).transpose();
+    let t = p.fixed_view::<3, 1>(0, 3).into_owned();
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&rt);
+    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-rt * t));
+    m
+}
+
+/// Consecutive index pairs for a delta, as evo's `filter_pairs_by_index` / `filter_pairs_by_path`
+/// (`all_pairs = False`).
+pub fn pose_pairs(reference: &Trajectory, delta: f64, unit: DeltaUnit) -> Result<Vec<(usize, usize)>, EvalError> {
+    let ids: Vec<usize> = match unit {
+        DeltaUnit::Frames => {
+            if !(delta >= 1.0 && delta.fract() == 0.0) {
+                return Err(EvalError::InvalidArgument(format!("frame delta must be a positive integer, got {delta}")));
+            }
+            (0..reference.len()).step_by(delta as usize).collect()
+        }
+        DeltaUnit::Meters => {
+            if !(delta > 0.0) {
+                return Err(EvalError::InvalidArgument(format!("metre delta must be > 0, got {delta}")));
+            }
+            let pos = reference.positions();
+            let mut ids = vec![0];
+            let mut path = 0.0;
+            for i in 1..pos.len() {
+                path += (pos[i] - pos[i - 1]).norm();
+                if path >= delta {
+                    ids.push(i);
+                    path = 0.0;
+                }
+            }
+            ids
+        }
+    };
+    let pairs: Vec<(usize, usize)> = ids.windows(2).map(|w| (w[0], w[1])).collect();
+    if pairs.is_empty() {
+        return Err(EvalError::NoPairs(delta));
+    }
+    Ok(pairs)
+}
+
+/// RPE on the translation part of already associated trajectories.
+pub fn rpe_translation(
+    reference: &Trajectory,
+    est: &Trajectory,
+    how: Alignment,
+    delta: f64,
+    unit: DeltaUnit,
+) -> Result<MetricResult, EvalError> {
+    if reference.len() != est.len() {
+        return Err(EvalError::LengthMismatch(reference.len(), est.len()));
+    }
+    let (aligned, t) = align(reference, est, how)?;
+    let pairs = pose_pairs(reference, delta, unit)?;
+    let errors: Vec<f64> = pairs
+        .iter()
+        .map(|&(i, j)| {
+            let q = se3_inverse(&reference.poses[i]) * reference.poses[j];
+            let p = se3_inverse(&aligned.poses[i]) * aligned.poses[j];
+            let e = se3_inverse(&q) * p;
+            e.fixed_view::<3, 1>(0, 3).norm()
+        })
+        .collect();
+    let s = t.fixed_view::<3, 3>(0, 0).determinant().cbrt();
+    Ok(MetricResult { stats: Stats::from_errors(&errors), num_pairs: errors.len(), alignment_scale: s, alignment: to_rows(&t), errors })
+}

@@ -1,0 +1,241 @@
+//! Speed of loopd's DISK and LightGlue (burn, CPU) against the PyTorch reference, same images,
+//! same thread count, one run; plus the GEMM roofline (faer) for the same FLOPs.
+//!
+//! `cargo run --release -p loopd-features --example bench -- [--threads 2] [--reps 3] [--python PY]`
+//!
+//! Prints one table; ratios are Rust / PyTorch (< 1 = Rust faster) and Rust / roofline.
+//! The roofline is `FLOPs / R`, with `R` the rate of a 1024³ f32 faer matmul at the same thread count.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::Context;
+use faer::{Accum, Mat, Par};
+use loopd_features::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir, RgbF32};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut out = f();
+    let mut ts = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        out = f();
+        ts.push(t.elapsed().as_secs_f64());
+    }
+    (median(ts), out)
+}
+
+fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).map(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .unwrap_or("0")
+                    .parse::<f64>()
+                    .unwrap_or(0.0)
+            })
+        })
+        .unwrap_or(0.0)
+        / 1024.0
+}
+
+/// DISK U-Net convolution FLOPs (2·MACs) at the padded size.
+fn disk_flops(w: usize, h: usize) -> f64 {
+    let (w, h) = (w.div_ceil(16) * 16, h.div_ceil(16) * 16);
+    let hw = (w * h) as f64;
+    let convs: [(f64, f64, f64); 9] = [
+        (3.0, 16.0, 1.0),
+        (16.0, 32.0, 4.0),
+        (32.0, 64.0, 16.0),
+        (64.0, 64.0, 64.0),
+        (64.0, 64.0, 256.0),
+        (128.0, 64.0, 64.0),
+        (128.0, 64.0, 16.0),
+        (96.0, 64.0, 4.0),
+        (80.0, 129.0, 1.0),
+    ];
+    convs
+        .iter()
+        .map(|(ci, co, div)| 2.0 * ci * co * 25.0 * hw / div)
+        .sum()
+}
+
+/// LightGlue matmul FLOPs with the points active at each layer (from the prune counters).
+fn lightglue_flops(prune0: &[u8], prune1: &[u8], layers: usize) -> f64 {
+    let d = 256.0;
+    let active = |p: &[u8], i: usize| p.iter().filter(|&&c| usize::from(c) > i).count() as f64;
+    let (m, n) = (prune0.len() as f64, prune1.len() as f64);
+    let mut f = 2.0 * (m + n) * 128.0 * d;
+    let (mut n0, mut n1) = (m, n);
+    for i in 0..layers {
+        n0 = active(prune0, i).max(1.0);
+        n1 = active(prune1, i).max(1.0);
+        for x in [n0, n1] {
+            f += 2.0 * x * d * 3.0 * d
+                + 4.0 * x * x * d
+                + 2.0 * x * d * d
+                + 2.0 * x * (2.0 * d) * (2.0 * d)
+                + 2.0 * x * 2.0 * d * d;
+        }
+        f += 2.0 * (n0 + n1) * d * d * 3.0 + 6.0 * n0 * n1 * d;
+        f += 2.0 * (n0 + n1) * ((2.0 * d) * (2.0 * d) + 2.0 * d * d);
+    }
+    f + 2.0 * (n0 + n1) * d * d + 2.0 * n0 * n1 * d
+}
+
+fn faer_rate(threads: usize) -> f64 {
+    let n = 1024;
+    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
+    let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * 5 + j) % 11) as f32);
+    let mut c = Mat::<f32>::zeros(n, n);
+    let (t, _) = time(5, || {
+        faer::linalg::matmul::matmul(
+            c.as_mut(),
+            Accum::Replace,
+            a.as_ref(),
+            b.as_ref(),
+            1.0,
+            Par::rayon(threads),
+        )
+    });
+    2.0 * (n as f64).powi(3) / t
+}
+
+fn main() -> anyhow::Result<()> {
+    let mut threads = 2usize;
+    let mut reps = 3usize;
+    let mut python = PathBuf::from(std::env::var("HOME").unwrap_or_default())
+        .join(".venvs/loopd-ref/bin/python");
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--threads" => threads = args.next().context("--threads N")?.parse()?,
+            "--reps" => reps = args.next().context("--reps N")?.parse()?,
+            "--python" => python = args.next().context("--python PATH")?.into(),
+            other => anyhow::bail!("unknown argument {other}"),
+        }
+    }
+    // burn-flex and faer share rayon's global pool.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .ok();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()?;
+    let data = root.parent().context("repo parent")?.join("shared/data");
+    let img640 = data.join("tum_fr1_rpy/rgb/1305031229.528748.jpg");
+    let img960a = data.join("gardens_point_walking/day_left/Image100.jpg");
+    let img960b = data.join("gardens_point_walking/day_right/Image100.jpg");
+    let keypoints = [512usize, 1024, 2048];
+
+    let device = Device::flex();
+    let dir = ModelsDir::resolve(None);
+    let disk = Disk::from_models_dir(&dir, &device)?;
+    let glue = LightGlue::from_models_dir(&dir, &device)?;
+    let rate = faer_rate(threads);
+
+    let burn_conv = disk.clone().with_burn_conv();
+    let mut rust_disk = Vec::new();
+    for p in [&img640, &img960a] {
+        let img = RgbF32::open(p)?;
+        let (t, _) = time(reps, || disk.extract(&img, &DiskConfig::default()));
+        let (tb, _) = time(reps, || burn_conv.extract(&img, &DiskConfig::default()));
+        rust_disk.push((img.width, img.height, t, tb));
+    }
+    let after_disk = peak_rss_mib();
+    let (a, b) = (RgbF32::open(&img960a)?, RgbF32::open(&img960b)?);
+    let mut rust_lg = Vec::new();
+    for &k in &keypoints {
+        let cfg = DiskConfig {
+            max_keypoints: Some(k),
+            ..Default::default()
+        };
+        let (fa, fb) = (disk.extract(&a, &cfg)?, disk.extract(&b, &cfg)?);
+        let (t, m) = time(reps, || {
+            glue.match_features((&fa).into(), (&fb).into(), &LightGlueConfig::default())
+        });
+        let m = m?;
+        rust_lg.push((
+            k,
+            t,
+            m.layers_run,
+            m.pairs.len(),
+            lightglue_flops(&m.prune0, &m.prune1, m.layers_run),
+        ));
+    }
+    let rust_peak = peak_rss_mib();
+
+    let script = root.join("tools/reference/disk_lightglue/bench_reference.py");
+    let mut cmd = Command::new(&python);
+    cmd.arg(&script).args([
+        "--threads",
+        &threads.to_string(),
+        "--reps",
+        &reps.to_string(),
+        "--disk",
+    ]);
+    cmd.arg(&img640)
+        .arg(&img960a)
+        .arg("--pair")
+        .arg(&img960a)
+        .arg(&img960b)
+        .arg("--keypoints");
+    cmd.args(keypoints.iter().map(|k| k.to_string()));
+    let out = cmd
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "reference bench failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let py: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+
+    println!(
+        "loopd-features bench: {threads} threads, median of {reps}; faer 1024³ f32 matmul: {:.1} GFLOP/s",
+        rate / 1e9
+    );
+    println!(
+        "| case | Rust (s) | PyTorch (s) | Rust/PyTorch | GFLOP | roofline (s) | Rust/roofline | layers Rust/Py |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (i, (w, h, t, tb)) in rust_disk.iter().enumerate() {
+        let tp = py["disk"][i]["seconds"].as_f64().unwrap_or(f64::NAN);
+        let f = disk_flops(*w, *h);
+        for (label, t) in [("im2col + faer conv", *t), ("burn-flex conv", *tb)] {
+            println!(
+                "| DISK {w}×{h} ({label}) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | |",
+                t / tp,
+                f / 1e9,
+                f / rate,
+                t / (f / rate)
+            );
+        }
+    }
+    for (i, (k, t, layers, nm, f)) in rust_lg.iter().enumerate() {
+        let e = &py["lightglue"][i];
+        let tp = e["seconds"].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "| LightGlue {k} kpts ({nm} matches) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | {layers}/{} |",
+            t / tp,
+            f / 1e9,
+            f / rate,
+            t / (f / rate),
+            e["layers"]
+        );
+    }
+    let pp = py["peak_rss_mib"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "| peak RSS (MiB) | {rust_peak:.0} (after DISK {after_disk:.0}) | {pp:.0} | {:.2} | | | | |",
+        rust_peak / pp
+    );
+    Ok(())
+}

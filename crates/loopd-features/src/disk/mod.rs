@@ -1,0 +1,202 @@
+//! DISK keypoints and descriptors, as kornia's `DISK.from_pretrained("depth")` (kornia 0.9).
+//!
+//! Pipeline for one RGB image in `[0, 1]` of size `W×H`:
+//! 1. zero-pad bottom and right to multiples of 16 (`pad_if_not_divisible=True`);
+//! 2. U-Net → 129 maps; crop back to `H×W`; maps 0..128 are dense descriptors, map 128 the
+//!    detection logits;
+//! 3. keypoints = strict maxima of the logits in an NMS window, above a threshold, the `n`
+//!    strongest (see [`detect`]), as integer pixels `(x, y)` (x right, y down, origin at the
+//!    centre of the top-left pixel), in raster order;
+//! 4. descriptor = dense descriptor at the keypoint pixel, L2-normalised (`x / max(‖x‖, 1e-12)`);
+//!    score = the logit there.
+
+mod conv_cpu;
+pub mod detect;
+pub mod unet;
+
+use std::path::Path;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{FeaturesError, Result};
+use crate::features::{FeatureSet, ModelId};
+use crate::image_input::RgbF32;
+use crate::nn::{download, upload};
+use crate::weights::{self, Checkpoint, ModelsDir};
+
+pub use detect::{Detections, detect};
+pub use unet::{SIZE_DIVISOR, Unet};
+
+/// Descriptor dimension.
+pub const DESCRIPTOR_DIM: usize = 128;
+
+/// Detector settings. Defaults are kornia's and LightGlue's (window 5, threshold 0, 2048
+/// keypoints); [`DiskConfig::dpv_slam`] gives DPV-SLAM's loop-closure settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DiskConfig {
+    /// Keep at most this many keypoints (the strongest); `None` keeps all maxima.
+    pub max_keypoints: Option<usize>,
+    /// NMS window side in pixels.
+    pub nms_window: usize,
+    /// Keep maxima whose logit is strictly above this.
+    pub score_threshold: f32,
+}
+
+impl Default for DiskConfig {
+    fn default() -> Self {
+        Self {
+            max_keypoints: Some(2048),
+            nms_window: 5,
+            score_threshold: 0.0,
+        }
+    }
+}
+
+impl DiskConfig {
+    /// DPV-SLAM's settings for loop closure: 2048 keypoints, window 15, threshold 40.
+    pub fn dpv_slam() -> Self {
+        Self {
+            max_keypoints: Some(2048),
+            nms_window: 15,
+            score_threshold: 40.0,
+        }
+    }
+}
+
+/// Model name recorded in [`ModelId`].
+pub const MODEL_NAME: &str = "disk-depth";
+
+/// DISK with its weights on one device.
+#[derive(Debug, Clone)]
+pub struct Disk {
+    unet: Unet,
+    device: Device,
+    weights_sha256: String,
+}
+
+impl Disk {
+    /// Load `disk-depth-save.pth` from a models directory (checked against its SHA-256).
+    pub fn from_models_dir(dir: &ModelsDir, device: &Device) -> Result<Self> {
+        let path = dir.verified(weights::DISK_DEPTH)?;
+        Self::load(&path, weights::DISK_DEPTH.sha256.to_string(), device)
+    }
+
+    /// Load a DISK checkpoint (state dict under `extractor`) whose SHA-256 is `weights_sha256`.
+    pub fn load(path: &Path, weights_sha256: String, device: &Device) -> Result<Self> {
+        let ck = Checkpoint::read(path, Some("extractor"))?;
+        Ok(Self {
+            unet: Unet::load(&ck, device)?,
+            device: device.clone(),
+            weights_sha256,
+        })
+    }
+
+    /// Use burn's convolution even on the CPU device (instead of im2col + faer GEMM); for
+    /// benchmarks and cross-checks.
+    pub fn with_burn_conv(mut self) -> Self {
+        self.unet = self.unet.without_host_conv();
+        self
+    }
+
+    /// The device the model runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Model identity for features made with `config`.
+    pub fn model_id(&self, config: &DiskConfig) -> ModelId {
+        ModelId {
+            name: MODEL_NAME.to_string(),
+            weights_sha256: self.weights_sha256.clone(),
+            config: *config,
+        }
+    }
+
+    /// Dense maps of a padded image: returns (logits `[H·W]` cropped to the image, descriptor
+    /// map `[128, Hp·Wp]` on the device, padded width `Wp`).
+    fn dense(&self, image: &RgbF32) -> Result<(Vec<f32>, Tensor<2>, usize)> {
+        let (w, h) = (image.width, image.height);
+        if w == 0 || h == 0 || image.chw.len() != 3 * w * h {
+            return Err(FeaturesError::InvalidInput(format!(
+                "image is {w}×{h} with {} values, expected 3·W·H > 0",
+                image.chw.len()
+            )));
+        }
+        let wp = w.div_ceil(SIZE_DIVISOR) * SIZE_DIVISOR;
+        let hp = h.div_ceil(SIZE_DIVISOR) * SIZE_DIVISOR;
+        let mut padded = vec![0.0f32; 3 * hp * wp];
+        for c in 0..3 {
+            for y in 0..h {
+                let src = &image.chw[c * h * w + y * w..c * h * w + (y + 1) * w];
+                padded[c * hp * wp + y * wp..c * hp * wp + y * wp + w].copy_from_slice(src);
+            }
+        }
+        let x = upload(padded, [1, 3, hp, wp], &self.device);
+        let out = self.unet.forward(x)?.reshape([DESCRIPTOR_DIM + 1, hp * wp]);
+        let logits_padded = download(
+            out.clone()
+                .slice([DESCRIPTOR_DIM..DESCRIPTOR_DIM + 1, 0..hp * wp]),
+        )?;
+        let mut logits = Vec::with_capacity(w * h);
+        for y in 0..h {
+            logits.extend_from_slice(&logits_padded[y * wp..y * wp + w]);
+        }
+        Ok((logits, out.slice([0..DESCRIPTOR_DIM, 0..hp * wp]), wp))
+    }
+
+    /// The detection logits of an image, row-major `height × width` (before NMS).
+    pub fn heatmap(&self, image: &RgbF32) -> Result<Vec<f32>> {
+        Ok(self.dense(image)?.0)
+    }
+
+    /// Detect and describe keypoints.
+    pub fn extract(&self, image: &RgbF32, config: &DiskConfig) -> Result<FeatureSet> {
+        let (logits, desc_map, wp) = self.dense(image)?;
+        let det = detect(
+            &logits,
+            image.width,
+            image.height,
+            config.nms_window,
+            config.score_threshold,
+            config.max_keypoints,
+        );
+        let n = det.flat_index.len();
+        let mut keypoints = Vec::with_capacity(n);
+        let mut padded_index = Vec::with_capacity(n);
+        for &i in &det.flat_index {
+            let (x, y) = (i % image.width, i / image.width);
+            keypoints.push([x as f32, y as f32]);
+            padded_index.push((y * wp + x) as i64);
+        }
+        let descriptors = if n == 0 {
+            Vec::new()
+        } else {
+            let idx = Tensor::<1, Int>::from_data(TensorData::new(padded_index, [n]), &self.device);
+            // [128, n] → host, then transpose to [n, 128] and normalise.
+            let cols = download(desc_map.select(1, idx))?;
+            let mut d = vec![0.0f32; n * DESCRIPTOR_DIM];
+            for k in 0..n {
+                let mut sq = 0.0f32;
+                for c in 0..DESCRIPTOR_DIM {
+                    let v = cols[c * n + k];
+                    d[k * DESCRIPTOR_DIM + c] = v;
+                    sq += v * v;
+                }
+                let norm = sq.sqrt().max(1e-12);
+                for v in &mut d[k * DESCRIPTOR_DIM..(k + 1) * DESCRIPTOR_DIM] {
+                    *v /= norm;
+                }
+            }
+            d
+        };
+        Ok(FeatureSet {
+            model: self.model_id(config),
+            image_width: image.width as u32,
+            image_height: image.height as u32,
+            keypoints,
+            scores: det.scores,
+            descriptors,
+        })
+    }
+}

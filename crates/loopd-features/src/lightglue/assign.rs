@@ -1,0 +1,108 @@
+//! Match assignment: the log double-softmax score matrix and the mutual-nearest filter.
+//!
+//! For descriptors `md = final_proj(x) / 256^¼` and matchability logits `z` (Linear 256→1):
+//! `S = md₀ md₁ᵀ`, `P = log_softmax_rows(S) + log_softmax_cols(S) + logσ(z₀) + logσ(z₁)ᵀ`.
+//! A pair `(i, j)` is a match when `j = argmaxⱼ P[i, ·]`, `i = argmaxᵢ P[·, j]` (mutual) and
+//! `exp(P[i, j]) > threshold`; its score is `exp(P[i, j])`. The dustbin row/column of the
+//! reference do not affect the filter and are not formed.
+
+use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
+use burn::tensor::{Device, Tensor};
+
+use super::layers::DIM;
+use crate::error::Result;
+use crate::nn::{Linear, download};
+use crate::weights::Checkpoint;
+
+/// `MatchAssignment` of one layer.
+#[derive(Debug, Clone)]
+pub struct Assignment {
+    matchability: Linear,
+    final_proj: Linear,
+}
+
+impl Assignment {
+    pub(crate) fn load(ck: &Checkpoint, prefix: &str, device: &Device) -> Result<Self> {
+        Ok(Self {
+            matchability: Linear::load(
+                ck,
+                &format!("{prefix}.matchability"),
+                DIM,
+                1,
+                true,
+                device,
+            )?,
+            final_proj: Linear::load(ck, &format!("{prefix}.final_proj"), DIM, DIM, true, device)?,
+        })
+    }
+
+    /// `σ(z)` per point, `[n]` on the host (used for point pruning).
+    pub(crate) fn matchability(&self, x: Tensor<2>) -> Result<Vec<f32>> {
+        download(sigmoid(self.matchability.forward(x)))
+    }
+
+    /// The inner `m × n` log-assignment matrix, row-major on the host.
+    pub(crate) fn log_scores(&self, x0: Tensor<2>, x1: Tensor<2>) -> Result<Vec<f32>> {
+        let s = (DIM as f64).powf(-0.25);
+        let md0 = self.final_proj.forward(x0.clone()) * s;
+        let md1 = self.final_proj.forward(x1.clone()) * s;
+        let sim = md0.matmul(md1.transpose()); // [m, n]
+        let z0 = log_sigmoid(self.matchability.forward(x0)); // [m, 1]
+        let z1 = log_sigmoid(self.matchability.forward(x1)).transpose(); // [1, n]
+        let p = log_softmax(sim.clone(), 1) + log_softmax(sim, 0) + z0 + z1;
+        download(p)
+    }
+}
+
+/// Mutual-nearest matches in a row-major `m × n` log-assignment matrix: `(i, j, exp P[i,j])`
+/// for every mutual pair with score above `threshold`, in increasing `i`.
+pub fn filter_matches(p: &[f32], m: usize, n: usize, threshold: f32) -> Vec<(usize, usize, f32)> {
+    if m == 0 || n == 0 {
+        return Vec::new();
+    }
+    // Row and column argmax, first index on ties (as torch's max on CPU).
+    let mut row_arg = vec![0usize; m];
+    let mut row_max = vec![f32::NEG_INFINITY; m];
+    let mut col_arg = vec![0usize; n];
+    let mut col_max = vec![f32::NEG_INFINITY; n];
+    for i in 0..m {
+        let row = &p[i * n..(i + 1) * n];
+        for (j, &v) in row.iter().enumerate() {
+            if v > row_max[i] {
+                row_max[i] = v;
+                row_arg[i] = j;
+            }
+            if v > col_max[j] {
+                col_max[j] = v;
+                col_arg[j] = i;
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for i in 0..m {
+        let j = row_arg[i];
+        if col_arg[j] == i {
+            let score = row_max[i].exp();
+            if score > threshold {
+                out.push((i, j, score));
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::filter_matches;
+
+    #[test]
+    fn mutual_check_and_threshold() {
+        // Row 0 and row 1 both prefer column 0; column 0 prefers row 1: only (1, 0) is mutual.
+        // Row 2 ↔ column 1 is mutual but exp(-3) < 0.1.
+        let p = [-1.0f32, -5.0, -0.5, -4.0, -6.0, -3.0];
+        let m = filter_matches(&p, 3, 2, 0.1);
+        assert_eq!(m.len(), 1);
+        assert_eq!((m[0].0, m[0].1), (1, 0));
+        assert!((m[0].2 - (-0.5f32).exp()).abs() < 1e-7);
+    }
+}

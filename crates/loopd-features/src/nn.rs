@@ -1,0 +1,115 @@
+//! Small building blocks on burn tensors: host <-> device transfer, linear layers, layer norm.
+//!
+//! Weights are kept in burn tensors on the model's device; every layer is a plain function of
+//! its inputs, so one definition runs on every burn backend (flex on CPU, wgpu, cuda).
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::error::{FeaturesError, Result};
+use crate::weights::Checkpoint;
+
+/// Upload row-major `values` of `shape` to `device`.
+pub(crate) fn upload<const D: usize>(
+    values: Vec<f32>,
+    shape: [usize; D],
+    device: &Device,
+) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
+
+/// Download a float tensor as row-major `f32` values.
+pub(crate) fn download<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    let data = t
+        .try_into_data()
+        .map_err(|e| FeaturesError::Backend(format!("{e:?}")))?;
+    data.try_into_vec::<f32>()
+        .map_err(|e| FeaturesError::Backend(format!("{e:?}")))
+}
+
+/// `y = x Wᵀ + b` over the last axis, with PyTorch's weight `W` of shape `[out, in]` stored
+/// transposed (`[in, out]`) so that the forward pass is one matmul.
+#[derive(Debug, Clone)]
+pub(crate) struct Linear {
+    w_in_out: Tensor<2>,
+    bias: Option<Tensor<2>>,
+}
+
+impl Linear {
+    /// From a PyTorch-layout weight `[out, in]` (row-major) and optional bias `[out]`.
+    pub(crate) fn from_torch(
+        weight_out_in: &[f32],
+        bias: Option<&[f32]>,
+        n_in: usize,
+        n_out: usize,
+        device: &Device,
+    ) -> Self {
+        let mut t = vec![0.0f32; n_in * n_out];
+        for o in 0..n_out {
+            for i in 0..n_in {
+                t[i * n_out + o] = weight_out_in[o * n_in + i];
+            }
+        }
+        Self {
+            w_in_out: upload(t, [n_in, n_out], device),
+            bias: bias.map(|b| upload(b.to_vec(), [1, n_out], device)),
+        }
+    }
+
+    /// Read `{prefix}.weight` (and `{prefix}.bias` when `bias`) from a checkpoint.
+    pub(crate) fn load(
+        ck: &Checkpoint,
+        prefix: &str,
+        n_in: usize,
+        n_out: usize,
+        bias: bool,
+        device: &Device,
+    ) -> Result<Self> {
+        let w = ck.get(&format!("{prefix}.weight"), &[n_out, n_in])?;
+        let b = if bias {
+            Some(ck.get(&format!("{prefix}.bias"), &[n_out])?)
+        } else {
+            None
+        };
+        Ok(Self::from_torch(
+            &w.values,
+            b.map(|b| b.values.as_slice()),
+            n_in,
+            n_out,
+            device,
+        ))
+    }
+
+    /// `x`: `[n, in]` -> `[n, out]`.
+    pub(crate) fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let y = x.matmul(self.w_in_out.clone());
+        match &self.bias {
+            Some(b) => y + b.clone(),
+            None => y,
+        }
+    }
+}
+
+/// Layer normalisation over the last axis with affine weight and bias, eps as PyTorch's 1e-5:
+/// `y = (x − mean) / sqrt(var + eps) · γ + β`, with the biased variance.
+#[derive(Debug, Clone)]
+pub(crate) struct LayerNorm {
+    gamma: Tensor<2>,
+    beta: Tensor<2>,
+}
+
+impl LayerNorm {
+    pub(crate) fn load(ck: &Checkpoint, prefix: &str, dim: usize, device: &Device) -> Result<Self> {
+        let g = ck.get(&format!("{prefix}.weight"), &[dim])?;
+        let b = ck.get(&format!("{prefix}.bias"), &[dim])?;
+        Ok(Self {
+            gamma: upload(g.values.clone(), [1, dim], device),
+            beta: upload(b.values.clone(), [1, dim], device),
+        })
+    }
+
+    pub(crate) fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let (var, mean) = x.clone().var_mean_bias(1);
+        let y = (x - mean) / (var + 1e-5).sqrt();
+        y * self.gamma.clone() + self.beta.clone()
+    }
+}

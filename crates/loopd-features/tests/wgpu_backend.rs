@@ -1,0 +1,94 @@
+//! The wgpu backend gives the CPU backend's outputs (DISK and LightGlue) at 320×240.
+//! Built only with `--features wgpu`; skipped with a message when no wgpu adapter exists
+//! (set `LOOPD_REQUIRE_WGPU=1` to make that an error), e.g. lavapipe from `mesa-vulkan-drivers`.
+#![cfg(feature = "wgpu")]
+
+mod common;
+
+use loopd_features::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir, RgbF32};
+
+fn crop(img: &RgbF32, w: usize, h: usize) -> RgbF32 {
+    let mut chw = Vec::with_capacity(3 * w * h);
+    for c in 0..3 {
+        for y in 0..h {
+            let row = c * img.width * img.height + y * img.width;
+            chw.extend_from_slice(&img.chw[row..row + w]);
+        }
+    }
+    RgbF32 {
+        width: w,
+        height: h,
+        chw,
+    }
+}
+
+#[test]
+fn wgpu_matches_cpu_at_320x240() {
+    let gpu = Device::wgpu(Default::default());
+    let probe = std::panic::catch_unwind(|| {
+        let t =
+            burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &Device::wgpu(Default::default()));
+        t.sum().into_scalar::<f32>()
+    });
+    if probe.is_err() {
+        if std::env::var_os("LOOPD_REQUIRE_WGPU").is_some() {
+            panic!("no wgpu adapter");
+        }
+        eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+        return;
+    }
+    let Some(cpu_models) = common::models() else {
+        return;
+    };
+    let dir = ModelsDir::resolve(None);
+    let disk = Disk::from_models_dir(&dir, &gpu).expect("DISK on wgpu");
+    let glue = LightGlue::from_models_dir(&dir, &gpu).expect("LightGlue on wgpu");
+    let fx = common::fixture("gp_day_left_day_right");
+    let (a, b) = (
+        RgbF32::open(&fx.image_path(0)).expect("image"),
+        RgbF32::open(&fx.image_path(1)).expect("image"),
+    );
+    let (a, b) = (crop(&a, 320, 240), crop(&b, 320, 240));
+    let cfg = DiskConfig {
+        max_keypoints: Some(512),
+        ..Default::default()
+    };
+    let (ha_cpu, ha_gpu) = (
+        cpu_models.disk.heatmap(&a).expect("cpu"),
+        disk.heatmap(&a).expect("gpu"),
+    );
+    let max_err = ha_cpu
+        .iter()
+        .zip(&ha_gpu)
+        .map(|(x, y)| (x - y).abs() / x.abs().max(1.0))
+        .fold(0.0f32, f32::max);
+    eprintln!("wgpu vs cpu heatmap: max rel err {max_err:.2e}");
+    assert!(max_err < 1e-4, "heatmap differs by {max_err}");
+    let (fa_c, fb_c) = (
+        cpu_models.disk.extract(&a, &cfg).expect("cpu"),
+        cpu_models.disk.extract(&b, &cfg).expect("cpu"),
+    );
+    let (fa_g, fb_g) = (
+        disk.extract(&a, &cfg).expect("gpu"),
+        disk.extract(&b, &cfg).expect("gpu"),
+    );
+    assert_eq!(fa_c.keypoints, fa_g.keypoints);
+    assert_eq!(fb_c.keypoints, fb_g.keypoints);
+    let m_c = cpu_models
+        .glue
+        .match_features((&fa_c).into(), (&fb_c).into(), &LightGlueConfig::default())
+        .expect("cpu");
+    let m_g = glue
+        .match_features((&fa_g).into(), (&fb_g).into(), &LightGlueConfig::default())
+        .expect("gpu");
+    eprintln!(
+        "wgpu: {} matches, cpu: {} matches, layers {} / {}",
+        m_g.pairs.len(),
+        m_c.pairs.len(),
+        m_g.layers_run,
+        m_c.layers_run
+    );
+    assert_eq!(m_c.layers_run, m_g.layers_run);
+    let common = m_g.pairs.iter().filter(|p| m_c.pairs.contains(p)).count();
+    assert!(common as f64 >= 0.98 * m_c.pairs.len().max(m_g.pairs.len()) as f64);
+}

@@ -1,0 +1,155 @@
+//! Sim(3) pose-graph optimisation.
+//!
+//! Nodes are keyframe poses `world_from_kf` (Sim(3)); edges are relative measurements
+//! `z = i_from_j` with a 7×7 information matrix Ω (in the `[ρ, ω, σ]` tangent order). The
+//! residual of an edge is `r = Log(z⁻¹·T_i⁻¹·T_j)` (see [`crate::relative_residual`]); the cost is
+//! `Σ_odometry rᵀΩr + Σ_loops ρ(rᵀΩr)` with a robust kernel ρ on loop edges only.
+//!
+//! The solver is Levenberg–Marquardt on right perturbations `T ← T·Exp(δ)` with a sparse
+//! Cholesky factorisation (faer) of the normal equations; node 0 is held fixed (gauge). Loop
+//! edges are kept with their measured Sim(3) on every run (unlike DPV-SLAM, which resets old
+//! loops to the current estimate).
+//!
+//! Robustness against false loops (see [`robust`]): the Cauchy kernel is annealed from a scale
+//! that covers the largest initial loop χ² down to its final scale (graduated non-convexity, so
+//! a true loop with a large initial error is not switched off early); after convergence every loop
+//! whose χ² exceeds a gate is rejected and the graph is solved once more without it. The report
+//! lists each loop's final weight, χ² and status.
+
+pub mod robust;
+mod solver;
+
+use nalgebra::SMatrix;
+
+use crate::error::GeometryError;
+use crate::sim3::{Matrix7, Sim3};
+
+pub use robust::{LoopStatus, RobustKernel};
+
+/// Role of an edge.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EdgeKind {
+    /// Consecutive keyframes from odometry: never down-weighted.
+    Odometry,
+    /// A loop closure: robust kernel and rejection gate apply.
+    Loop,
+}
+
+/// A relative Sim(3) measurement between nodes `i` and `j`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Edge {
+    /// Index of node i.
+    pub i: usize,
+    /// Index of node j.
+    pub j: usize,
+    /// Measured `i_from_j`.
+    pub i_from_j: Sim3,
+    /// Information matrix (inverse covariance) of the residual, symmetric positive definite.
+    pub information: Matrix7,
+    /// Odometry or loop.
+    pub kind: EdgeKind,
+}
+
+/// Optimiser settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseGraphParams {
+    /// Maximum LM iterations per solve.
+    pub max_iterations: usize,
+    /// Initial LM damping λ (Marquardt: `H_kk += λ·H_kk`).
+    pub initial_lambda: f64,
+    /// Stop when the relative cost decrease of an accepted step is below this.
+    pub relative_tolerance: f64,
+    /// Kernel on loop edges (`None`: plain least squares).
+    pub kernel: Option<RobustKernel>,
+    /// χ² gate for loop rejection after convergence (`None`: no rejection). The 99.9 % quantile
+    /// of χ²(7) is 24.32.
+    pub rejection_chi2: Option<f64>,
+}
+
+impl Default for PoseGraphParams {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50,
+            initial_lambda: 1e-4,
+            relative_tolerance: 1e-10,
+            kernel: Some(RobustKernel::Cauchy { scale: 5.0 }),
+            rejection_chi2: Some(24.32),
+        }
+    }
+}
+
+/// Outcome of one loop edge.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopReport {
+    /// Index of the edge in the input.
+    pub edge: usize,
+    /// Final χ² = rᵀΩr.
+    pub chi2: f64,
+    /// Final robust weight ρ'(χ²) (0 for rejected loops).
+    pub weight: f64,
+    /// Accepted, down-weighted or rejected.
+    pub status: LoopStatus,
+}
+
+/// Optimisation result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseGraphResult {
+    /// Optimised `world_from_kf` poses (node 0 unchanged).
+    pub poses: Vec<Sim3>,
+    /// Total LM iterations over all solves.
+    pub iterations: usize,
+    /// Robust cost of the initial poses.
+    pub initial_cost: f64,
+    /// Robust cost at the end (rejected loops excluded).
+    pub final_cost: f64,
+    /// One entry per loop edge, in input order.
+    pub loops: Vec<LoopReport>,
+}
+
+/// Optimises the pose graph. `poses` are the initial `world_from_kf`; node 0 stays fixed.
+///
+/// # Errors
+/// Edges that name a missing node or a self-loop, information matrices that are not SPD,
+/// non-finite input, or a failed factorisation.
+pub fn optimize(
+    poses: &[Sim3],
+    edges: &[Edge],
+    params: &PoseGraphParams,
+) -> Result<PoseGraphResult, GeometryError> {
+    validate(poses, edges)?;
+    robust::optimize_robust(poses, edges, params)
+}
+
+fn validate(poses: &[Sim3], edges: &[Edge]) -> Result<(), GeometryError> {
+    for p in poses {
+        if !(p.scale.is_finite() && p.scale > 0.0) {
+            return Err(GeometryError::InvalidScale(p.scale));
+        }
+        if !p.translation.iter().all(|v| v.is_finite()) {
+            return Err(GeometryError::NonFinite("pose translation"));
+        }
+    }
+    let n = poses.len();
+    for (k, e) in edges.iter().enumerate() {
+        for node in [e.i, e.j] {
+            if node >= n {
+                return Err(GeometryError::UnknownNode {
+                    edge: k,
+                    node,
+                    nodes: n,
+                });
+            }
+        }
+        if e.i == e.j {
+            return Err(GeometryError::InvalidParameter {
+                name: "edge",
+                reason: format!("edge {k} connects node {} to itself", e.i),
+            });
+        }
+        let om: SMatrix<f64, 7, 7> = e.information;
+        if (om - om.transpose()).norm() > 1e-9 * om.norm() || om.cholesky().is_none() {
+            return Err(GeometryError::BadInformation(k));
+        }
+    }
+    Ok(())
+}

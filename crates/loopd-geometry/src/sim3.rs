@@ -1,0 +1,223 @@
+//! The similarity group Sim(3): rotation, translation and a positive scale.
+//!
+//! A `Sim3` named `a_from_b` maps `p_a = s·R·p_b + t`. Tangent order is
+//! `[ρ (3), ω (rotation vector, rad, 3), σ (log scale)]` with `s = e^σ`:
+//! `Exp(ξ) = (R = exp(ω^), t = W(ω, σ)·ρ, s = e^σ)`, see [`crate::sim3_w`].
+
+use std::ops::Mul;
+
+use nalgebra::{Matrix3, Matrix4, Point3, SMatrix, SVector, UnitQuaternion, Vector3};
+
+use crate::error::GeometryError;
+use crate::lie::LieGroup;
+use crate::se3::SE3;
+use crate::sim3_w::w_matrix;
+use crate::so3;
+
+/// Sim(3) tangent vector `[ρ, ω, σ]`.
+pub type Vector7 = SVector<f64, 7>;
+/// 7×7 matrix on the Sim(3) tangent space.
+pub type Matrix7 = SMatrix<f64, 7, 7>;
+
+/// A similarity transform `a_from_b`: `p_a = scale · rotation · p_b + translation`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sim3 {
+    /// Rotation `R`.
+    pub rotation: UnitQuaternion<f64>,
+    /// Translation `t` (units of frame `a`).
+    pub translation: Vector3<f64>,
+    /// Scale `s > 0` (units of `a` per unit of `b`).
+    pub scale: f64,
+}
+
+impl Default for Sim3 {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl Sim3 {
+    /// The identity.
+    pub fn identity() -> Self {
+        Self {
+            rotation: UnitQuaternion::identity(),
+            translation: Vector3::zeros(),
+            scale: 1.0,
+        }
+    }
+
+    /// Builds `p ↦ scale·rotation·p + translation`. The caller guarantees `scale > 0`; use
+    /// [`Sim3::try_from_parts`] for unchecked input.
+    pub fn from_parts(rotation: UnitQuaternion<f64>, translation: Vector3<f64>, scale: f64) -> Self {
+        Self {
+            rotation,
+            translation,
+            scale,
+        }
+    }
+
+    /// Like [`Sim3::from_parts`] but rejects a non-finite or non-positive scale or translation.
+    pub fn try_from_parts(
+        rotation: UnitQuaternion<f64>,
+        translation: Vector3<f64>,
+        scale: f64,
+    ) -> Result<Self, GeometryError> {
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(GeometryError::InvalidScale(scale));
+        }
+        if !translation.iter().all(|v| v.is_finite()) {
+            return Err(GeometryError::NonFinite("Sim3 translation"));
+        }
+        Ok(Self::from_parts(rotation, translation, scale))
+    }
+
+    /// A rigid transform as a similarity with scale 1.
+    pub fn from_se3(x: &SE3) -> Self {
+        Self::from_parts(x.rotation, x.translation, 1.0)
+    }
+
+    /// The rigid part `(R, t)`, dropping the scale.
+    pub fn to_se3(&self) -> SE3 {
+        SE3::from_parts(self.rotation, self.translation)
+    }
+
+    /// Exponential map of `ξ = [ρ, ω, σ]`.
+    pub fn exp(xi: &Vector7) -> Self {
+        let rho = xi.fixed_rows::<3>(0).into_owned();
+        let omega = xi.fixed_rows::<3>(3).into_owned();
+        let sigma = xi[6];
+        Self {
+            rotation: so3::exp(&omega),
+            translation: w_matrix(&omega, sigma) * rho,
+            scale: sigma.exp(),
+        }
+    }
+
+    /// Logarithm `[ρ, ω, σ]` with `‖ω‖ ∈ [0, π]`, `σ = ln s`, `ρ = W(ω, σ)⁻¹·t`.
+    pub fn log(&self) -> Vector7 {
+        let omega = so3::log(&self.rotation);
+        let sigma = self.scale.ln();
+        let w = w_matrix(&omega, sigma);
+        // W is invertible for θ ≤ π (its eigenvalues (e^{σ±iθ} − 1)/(σ ± iθ) vanish only at
+        // σ = 0, θ = 2πk); the LU fallback to `t` is unreachable for a valid element.
+        let rho = w.lu().solve(&self.translation).unwrap_or(self.translation);
+        let mut xi = Vector7::zeros();
+        xi.fixed_rows_mut::<3>(0).copy_from(&rho);
+        xi.fixed_rows_mut::<3>(3).copy_from(&omega);
+        xi[6] = sigma;
+        xi
+    }
+
+    /// Inverse: `(s R, t)⁻¹ = (Rᵀ/s, −Rᵀt/s)`.
+    pub fn inverse(&self) -> Self {
+        let r_inv = self.rotation.inverse();
+        let s_inv = 1.0 / self.scale;
+        Self {
+            rotation: r_inv,
+            translation: -(r_inv * self.translation) * s_inv,
+            scale: s_inv,
+        }
+    }
+
+    /// Composition `a_from_b * b_from_c = a_from_c`: `(s₁s₂, R₁R₂, s₁R₁t₂ + t₁)`.
+    pub fn compose(&self, other: &Self) -> Self {
+        let q = self.rotation * other.rotation;
+        Self {
+            rotation: UnitQuaternion::new_normalize(q.into_inner()),
+            translation: self.rotation * other.translation * self.scale + self.translation,
+            scale: self.scale * other.scale,
+        }
+    }
+
+    /// Maps a point of frame `b` into frame `a`: `s·R·p + t`.
+    pub fn act(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * p * self.scale + self.translation
+    }
+
+    /// Maps a point of frame `b` into frame `a`.
+    pub fn transform_point(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.act(&p.coords))
+    }
+
+    /// Rotation matrix `R` (without the scale).
+    pub fn rotation_matrix(&self) -> Matrix3<f64> {
+        self.rotation.to_rotation_matrix().into_inner()
+    }
+
+    /// Adjoint in `[ρ, ω, σ]` order: `[[sR, t^R, −t], [0, R, 0], [0, 0, 1]]`.
+    pub fn adjoint(&self) -> Matrix7 {
+        let r = self.rotation_matrix();
+        let mut ad = Matrix7::zeros();
+        ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&(r * self.scale));
+        ad.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(so3::hat(&self.translation) * r));
+        ad.fixed_view_mut::<3, 1>(0, 6).copy_from(&(-self.translation));
+        ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+        ad[(6, 6)] = 1.0;
+        ad
+    }
+
+    /// Jacobian of `X·Exp(δ)·p` with respect to the right perturbation δ at 0:
+    /// `[sR, −sR·p^, sR·p]` (3×7).
+    pub fn act_jacobian(&self, p: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
+        let sr = self.rotation_matrix() * self.scale;
+        let mut j = SMatrix::<f64, 3, 7>::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0).copy_from(&sr);
+        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sr * so3::hat(p)));
+        j.fixed_view_mut::<3, 1>(0, 6).copy_from(&(sr * p));
+        j
+    }
+
+    /// Homogeneous 4×4 matrix `[[sR, t], [0, 1]]`.
+    pub fn to_matrix(&self) -> Matrix4<f64> {
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(self.rotation_matrix() * self.scale));
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
+        m
+    }
+}
+
+impl Mul<Sim3> for Sim3 {
+    type Output = Sim3;
+    fn mul(self, rhs: Sim3) -> Sim3 {
+        self.compose(&rhs)
+    }
+}
+
+impl Mul<&Sim3> for &Sim3 {
+    type Output = Sim3;
+    fn mul(self, rhs: &Sim3) -> Sim3 {
+        self.compose(rhs)
+    }
+}
+
+impl LieGroup<7> for Sim3 {
+    fn identity() -> Self {
+        Sim3::identity()
+    }
+    fn exp(xi: &Vector7) -> Self {
+        Sim3::exp(xi)
+    }
+    fn log(&self) -> Vector7 {
+        Sim3::log(self)
+    }
+    fn compose(&self, other: &Self) -> Self {
+        Sim3::compose(self, other)
+    }
+    fn inverse(&self) -> Self {
+        Sim3::inverse(self)
+    }
+    fn adjoint(&self) -> Matrix7 {
+        Sim3::adjoint(self)
+    }
+    fn to_matrix(&self) -> Matrix4<f64> {
+        Sim3::to_matrix(self)
+    }
+    fn act(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        Sim3::act(self, p)
+    }
+    fn act_jacobian(&self, p: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
+        Sim3::act_jacobian(self, p)
+    }
+}

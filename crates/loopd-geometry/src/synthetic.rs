@@ -1,0 +1,153 @@
+//! Synthetic Sim(3) pose graphs for tests and benchmarks (deterministic, seeded).
+//!
+//! The ground truth is a camera moving `laps` times around a circle of radius `radius` (metres)
+//! with a vertical wobble, `world_from_kf[k]`. Odometry measurements are the true relative poses
+//! times a constant per-step bias `Exp(drift)` (systematic drift in translation, rotation and
+//! scale, as monocular odometry has) times Gaussian noise `Exp(n)`, `n ~ N(0, diag(σ²))`. The
+//! initial guess chains the odometry. Loop edges join keyframes at the same place on different
+//! laps (true relative pose with noise); false loops join random distant keyframes with a
+//! measurement claiming they are ~1 m apart.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::pose_graph::{Edge, EdgeKind};
+use crate::sim3::{Matrix7, Sim3, Vector7};
+
+/// Scenario parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct Scenario {
+    /// Number of keyframes.
+    pub nodes: usize,
+    /// Laps around the circle.
+    pub laps: usize,
+    /// Circle radius (m).
+    pub radius: f64,
+    /// Per-step bias `[ρ, ω, σ]`.
+    pub drift: [f64; 7],
+    /// Standard deviations `[ρ, ω, σ]` of the random noise per step (and of loop measurements).
+    pub sigma: [f64; 7],
+    /// Standard deviations the information matrices assume (`Ω = diag(1/σ²)`): the total
+    /// per-step error budget of the odometry, bias included, as a tuned front end reports it.
+    pub info_sigma: [f64; 7],
+    /// A true loop edge every this many keyframes on laps ≥ 2 (with `laps = 1`: only the closing
+    /// edge last → first).
+    pub loop_every: usize,
+    /// Number of false loop edges.
+    pub false_loops: usize,
+    /// RNG seed.
+    pub seed: u64,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            nodes: 1000,
+            laps: 1,
+            radius: 20.0,
+            drift: [2e-4, -1e-4, 1e-4, 1e-5, -1e-5, 4e-4, 2e-4],
+            sigma: [1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5],
+            info_sigma: [5e-4, 5e-4, 5e-4, 5e-4, 5e-4, 5e-4, 5e-4],
+            loop_every: 10,
+            false_loops: 0,
+            seed: 1,
+        }
+    }
+}
+
+/// A generated problem.
+#[derive(Clone, Debug)]
+pub struct Problem {
+    /// Ground-truth `world_from_kf`.
+    pub truth: Vec<Sim3>,
+    /// Initial guess (chained odometry).
+    pub initial: Vec<Sim3>,
+    /// Odometry and loop edges.
+    pub edges: Vec<Edge>,
+    /// Indices (into `edges`) of the injected false loops.
+    pub false_loop_edges: Vec<usize>,
+}
+
+fn noise(rng: &mut ChaCha8Rng, sigma: &[f64; 7]) -> Vector7 {
+    Vector7::from_fn(|k, _| {
+        // Box–Muller.
+        let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+        let u2: f64 = rng.random_range(0.0..1.0);
+        let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+        z * sigma[k]
+    })
+}
+
+fn truth_pose(k: usize, n: usize, laps: usize, radius: f64) -> Sim3 {
+    let a = 2.0 * std::f64::consts::PI * laps as f64 * k as f64 / n as f64;
+    let p = Vector3::new(radius * a.cos(), radius * a.sin(), 0.5 * (3.0 * a).sin());
+    // Camera looks along the direction of travel (z forward), y down.
+    let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a + std::f64::consts::FRAC_PI_2);
+    let cam = UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, -std::f64::consts::FRAC_PI_2);
+    Sim3::from_parts(yaw * cam, p, 1.0)
+}
+
+/// Information matrix `diag(1/σ²)`.
+pub fn information(sigma: &[f64; 7]) -> Matrix7 {
+    Matrix7::from_diagonal(&Vector7::from_fn(|k, _| 1.0 / (sigma[k] * sigma[k])))
+}
+
+/// Generates the problem.
+pub fn generate(s: &Scenario) -> Problem {
+    let mut rng = ChaCha8Rng::seed_from_u64(s.seed);
+    let n = s.nodes;
+    let truth: Vec<Sim3> = (0..n).map(|k| truth_pose(k, n, s.laps, s.radius)).collect();
+    let info = information(&s.info_sigma);
+    let bias = Sim3::exp(&Vector7::from_column_slice(&s.drift));
+    let mut edges = Vec::new();
+    let mut initial = vec![truth[0]];
+    for k in 1..n {
+        let rel = truth[k - 1].inverse().compose(&truth[k]);
+        let z = rel.compose(&bias).compose(&Sim3::exp(&noise(&mut rng, &s.sigma)));
+        initial.push(initial[k - 1].compose(&z));
+        edges.push(Edge { i: k - 1, j: k, i_from_j: z, information: info, kind: EdgeKind::Odometry });
+    }
+    let add_loop = |i: usize, j: usize, rng: &mut ChaCha8Rng, edges: &mut Vec<Edge>| {
+        let rel = truth[i].inverse().compose(&truth[j]);
+        let z = rel.compose(&Sim3::exp(&noise(rng, &s.sigma)));
+        edges.push(Edge { i, j, i_from_j: z, information: info, kind: EdgeKind::Loop });
+    };
+    if s.laps <= 1 {
+        add_loop(n - 1, 0, &mut rng, &mut edges);
+    } else {
+        let per_lap = n / s.laps;
+        for i in (per_lap..n).step_by(s.loop_every.max(1)) {
+            add_loop(i, i - per_lap, &mut rng, &mut edges);
+        }
+    }
+    let mut false_loop_edges = Vec::new();
+    for _ in 0..s.false_loops {
+        let (i, j) = loop {
+            let i = rng.random_range(0..n);
+            let j = rng.random_range(0..n);
+            if i.abs_diff(j) > n / 10 {
+                break (i, j);
+            }
+        };
+        let claim = Vector7::from_fn(|k, _| {
+            let u: f64 = rng.random_range(-1.0..1.0);
+            u * [1.0, 1.0, 1.0, 0.2, 0.2, 0.2, 0.1][k]
+        });
+        false_loop_edges.push(edges.len());
+        edges.push(Edge { i, j, i_from_j: Sim3::exp(&claim), information: info, kind: EdgeKind::Loop });
+    }
+    Problem { truth, initial, edges, false_loop_edges }
+}
+
+/// Position errors `‖t_est − t_true‖` (m): RMSE and maximum.
+pub fn position_error(est: &[Sim3], truth: &[Sim3]) -> (f64, f64) {
+    let errs: Vec<f64> = est.iter().zip(truth).map(|(a, b)| (a.translation - b.translation).norm()).collect();
+    let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
+    (rmse, errs.iter().cloned().fold(0.0, f64::max))
+}
+
+/// Maximum position difference between two solutions (m).
+pub fn max_difference(a: &[Sim3], b: &[Sim3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x.translation - y.translation).norm()).fold(0.0, f64::max)
+}

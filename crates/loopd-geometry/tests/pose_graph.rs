@@ -1,0 +1,64 @@
+//! Sim(3) pose-graph optimisation on synthetic loops with drift and false loops.
+
+use loopd_geometry::pose_graph::optimize;
+use loopd_geometry::synthetic::{Scenario, generate, max_difference, position_error};
+use loopd_geometry::{LoopStatus, PoseGraphParams};
+
+#[test]
+fn one_loop_edge_corrects_sim3_drift() {
+    let sc = Scenario { nodes: 1000, laps: 1, ..Scenario::default() };
+    let p = generate(&sc);
+    let (rmse0, max0) = position_error(&p.initial, &p.truth);
+    let res = optimize(&p.initial, &p.edges, &PoseGraphParams::default()).expect("pgo");
+    let (rmse, max) = position_error(&res.poses, &p.truth);
+    // Same scenario without drift: the error noise alone leaves after optimisation.
+    let sc0 = Scenario { drift: [0.0; 7], ..sc };
+    let p0 = generate(&sc0);
+    let res0 = optimize(&p0.initial, &p0.edges, &PoseGraphParams::default()).expect("pgo");
+    let (rmse_noise, max_noise) = position_error(&res0.poses, &p0.truth);
+    let s_end = res.poses[999].scale / p.truth[999].scale;
+    println!(
+        "drifted rmse {rmse0:.4} max {max0:.4}; corrected rmse {rmse:.5} max {max:.5}; noise-only \
+         rmse {rmse_noise:.5} max {max_noise:.5}; final scale ratio {s_end:.6}; iters {}; loops {:?}",
+        res.iterations, res.loops
+    );
+    assert!(rmse0 > 1.0, "scenario must drift by metres, got {rmse0}");
+    // Measured: 6.14 m → 0.077 m. A constant bias is removed to first order by one loop; what is
+    // left (≈ 16× the noise-only error) is its second-order part, which one loop cannot observe.
+    assert!(rmse < 0.02 * rmse0, "rmse {rmse} vs initial {rmse0}");
+    assert!(max < 0.15, "max error {max} m");
+    assert!((s_end - 1.0).abs() < 1e-3, "scale drift left: {s_end}");
+    assert!(rmse_noise < 0.01, "noise-only scenario: rmse {rmse_noise}");
+    assert_eq!(res.loops[0].status, LoopStatus::Accepted);
+}
+
+fn multi_loop(false_loops: usize) -> loopd_geometry::synthetic::Problem {
+    generate(&Scenario { nodes: 1200, laps: 2, loop_every: 10, false_loops, seed: 7, ..Scenario::default() })
+}
+
+#[test]
+fn false_loops_are_rejected_and_kernel_is_needed() {
+    let clean = multi_loop(0);
+    let params = PoseGraphParams::default();
+    let ref_sol = optimize(&clean.initial, &clean.edges, &params).expect("clean");
+    let n_edges = clean.edges.len();
+    let dirty = multi_loop(n_edges / 10);
+    assert_eq!(dirty.false_loop_edges.len(), n_edges / 10);
+    let robust = optimize(&dirty.initial, &dirty.edges, &params).expect("robust");
+    let d_robust = max_difference(&robust.poses, &ref_sol.poses);
+    let flagged: Vec<usize> = robust.loops.iter().filter(|l| l.status != LoopStatus::Accepted).map(|l| l.edge).collect();
+    let no_kernel = PoseGraphParams { kernel: None, ..params };
+    let plain = optimize(&dirty.initial, &dirty.edges, &no_kernel).expect("no kernel");
+    let d_plain = max_difference(&plain.poses, &ref_sol.poses);
+    let (rmse_ref, _) = position_error(&ref_sol.poses, &clean.truth);
+    println!(
+        "clean rmse vs truth {rmse_ref:.5}; robust max diff {d_robust:.6} m; without kernel {d_plain:.4} m; \
+         flagged {} of {} false; iters {}",
+        flagged.len(), dirty.false_loop_edges.len(), robust.iterations
+    );
+    assert!(d_robust < 0.01, "robust solution {d_robust} m from the outlier-free one");
+    for f in &dirty.false_loop_edges {
+        assert!(flagged.contains(f), "false loop {f} not flagged");
+    }
+    assert!(d_plain > 0.01, "without the kernel the false loops must break the bound, got {d_plain}");
+}

@@ -1,0 +1,174 @@
+//! Index query latency and memory, printed as a table.
+//!
+//! `cargo bench -p loopd-index --bench index_query` (or run the built binary). Environment:
+//! * `LOOPD_BENCH_MEM_GIB` (default 20): combos whose descriptors exceed it are skipped;
+//! * `LOOPD_BENCH_SIZES` (default `10000,100000,1000000`), `LOOPD_BENCH_DIMS` (default `512,12288`);
+//! * `LOOPD_BENCH_QUERIES` (default 20) single queries timed per combo, batch of 64 queries.
+//!
+//! Reference column: a straightforward single-threaded scalar scan (dot product per row, then a
+//! full sort), so the ratio shows what the blocked, threaded GEMM scan buys. Data are random unit
+//! vectors (timing does not depend on the values).
+
+use std::time::Instant;
+
+use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter};
+use rayon::prelude::*;
+
+fn env_list(name: &str, default: &str) -> Vec<usize> {
+    std::env::var(name)
+        .unwrap_or_else(|_| default.to_string())
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect()
+}
+
+/// Fast deterministic pseudo-random unit-ish vectors (xorshift per row, then normalised).
+fn fill(n: usize, dim: usize, seed: u64, out: &mut [f32]) {
+    out.par_chunks_mut(dim).enumerate().for_each(|(i, row)| {
+        let mut s = (seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)) | 1;
+        let mut norm = 0.0f32;
+        for v in row.iter_mut() {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            *v = ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5;
+            norm += *v * *v;
+        }
+        let inv = 1.0 / norm.sqrt();
+        row.iter_mut().for_each(|v| *v *= inv);
+    });
+    let _ = n;
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let mem_gib: f64 = std::env::var("LOOPD_BENCH_MEM_GIB")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20.0);
+    let sizes = env_list("LOOPD_BENCH_SIZES", "10000,100000,1000000");
+    let dims = env_list("LOOPD_BENCH_DIMS", "512,12288");
+    let nq = env_list("LOOPD_BENCH_QUERIES", "20")[0].max(1);
+    let batch = 64usize;
+    let k = 10usize;
+    println!(
+        "threads: {}   k = {k}   memory limit {mem_gib} GiB   single queries timed: {nq} (median)   batch: {batch}",
+        rayon::current_num_threads()
+    );
+    println!(
+        "| N | dim | storage | bytes/desc | index MiB | query ms (median) | scalar ref ms | ratio ours/ref | batch {batch} ms total | batch ms/query |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for &dim in &dims {
+        for &n in &sizes {
+            for precision in [Precision::F32, Precision::F16] {
+                let value_bytes = n * dim * precision.bytes_per_value();
+                let need_gib = (value_bytes + n * dim * 4 / 16) as f64 / (1u64 << 30) as f64;
+                if need_gib > mem_gib {
+                    println!(
+                        "| {n} | {dim} | {precision:?} | {} | skipped: needs {need_gib:.1} GiB > limit {mem_gib} GiB | | | | | |",
+                        dim * precision.bytes_per_value() + 12
+                    );
+                    continue;
+                }
+                run_combo(n, dim, precision, nq, batch, k);
+            }
+        }
+    }
+}
+
+fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize, k: usize) {
+    let settings = DescriptorSettings::raw("bench", dim);
+    let sid = settings.id();
+    let mut index = FlatIndex::new(settings, precision);
+    index.reserve(n);
+    // Append in chunks of 16 MiB of f32 so the f16 case never holds an f32 copy of everything.
+    let chunk = ((16usize << 20) / (4 * dim)).max(1);
+    let mut buf = vec![0.0f32; chunk * dim];
+    let mut done = 0usize;
+    while done < n {
+        let m = chunk.min(n - done);
+        fill(m, dim, 1 + done as u64, &mut buf[..m * dim]);
+        let ids: Vec<u64> = (done as u64..(done + m) as u64).collect();
+        let groups = vec![0u32; m];
+        index
+            .add_batch(&sid, &ids, &groups, &buf[..m * dim])
+            .expect("add");
+        done += m;
+    }
+    let mut queries = vec![0.0f32; batch.max(nq) * dim];
+    fill(batch.max(nq), dim, 999_999, &mut queries);
+    let filter = QueryFilter::temporal(0, 17, 50);
+    // warm-up
+    let _ = index
+        .search(&sid, &queries[..dim], k, &filter)
+        .expect("search");
+    let mut times = Vec::new();
+    for q in queries.chunks(dim).take(nq) {
+        let t = Instant::now();
+        let hits = index.search(&sid, q, k, &filter).expect("search");
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        assert_eq!(hits.len(), k);
+    }
+    let ours = median(times);
+    // Scalar reference: only on the f32 rows, a few queries (it is slow at scale).
+    let reference = if precision == Precision::F32 {
+        Some(scalar_reference(&index, &queries[..dim], n, dim, k))
+    } else {
+        None
+    };
+    let t = Instant::now();
+    let res = index
+        .search_batch(
+            &sid,
+            &queries[..batch * dim],
+            k,
+            std::slice::from_ref(&filter),
+        )
+        .expect("batch");
+    let batch_ms = t.elapsed().as_secs_f64() * 1e3;
+    assert_eq!(res.len(), batch);
+    let (ref_s, ratio_s) = match reference {
+        Some(r) => (format!("{r:.2}"), format!("{:.3}", ours / r)),
+        None => ("-".into(), "-".into()),
+    };
+    println!(
+        "| {n} | {dim} | {precision:?} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {batch_ms:.1} | {:.2} |",
+        index.bytes_per_descriptor(),
+        index.heap_bytes() as f64 / (1u64 << 20) as f64,
+        batch_ms / batch as f64
+    );
+}
+
+/// Single-threaded scalar reference: dot product per row, then selection of the top k. The rows
+/// are regenerated chunk by chunk with the same generator (the index does not expose its
+/// storage); only the scan and the selection are timed.
+fn scalar_reference(_index: &FlatIndex, q: &[f32], n: usize, dim: usize, k: usize) -> f64 {
+    let chunk = ((16usize << 20) / (4 * dim)).max(1);
+    let mut buf = vec![0.0f32; chunk * dim];
+    // Generate first (not timed), then time only the scan of each chunk.
+    let mut elapsed = 0.0;
+    let mut scores: Vec<(f32, usize)> = Vec::with_capacity(n);
+    let mut done = 0usize;
+    while done < n {
+        let m = chunk.min(n - done);
+        fill(m, dim, 1 + done as u64, &mut buf[..m * dim]);
+        let t = Instant::now();
+        for (r, row) in buf[..m * dim].chunks(dim).enumerate() {
+            let s: f32 = row.iter().zip(q).map(|(a, b)| a * b).sum();
+            scores.push((s, done + r));
+        }
+        elapsed += t.elapsed().as_secs_f64();
+        done += m;
+    }
+    let t = Instant::now();
+    scores.select_nth_unstable_by(k, |a, b| b.0.total_cmp(&a.0));
+    scores[..k].sort_by(|a, b| b.0.total_cmp(&a.0));
+    std::hint::black_box(&scores[..k]);
+    elapsed += t.elapsed().as_secs_f64();
+    elapsed * 1e3
+}

@@ -1,0 +1,269 @@
+//! The flat (exhaustive) index: exact top-k by dot product.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+use crate::storage::Rows;
+use crate::topk::TopK;
+use crate::{DescriptorSettings, Hit, IndexError, Precision, QueryFilter, SettingsId};
+
+/// Tuning of the blocked scan.
+#[derive(Debug, Clone, Copy)]
+pub struct SearchOptions {
+    /// Target size in bytes of one block of rows converted to `f32` (the unit of work of one
+    /// thread). Default 512 KiB: fits L2 next to the score block.
+    pub block_bytes: usize,
+    /// Use the rayon pool (`true`, default) or the calling thread only.
+    pub parallel: bool,
+}
+
+impl Default for SearchOptions {
+    fn default() -> Self {
+        Self {
+            block_bytes: 512 * 1024,
+            parallel: true,
+        }
+    }
+}
+
+/// Exact dot-product index over descriptors of one [`DescriptorSettings`].
+///
+/// Score of stored row `x` for query `q` is `⟨x, q⟩ = Σ_d x_d q_d`, accumulated in `f32` (for
+/// L2-normalised descriptors this is the cosine similarity). Results are sorted by score
+/// descending, ties by id ascending.
+pub struct FlatIndex {
+    settings: DescriptorSettings,
+    settings_id: SettingsId,
+    rows: Rows,
+    ids: Vec<u64>,
+    groups: Vec<u32>,
+    options: SearchOptions,
+}
+
+impl FlatIndex {
+    /// An empty index for descriptors made with `settings`, stored in `precision`.
+    pub fn new(settings: DescriptorSettings, precision: Precision) -> Self {
+        let settings_id = settings.id();
+        Self {
+            settings,
+            settings_id,
+            rows: Rows::new(precision),
+            ids: Vec::new(),
+            groups: Vec::new(),
+            options: SearchOptions::default(),
+        }
+    }
+
+    pub fn with_options(mut self, options: SearchOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    pub fn settings(&self) -> &DescriptorSettings {
+        &self.settings
+    }
+
+    /// The id a query must present.
+    pub fn settings_id(&self) -> &SettingsId {
+        &self.settings_id
+    }
+
+    pub fn dim(&self) -> usize {
+        self.settings.dim
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.rows.precision()
+    }
+
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// Reserves room for `additional` more descriptors (avoids regrowth copies when the final
+    /// size is known).
+    pub fn reserve(&mut self, additional: usize) {
+        self.rows.reserve(additional * self.settings.dim);
+        self.ids.reserve_exact(additional);
+        self.groups.reserve_exact(additional);
+    }
+
+    /// Bytes held per stored descriptor: values plus 12 bytes of id and group.
+    pub fn bytes_per_descriptor(&self) -> usize {
+        self.settings.dim * self.rows.precision().bytes_per_value() + 8 + 4
+    }
+
+    /// Total heap bytes held (capacity, not length).
+    pub fn heap_bytes(&self) -> usize {
+        self.rows.bytes() + self.ids.capacity() * 8 + self.groups.capacity() * 4
+    }
+
+    fn check_settings(&self, got: &SettingsId) -> Result<(), IndexError> {
+        if *got != self.settings_id {
+            return Err(IndexError::SettingsMismatch {
+                expected: self.settings_id.0.clone(),
+                got: got.0.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    fn check_values(&self, what: &'static str, values: &[f32], n: usize) -> Result<(), IndexError> {
+        let expected = n * self.settings.dim;
+        if values.len() != expected {
+            return Err(IndexError::DimensionMismatch {
+                what,
+                expected,
+                got: values.len(),
+            });
+        }
+        if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+            return Err(IndexError::NonFinite { what, index });
+        }
+        Ok(())
+    }
+
+    /// Appends one descriptor made with `settings`.
+    pub fn add(
+        &mut self,
+        settings: &SettingsId,
+        id: u64,
+        group: u32,
+        descriptor: &[f32],
+    ) -> Result<(), IndexError> {
+        self.add_batch(settings, &[id], &[group], descriptor)
+    }
+
+    /// Appends `ids.len()` descriptors (row-major in `descriptors`).
+    pub fn add_batch(
+        &mut self,
+        settings: &SettingsId,
+        ids: &[u64],
+        groups: &[u32],
+        descriptors: &[f32],
+    ) -> Result<(), IndexError> {
+        self.check_settings(settings)?;
+        if groups.len() != ids.len() {
+            return Err(IndexError::DimensionMismatch {
+                what: "groups",
+                expected: ids.len(),
+                got: groups.len(),
+            });
+        }
+        self.check_values("descriptors", descriptors, ids.len())?;
+        self.rows.extend(descriptors);
+        self.ids.extend_from_slice(ids);
+        self.groups.extend_from_slice(groups);
+        Ok(())
+    }
+
+    /// Top-`k` stored descriptors for one query that `filter` keeps.
+    pub fn search(
+        &self,
+        settings: &SettingsId,
+        query: &[f32],
+        k: usize,
+        filter: &QueryFilter<'_>,
+    ) -> Result<Vec<Hit>, IndexError> {
+        let mut all = self.search_batch(settings, query, k, std::slice::from_ref(filter))?;
+        Ok(all.pop().unwrap_or_default())
+    }
+
+    /// Top-`k` for each of `queries.len() / dim` queries (row-major). `filters` holds either one
+    /// filter for every query, or one per query.
+    pub fn search_batch(
+        &self,
+        settings: &SettingsId,
+        queries: &[f32],
+        k: usize,
+        filters: &[QueryFilter<'_>],
+    ) -> Result<Vec<Vec<Hit>>, IndexError> {
+        self.check_settings(settings)?;
+        if k == 0 {
+            return Err(IndexError::ZeroK);
+        }
+        let dim = self.settings.dim;
+        if dim == 0 || !queries.len().is_multiple_of(dim) {
+            return Err(IndexError::DimensionMismatch {
+                what: "queries (length must be a multiple of dim)",
+                expected: dim,
+                got: queries.len(),
+            });
+        }
+        let nq = queries.len() / dim;
+        self.check_values("queries", queries, nq)?;
+        if filters.len() != 1 && filters.len() != nq {
+            return Err(IndexError::DimensionMismatch {
+                what: "filters (1 or one per query)",
+                expected: nq,
+                got: filters.len(),
+            });
+        }
+        if nq == 0 {
+            return Ok(Vec::new());
+        }
+        let filter_of = |q: usize| {
+            if filters.len() == 1 {
+                &filters[0]
+            } else {
+                &filters[q]
+            }
+        };
+
+        let n = self.len();
+        let block_rows = (self.options.block_bytes / (4 * dim)).clamp(16, 8192);
+        let nblocks = n.div_ceil(block_rows);
+        // Qᵀ as a dim × nq view of the row-major queries.
+        let q_t = MatRef::from_row_major_slice(queries, nq, dim).transpose();
+
+        let scan_block = |mut acc: (Vec<TopK>, Vec<f32>, Vec<f32>), b: usize| {
+            let (tops, scratch, scores) = &mut acc;
+            let start = b * block_rows;
+            let count = block_rows.min(n - start);
+            let x = self.rows.block(dim, start, count, scratch);
+            scores.resize(count * nq, 0.0);
+            // scores (count × nq, column-major) = X_block · Qᵀ
+            let xm = MatRef::from_row_major_slice(x, count, dim);
+            let s = MatMut::from_column_major_slice_mut(&mut scores[..], count, nq);
+            matmul(s, Accum::Replace, xm, q_t, 1.0f32, Par::Seq);
+            for (q, top) in tops.iter_mut().enumerate() {
+                let f = filter_of(q);
+                let trivial = f.is_trivial();
+                let col = &scores[q * count..(q + 1) * count];
+                for (r, &score) in col.iter().enumerate() {
+                    if score < top.threshold() {
+                        continue;
+                    }
+                    let row = start + r;
+                    let (id, group) = (self.ids[row], self.groups[row]);
+                    if trivial || f.keeps(id, group) {
+                        top.push(Hit { id, group, score });
+                    }
+                }
+            }
+            acc
+        };
+        let init = || (vec![TopK::new(k); nq], Vec::new(), Vec::new());
+        let merge = |a: Vec<TopK>, b: Vec<TopK>| {
+            a.into_iter()
+                .zip(b)
+                .map(|(x, y)| x.merge(y))
+                .collect::<Vec<_>>()
+        };
+        let tops = if self.options.parallel && nblocks > 1 {
+            (0..nblocks)
+                .into_par_iter()
+                .fold(init, scan_block)
+                .map(|acc| acc.0)
+                .reduce(|| vec![TopK::new(k); nq], merge)
+        } else {
+            (0..nblocks).fold(init(), scan_block).0
+        };
+        Ok(tops.into_iter().map(TopK::into_sorted).collect())
+    }
+}

@@ -1,0 +1,29 @@
+//! Exact top-k retrieval by dot product over stored global descriptors.
+//!
+//! * [`FlatIndex`]: every stored descriptor is scored against the query as a blocked matrix
+//!   product `S = X_block · Qᵀ` (faer GEMM per block of rows, blocks spread over rayon threads),
+//!   so the answer is *exact* (no approximation beyond the storage precision).
+//! * Storage in `f32` or `f16` ([`Precision`]); scores are always accumulated in `f32`.
+//! * Every descriptor belongs to a `(id, group)` pair: `id` is the caller's keyframe id, `group`
+//!   a session or map. A [`QueryFilter`] excludes temporal neighbours (id ranges, optionally only
+//!   within one group), whole groups, or anything a predicate rejects.
+//! * The index is bound to one [`DescriptorSettings`] (model id, dimension, whitening); adding or
+//!   querying with a different [`SettingsId`] is refused with [`IndexError::SettingsMismatch`].
+//! * [`PcaWhitening`]: PCA-whitening to a lower dimension, fitted on a training set.
+//! * [`vpr`]: ground truth and recall@k for visual place recognition benchmarks.
+
+mod error;
+mod filter;
+mod index;
+mod pca;
+mod settings;
+mod storage;
+mod topk;
+pub mod vpr;
+
+pub use error::IndexError;
+pub use filter::{ExcludeRange, QueryFilter};
+pub use index::{FlatIndex, SearchOptions};
+pub use pca::{PcaWhitening, WhiteningConfig};
+pub use settings::{DescriptorSettings, Precision, SettingsId};
+pub use topk::Hit;

@@ -1,0 +1,74 @@
+//! Descriptor settings: which model made a descriptor, and how it was post-processed.
+
+use std::fmt;
+
+/// Storage precision of the stored descriptors. Scores are always accumulated in `f32`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Precision {
+    /// 4 bytes per component, exact.
+    F32,
+    /// 2 bytes per component (IEEE binary16); relative rounding error ≤ 2⁻¹¹ per component.
+    F16,
+}
+
+impl Precision {
+    /// Bytes per stored component.
+    pub fn bytes_per_value(self) -> usize {
+        match self {
+            Precision::F32 => 4,
+            Precision::F16 => 2,
+        }
+    }
+}
+
+/// The settings that made a descriptor: the model id (e.g. `anyloc-dinov2_vitg14-l31-value-c32`,
+/// `bovw-orb500-k10L5`), the descriptor dimension *as stored* (after whitening), and the id of
+/// the whitening model if one was applied. Two descriptors are comparable only when all three
+/// agree.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct DescriptorSettings {
+    pub model_id: String,
+    pub dim: usize,
+    /// Fingerprint of the [`crate::PcaWhitening`] applied, `None` for raw descriptors.
+    pub whitening_id: Option<u64>,
+}
+
+impl DescriptorSettings {
+    /// Settings of raw (unwhitened) descriptors.
+    pub fn raw(model_id: impl Into<String>, dim: usize) -> Self {
+        Self {
+            model_id: model_id.into(),
+            dim,
+            whitening_id: None,
+        }
+    }
+
+    /// The canonical string id, e.g. `model=anyloc;dim=512;pca=00c0ffee00c0ffee`.
+    /// The store persists it next to each descriptor.
+    pub fn id(&self) -> SettingsId {
+        let pca = match self.whitening_id {
+            Some(w) => format!("{w:016x}"),
+            None => "none".to_string(),
+        };
+        SettingsId(format!(
+            "model={};dim={};pca={pca}",
+            self.model_id, self.dim
+        ))
+    }
+}
+
+/// Canonical id of a [`DescriptorSettings`]; what a query must present to the index.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct SettingsId(pub String);
+
+impl SettingsId {
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for SettingsId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}

@@ -1,0 +1,20 @@
+//! Compiles `proto/loopd/v1/*.proto` with protox (a pure-Rust protobuf compiler, so no `protoc` is
+//! needed) and generates prost messages and tonic client and server code.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../proto");
+    let files = ["loopd/v1/common.proto", "loopd/v1/sessions.proto", "loopd/v1/keyframes.proto", "loopd/v1/loop_closure.proto"];
+    for f in &files {
+        println!("cargo:rerun-if-changed={}", root.join(f).display());
+    }
+    let fds = protox::compile(files, [&root])?;
+    let out = PathBuf::from(std::env::var("OUT_DIR")?);
+    std::fs::write(out.join("loopd_descriptor.bin"), prost::Message::encode_to_vec(&fds))?;
+    tonic_prost_build::configure()
+        .build_client(true)
+        .build_server(true)
+        .compile_fds(fds)?;
+    Ok(())
+}

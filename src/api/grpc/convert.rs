@@ -1,0 +1,166 @@
+//! Conversions between `loopd.v1` wire types and domain types. Incoming messages are converted
+//! with `TryFrom`-style functions that fail with an error naming the missing or bad field.
+
+use loopd_proto::v1 as pb;
+
+use crate::domain::{self, Depth, DepthPoint, KeyframeInput};
+use crate::error::{Error, Result};
+
+fn required<T>(v: Option<T>, field: &str) -> Result<T> {
+    v.ok_or_else(|| Error::invalid(field, "is required"))
+}
+
+/// A wire pose (field path given for errors; validated later by the service).
+pub fn pose(p: Option<pb::Pose>, field: &str) -> Result<domain::Pose> {
+    let p = required(p, field)?;
+    Ok(domain::Pose::from_array([p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw]))
+}
+
+/// To wire.
+pub fn pose_out(p: &domain::Pose) -> pb::Pose {
+    let [tx, ty, tz, qx, qy, qz, qw] = p.to_array();
+    pb::Pose { tx, ty, tz, qx, qy, qz, qw }
+}
+
+/// Wire intrinsics to domain.
+pub fn intrinsics(k: Option<pb::CameraIntrinsics>) -> Result<domain::Intrinsics> {
+    let k = required(k, "intrinsics")?;
+    Ok(domain::Intrinsics {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        distortion: k.distortion,
+        width: k.width,
+        height: k.height,
+    })
+}
+
+fn intrinsics_out(k: &domain::Intrinsics) -> pb::CameraIntrinsics {
+    pb::CameraIntrinsics {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        distortion: k.distortion.clone(),
+        width: k.width,
+        height: k.height,
+    }
+}
+
+/// `CreateSessionRequest` to domain.
+pub fn new_session(r: pb::CreateSessionRequest) -> Result<domain::NewSession> {
+    Ok(domain::NewSession {
+        name: r.name,
+        intrinsics: intrinsics(r.intrinsics)?,
+        map: if r.map.is_empty() { None } else { Some(r.map) },
+    })
+}
+
+/// Session to wire.
+pub fn session_out(s: &domain::Session) -> pb::Session {
+    pb::Session {
+        id: s.id.clone(),
+        name: s.name.clone(),
+        map: s.map.clone(),
+        intrinsics: Some(intrinsics_out(&s.intrinsics)),
+        created_at: s.created_at,
+        keyframe_count: s.keyframe_count,
+        trajectory_revision: s.trajectory_revision,
+    }
+}
+
+/// Keyframe to domain.
+pub fn keyframe(k: pb::Keyframe) -> Result<KeyframeInput> {
+    if k.session_id.is_empty() {
+        return Err(Error::invalid("keyframe.session_id", "is required"));
+    }
+    let depth = match k.depth {
+        None => Depth::None,
+        Some(pb::keyframe::Depth::SparseDepth(s)) => Depth::Sparse(
+            s.points
+                .into_iter()
+                .map(|p| DepthPoint { u: p.u, v: p.v, inverse_depth: p.inverse_depth })
+                .collect(),
+        ),
+        Some(pb::keyframe::Depth::DepthImage(d)) => Depth::Image { png: d.png, scale: d.scale },
+    };
+    Ok(KeyframeInput {
+        world_from_camera: pose(k.world_from_camera, "keyframe.world_from_camera")?,
+        session_id: k.session_id,
+        keyframe_id: k.keyframe_id,
+        timestamp: k.timestamp,
+        image: k.image,
+        depth,
+    })
+}
+
+/// Ack to wire.
+pub fn ack_out(session_id: &str, a: &domain::Ack, pose_update: bool) -> pb::Ack {
+    pb::Ack { session_id: session_id.to_string(), keyframe_id: a.keyframe_id, duplicate: a.duplicate, pose_update }
+}
+
+/// Trajectory to wire.
+pub fn trajectory_out(t: &domain::Trajectory) -> pb::Trajectory {
+    pb::Trajectory {
+        session_id: t.session_id.clone(),
+        revision: t.revision,
+        poses: t
+            .poses
+            .iter()
+            .map(|p| pb::KeyframePose {
+                keyframe_id: p.keyframe_id,
+                timestamp: p.timestamp,
+                world_from_camera: Some(pose_out(&p.world_from_camera)),
+                scale: p.scale,
+            })
+            .collect(),
+    }
+}
+
+/// Keyframe info to wire.
+pub fn keyframe_info_out(k: &domain::KeyframeInfo) -> pb::KeyframeInfo {
+    pb::KeyframeInfo {
+        keyframe_id: k.keyframe_id,
+        timestamp: k.timestamp,
+        world_from_camera: Some(pose_out(&k.world_from_camera)),
+        image_format: k.image_format.as_str().to_string(),
+        image_bytes: k.image_bytes,
+        depth_kind: k.depth_kind.clone(),
+        depth_points: k.depth_points,
+        received_at: k.received_at,
+    }
+}
+
+fn sim3_out(s: &domain::Sim3Pose) -> pb::Sim3 {
+    pb::Sim3 { pose: Some(pose_out(&s.pose)), scale: s.scale }
+}
+
+/// Loop to wire.
+pub fn loop_out(l: &domain::LoopRecord) -> pb::Loop {
+    pb::Loop {
+        id: l.id,
+        session_id: l.session_id.clone(),
+        query_keyframe_id: l.query_keyframe_id,
+        match_session_id: l.match_session_id.clone(),
+        match_keyframe_id: l.match_keyframe_id,
+        match_from_query: l.match_from_query.as_ref().map(sim3_out),
+        inliers: l.inliers,
+        similarity: l.similarity,
+        status: l.status.clone(),
+        reason: l.reason.clone(),
+    }
+}
+
+/// A loop event to wire.
+pub fn loop_closed_out(l: &domain::LoopRecord) -> pb::LoopClosed {
+    pb::LoopClosed {
+        session_id: l.session_id.clone(),
+        query_keyframe_id: l.query_keyframe_id,
+        match_session_id: l.match_session_id.clone(),
+        match_keyframe_id: l.match_keyframe_id,
+        match_from_query: l.match_from_query.as_ref().map(sim3_out),
+        inliers: l.inliers,
+        similarity: l.similarity,
+    }
+}

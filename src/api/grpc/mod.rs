@@ -1,0 +1,159 @@
+//! gRPC adapter: `loopd.v1.LoopClosure` over the service layer.
+
+pub mod convert;
+pub mod status;
+mod stream;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use loopd_proto::v1 as pb;
+use loopd_proto::v1::loop_closure_server::{LoopClosure, LoopClosureServer};
+use tokio::sync::watch;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::service::Service;
+use status::status;
+
+/// The tonic service.
+#[derive(Clone)]
+pub struct GrpcApi {
+    service: Arc<Service>,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl GrpcApi {
+    /// An adapter over `service`; open streams end when `shutdown` turns true.
+    pub fn new(service: Arc<Service>, shutdown: watch::Receiver<bool>) -> Self {
+        GrpcApi { service, shutdown }
+    }
+
+    /// The tonic server with the message-size limit applied to requests.
+    pub fn into_server(self, max_message_bytes: usize) -> LoopClosureServer<Self> {
+        LoopClosureServer::new(self)
+            .max_decoding_message_size(max_message_bytes)
+            .max_encoding_message_size(max_message_bytes.saturating_mul(4))
+    }
+
+    fn timed<T>(&self, method: &str, start: Instant, r: crate::error::Result<T>) -> Result<Response<T>, Status> {
+        self.service.metrics().observe("grpc", method, start.elapsed().as_secs_f64());
+        r.map(Response::new).map_err(status)
+    }
+}
+
+type EventStream = std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::StreamKeyframesResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl LoopClosure for GrpcApi {
+    async fn create_session(&self, req: Request<pb::CreateSessionRequest>) -> Result<Response<pb::Session>, Status> {
+        let t = Instant::now();
+        let r = match convert::new_session(req.into_inner()) {
+            Ok(n) => self.service.create_session(n).await.map(|s| convert::session_out(&s)),
+            Err(e) => Err(e),
+        };
+        self.timed("CreateSession", t, r)
+    }
+
+    async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
+        let t = Instant::now();
+        let r = self.service.get_session(&req.into_inner().session_id).await.map(|s| convert::session_out(&s));
+        self.timed("GetSession", t, r)
+    }
+
+    async fn list_sessions(
+        &self,
+        req: Request<pb::ListSessionsRequest>,
+    ) -> Result<Response<pb::ListSessionsResponse>, Status> {
+        let t = Instant::now();
+        let map = req.into_inner().map;
+        let r = self
+            .service
+            .list_sessions(if map.is_empty() { None } else { Some(map) })
+            .await
+            .map(|v| pb::ListSessionsResponse { sessions: v.iter().map(convert::session_out).collect() });
+        self.timed("ListSessions", t, r)
+    }
+
+    async fn delete_session(
+        &self,
+        req: Request<pb::DeleteSessionRequest>,
+    ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
+        let t = Instant::now();
+        let r = self
+            .service
+            .delete_session(&req.into_inner().session_id)
+            .await
+            .map(|n| pb::DeleteSessionResponse { deleted_keyframes: n });
+        self.timed("DeleteSession", t, r)
+    }
+
+    type StreamKeyframesStream = EventStream;
+
+    async fn stream_keyframes(
+        &self,
+        req: Request<Streaming<pb::StreamKeyframesRequest>>,
+    ) -> Result<Response<Self::StreamKeyframesStream>, Status> {
+        let out = stream::spawn(self.service.clone(), req.into_inner(), self.shutdown.clone());
+        Ok(Response::new(Box::pin(out)))
+    }
+
+    async fn add_keyframe(&self, req: Request<pb::Keyframe>) -> Result<Response<pb::Ack>, Status> {
+        let t = Instant::now();
+        let r = match convert::keyframe(req.into_inner()) {
+            Ok(kf) => {
+                let sid = kf.session_id.clone();
+                self.service.add_keyframe(kf).await.map(|a| convert::ack_out(&sid, &a, false))
+            }
+            Err(e) => {
+                self.service.metrics().keyframes_received.inc();
+                self.service.metrics().reject(e.kind_label());
+                Err(e)
+            }
+        };
+        self.timed("AddKeyframe", t, r)
+    }
+
+    async fn get_trajectory(&self, req: Request<pb::GetTrajectoryRequest>) -> Result<Response<pb::Trajectory>, Status> {
+        let t = Instant::now();
+        let r = self.service.trajectory(&req.into_inner().session_id).await.map(|t| convert::trajectory_out(&t));
+        self.timed("GetTrajectory", t, r)
+    }
+
+    async fn list_keyframes(
+        &self,
+        req: Request<pb::ListKeyframesRequest>,
+    ) -> Result<Response<pb::ListKeyframesResponse>, Status> {
+        let t = Instant::now();
+        let q = req.into_inner();
+        let r = self
+            .service
+            .keyframes(&q.session_id, q.after_keyframe_id, q.limit)
+            .await
+            .map(|v| pb::ListKeyframesResponse { keyframes: v.iter().map(convert::keyframe_info_out).collect() });
+        self.timed("ListKeyframes", t, r)
+    }
+
+    async fn get_keyframe_image(
+        &self,
+        req: Request<pb::GetKeyframeImageRequest>,
+    ) -> Result<Response<pb::KeyframeImage>, Status> {
+        let t = Instant::now();
+        let q = req.into_inner();
+        let r = self
+            .service
+            .keyframe_image(&q.session_id, q.keyframe_id)
+            .await
+            .map(|(f, data)| pb::KeyframeImage { format: f.as_str().to_string(), data });
+        self.timed("GetKeyframeImage", t, r)
+    }
+
+    async fn list_loops(&self, req: Request<pb::ListLoopsRequest>) -> Result<Response<pb::ListLoopsResponse>, Status> {
+        let t = Instant::now();
+        let r = self
+            .service
+            .loops(&req.into_inner().session_id)
+            .await
+            .map(|v| pb::ListLoopsResponse { loops: v.iter().map(convert::loop_out).collect() });
+        self.timed("ListLoops", t, r)
+    }
+}

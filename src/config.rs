@@ -1,0 +1,209 @@
+//! Server configuration: compiled-in defaults (`deploy/loopd.toml`), an optional TOML file,
+//! `LOOPD_*` environment variables and command-line flags, in rising precedence.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// The commented default configuration, as shipped in `deploy/loopd.toml`.
+pub const DEFAULT_TOML: &str = include_str!("../deploy/loopd.toml");
+
+/// The whole configuration.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Listening addresses, storage and limits.
+    pub server: ServerConfig,
+    /// Logging.
+    pub log: LogConfig,
+}
+
+/// `[server]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ServerConfig {
+    /// gRPC listen address (port 0 picks a free port).
+    pub grpc_addr: SocketAddr,
+    /// HTTP listen address (port 0 picks a free port).
+    pub http_addr: SocketAddr,
+    /// Directory of the database.
+    pub data_dir: PathBuf,
+    /// Largest accepted message, bytes.
+    pub max_message_bytes: usize,
+    /// Grace period for in-flight requests at shutdown, seconds.
+    pub shutdown_timeout_secs: u64,
+}
+
+/// `[log]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// `text` or `json`.
+    pub format: LogFormat,
+    /// tracing filter directive.
+    pub filter: String,
+}
+
+/// Log output format.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+/// A configuration error, naming the file or the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or has an unknown key.
+    #[error("invalid config {origin}: {message}")]
+    Parse {
+        /// The file, or "built-in defaults".
+        origin: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Command-line and environment overrides of `loopd serve`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Overrides {
+    /// TOML config file (see deploy/loopd.toml for every key).
+    #[arg(long, env = "LOOPD_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// gRPC listen address.
+    #[arg(long, env = "LOOPD_GRPC_ADDR")]
+    pub grpc_addr: Option<SocketAddr>,
+    /// HTTP listen address.
+    #[arg(long, env = "LOOPD_HTTP_ADDR")]
+    pub http_addr: Option<SocketAddr>,
+    /// Data directory.
+    #[arg(long, env = "LOOPD_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Largest accepted message, bytes.
+    #[arg(long, env = "LOOPD_MAX_MESSAGE_BYTES")]
+    pub max_message_bytes: Option<usize>,
+    /// Log format.
+    #[arg(long, env = "LOOPD_LOG_FORMAT")]
+    pub log_format: Option<LogFormat>,
+    /// Log filter directive.
+    #[arg(long, env = "LOOPD_LOG")]
+    pub log: Option<String>,
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>()
+        .map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })
+}
+
+impl Config {
+    /// The built-in defaults.
+    pub fn defaults() -> Result<Self, ConfigError> {
+        Self::from_tables(parse_table(DEFAULT_TOML, "built-in defaults")?, "built-in defaults")
+    }
+
+    fn from_tables(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })
+    }
+
+    /// Defaults, overlaid by `file` if given.
+    pub fn load(file: Option<&Path>) -> Result<Self, ConfigError> {
+        let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;
+        let origin = match file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+                let origin = format!("file {}", path.display());
+                merge(&mut table, parse_table(&text, &origin)?);
+                origin
+            }
+            None => "built-in defaults".to_string(),
+        };
+        Self::from_tables(table, &origin)
+    }
+
+    /// Loads the file named by `o.config` and applies the flag/environment overrides.
+    pub fn resolve(o: &Overrides) -> Result<Self, ConfigError> {
+        let mut c = Self::load(o.config.as_deref())?;
+        if let Some(v) = o.grpc_addr {
+            c.server.grpc_addr = v;
+        }
+        if let Some(v) = o.http_addr {
+            c.server.http_addr = v;
+        }
+        if let Some(v) = &o.data_dir {
+            c.server.data_dir = v.clone();
+        }
+        if let Some(v) = o.max_message_bytes {
+            c.server.max_message_bytes = v;
+        }
+        if let Some(v) = o.log_format {
+            c.log.format = v;
+        }
+        if let Some(v) = &o.log {
+            c.log.filter = v.clone();
+        }
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_default_file_parses_to_the_documented_defaults() {
+        let c = Config::defaults().expect("deploy/loopd.toml parses");
+        assert_eq!(c.server.grpc_addr, "127.0.0.1:50051".parse().unwrap());
+        assert_eq!(c.server.http_addr, "127.0.0.1:8080".parse().unwrap());
+        assert_eq!(c.server.data_dir, PathBuf::from("./loopd-data"));
+        assert_eq!(c.server.max_message_bytes, 16 * 1024 * 1024);
+    }
+
+    #[test]
+    fn file_overrides_only_its_keys_and_flags_override_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[server]\nhttp_addr = \"0.0.0.0:9000\"\n").unwrap();
+        let o = Overrides { config: Some(path.clone()), ..Default::default() };
+        let c = Config::resolve(&o).unwrap();
+        assert_eq!(c.server.http_addr, "0.0.0.0:9000".parse().unwrap());
+        assert_eq!(c.server.grpc_addr, "127.0.0.1:50051".parse().unwrap());
+        let o = Overrides { config: Some(path), http_addr: Some("127.0.0.1:1".parse().unwrap()), ..Default::default() };
+        assert_eq!(Config::resolve(&o).unwrap().server.http_addr, "127.0.0.1:1".parse().unwrap());
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[server]\ngrpc_adr = \"x\"\n").unwrap();
+        let err = Config::load(Some(&path)).unwrap_err().to_string();
+        assert!(err.contains("grpc_adr"), "{err}");
+        assert!(err.contains("c.toml"), "{err}");
+    }
+}

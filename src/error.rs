@@ -1,0 +1,78 @@
+//! The domain error: every failure a request can meet, as one enum.
+//!
+//! `api::grpc` maps it to `tonic::Code` and `api::http` to HTTP statuses, each in one exhaustive
+//! `match` without a catch-all arm, so a new variant must be mapped in both places.
+
+use thiserror::Error;
+
+/// A failure of a service call.
+#[derive(Debug, Error)]
+pub enum Error {
+    /// A field of the request is malformed. `field` names it (`keyframe.world_from_camera.qw`).
+    #[error("invalid argument `{field}`: {reason}")]
+    InvalidArgument {
+        /// Path of the offending field.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The named object does not exist.
+    #[error("{kind} `{id}` not found")]
+    NotFound {
+        /// What was looked up (`session`, `keyframe`).
+        kind: &'static str,
+        /// Its id as given.
+        id: String,
+    },
+    /// The object exists with different content.
+    #[error("{kind} `{id}` already exists: {reason}")]
+    AlreadyExists {
+        /// What kind of object (`keyframe`).
+        kind: &'static str,
+        /// Its id.
+        id: String,
+        /// How the new content differs.
+        reason: String,
+    },
+    /// A request exceeded a configured limit (message size, queue length).
+    #[error("resource exhausted: {0}")]
+    ResourceExhausted(String),
+    /// The server is shutting down and takes no new work.
+    #[error("unavailable: {0}")]
+    Unavailable(String),
+    /// The store failed; nothing was acknowledged.
+    #[error("storage error: {0}")]
+    Storage(String),
+    /// A bug or an unexpected state.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl Error {
+    /// An [`Error::InvalidArgument`] for `field`.
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::InvalidArgument { field: field.into(), reason: reason.into() }
+    }
+
+    /// A short, stable label for metrics (`invalid_argument`, `not_found`, ...).
+    pub fn kind_label(&self) -> &'static str {
+        match self {
+            Error::InvalidArgument { .. } => "invalid_argument",
+            Error::NotFound { .. } => "not_found",
+            Error::AlreadyExists { .. } => "already_exists",
+            Error::ResourceExhausted(_) => "resource_exhausted",
+            Error::Unavailable(_) => "unavailable",
+            Error::Storage(_) => "storage",
+            Error::Internal(_) => "internal",
+        }
+    }
+}
+
+impl From<rusqlite::Error> for Error {
+    fn from(e: rusqlite::Error) -> Self {
+        Error::Storage(e.to_string())
+    }
+}
+
+/// Result with the domain [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,20 @@
+//! loopd: a loop-closure server for monocular visual SLAM.
+//!
+//! Data flow: `api::grpc` and `api::http` convert wire types and call [`service::Service`], which
+//! validates ([`validate`]) and stores ([`store`]) before it acknowledges. Loop and trajectory
+//! events fan out to streams through [`events`]. The geometry, evaluation, feature and
+//! place-recognition algorithms live in the workspace crates `loopd-geometry`, `loopd-eval`,
+//! `loopd-features`, `loopd-place`, `loopd-bovw` and `loopd-index`, free of I/O.
+
+pub mod api;
+pub mod config;
+pub mod domain;
+pub mod error;
+pub mod events;
+pub mod metrics;
+pub mod server;
+pub mod service;
+pub mod store;
+pub mod validate;
+
+pub use error::{Error, Result};

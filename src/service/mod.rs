@@ -1,0 +1,271 @@
+//! The service layer: the one place where requests are validated, stored and answered. gRPC and
+//! HTTP both call these functions with domain types and map the domain [`Error`] once each.
+//!
+//! A keyframe is acknowledged only after the store's transaction committed, so every
+//! acknowledgement survives a killed server. Blocking work (image decoding, SQLite) runs on
+//! tokio's blocking pool, never on the async workers that drive the streams.
+
+mod hash;
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::RwLock;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use tokio::sync::broadcast;
+
+use crate::domain::{
+    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, NewSession, Pose, Session,
+    Trajectory,
+};
+use crate::error::{Error, Result};
+use crate::events::EventHub;
+use crate::metrics::Metrics;
+use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
+use crate::validate;
+
+pub use hash::content_hash;
+
+/// Default and maximum page size of keyframe listings.
+pub const MAX_PAGE: u32 = 10_000;
+
+/// The loopd service.
+pub struct Service {
+    store: Arc<Store>,
+    events: EventHub,
+    metrics: Metrics,
+    /// Intrinsics of known sessions, so a keyframe is validated without a query.
+    intrinsics: RwLock<HashMap<String, Intrinsics>>,
+    shutting_down: AtomicBool,
+}
+
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| Error::Internal(format!("worker task failed: {e}")))?
+}
+
+impl Service {
+    /// A service over an opened store.
+    pub fn new(store: Store) -> Self {
+        Service {
+            store: Arc::new(store),
+            events: EventHub::default(),
+            metrics: Metrics::new(),
+            intrinsics: RwLock::new(HashMap::new()),
+            shutting_down: AtomicBool::new(false),
+        }
+    }
+
+    /// The metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// The store (for the pipeline and tests).
+    pub fn store(&self) -> &Arc<Store> {
+        &self.store
+    }
+
+    /// Refuses new writes from now on; writes in flight finish and are acknowledged.
+    pub fn begin_shutdown(&self) {
+        self.shutting_down.store(true, Ordering::SeqCst);
+    }
+
+    fn check_open(&self) -> Result<()> {
+        if self.shutting_down.load(Ordering::SeqCst) {
+            Err(Error::Unavailable("the server is shutting down; retry against the restarted server".into()))
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Creates a session (and its map if it is new).
+    pub async fn create_session(&self, req: NewSession) -> Result<Session> {
+        self.check_open()?;
+        validate::new_session(&req)?;
+        let id = new_id();
+        let session = Session {
+            map: req.map.clone().unwrap_or_else(|| id.clone()),
+            id,
+            name: req.name,
+            intrinsics: req.intrinsics,
+            created_at: unix_now(),
+            keyframe_count: 0,
+            trajectory_revision: 0,
+        };
+        let store = self.store.clone();
+        let s = session.clone();
+        blocking(move || store.create_session(&s)).await?;
+        self.cache_intrinsics(&session);
+        tracing::info!(session = %session.id, name = %session.name, map = %session.map, "session created");
+        Ok(session)
+    }
+
+    fn cache_intrinsics(&self, s: &Session) {
+        self.intrinsics
+            .write()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(s.id.clone(), s.intrinsics.clone());
+    }
+
+    /// One session.
+    pub async fn get_session(&self, id: &str) -> Result<Session> {
+        let store = self.store.clone();
+        let key = id.to_string();
+        blocking(move || store.session(&key))
+            .await?
+            .ok_or_else(|| Error::NotFound { kind: "session", id: id.to_string() })
+    }
+
+    /// All sessions, or those of one map.
+    pub async fn list_sessions(&self, map: Option<String>) -> Result<Vec<Session>> {
+        let store = self.store.clone();
+        blocking(move || store.sessions(map.as_deref())).await
+    }
+
+    /// Deletes a session with everything stored for it; returns the number of keyframes deleted.
+    pub async fn delete_session(&self, id: &str) -> Result<u64> {
+        self.check_open()?;
+        let store = self.store.clone();
+        let key = id.to_string();
+        let n = blocking(move || store.delete_session(&key))
+            .await?
+            .ok_or_else(|| Error::NotFound { kind: "session", id: id.to_string() })?;
+        self.intrinsics.write().unwrap_or_else(|p| p.into_inner()).remove(id);
+        self.events.remove(id);
+        tracing::info!(session = %id, keyframes = n, "session deleted");
+        Ok(n)
+    }
+
+    async fn session_intrinsics(&self, id: &str) -> Result<Intrinsics> {
+        if let Some(k) = self.intrinsics.read().unwrap_or_else(|p| p.into_inner()).get(id) {
+            return Ok(k.clone());
+        }
+        let s = self.get_session(id).await?;
+        self.cache_intrinsics(&s);
+        Ok(s.intrinsics)
+    }
+
+    /// Validates and stores a keyframe; returns once it is durable. An identical resend is
+    /// acknowledged again with `duplicate`; the same id with other content is refused.
+    pub async fn add_keyframe(&self, kf: KeyframeInput) -> Result<Ack> {
+        self.metrics.keyframes_received.inc();
+        let result = self.add_keyframe_inner(kf).await;
+        match &result {
+            Ok(ack) if ack.duplicate => {
+                self.metrics.keyframes_duplicate.inc();
+            }
+            Ok(_) => {
+                self.metrics.keyframes_stored.inc();
+            }
+            Err(e) => self.metrics.reject(e.kind_label()),
+        }
+        result
+    }
+
+    async fn add_keyframe_inner(&self, kf: KeyframeInput) -> Result<Ack> {
+        self.check_open()?;
+        let intrinsics = self.session_intrinsics(&kf.session_id).await?;
+        let store = self.store.clone();
+        blocking(move || {
+            let image_format = validate::keyframe(&kf, &intrinsics)?;
+            let stored = StoredKeyframe {
+                content_hash: content_hash(&kf),
+                session_id: kf.session_id,
+                keyframe_id: kf.keyframe_id,
+                timestamp: kf.timestamp,
+                world_from_camera: kf.world_from_camera,
+                image_format,
+                image: kf.image,
+                depth: kf.depth,
+                received_at: unix_now(),
+            };
+            let outcome = store.insert_keyframe(&stored).map_err(|e| match e {
+                // The session was deleted between the lookup and the insert.
+                Error::Storage(msg) if msg.contains("FOREIGN KEY") => {
+                    Error::NotFound { kind: "session", id: stored.session_id.clone() }
+                }
+                e => e,
+            })?;
+            match outcome {
+                InsertOutcome::Inserted => Ok(Ack { keyframe_id: stored.keyframe_id, duplicate: false }),
+                InsertOutcome::Duplicate => Ok(Ack { keyframe_id: stored.keyframe_id, duplicate: true }),
+                InsertOutcome::Conflict => Err(Error::AlreadyExists {
+                    kind: "keyframe",
+                    id: format!("{}/{}", stored.session_id, stored.keyframe_id),
+                    reason: "stored with different content (timestamp, pose, image or depth); \
+                             use a new keyframe id, or a PoseUpdate to change its pose"
+                        .into(),
+                }),
+            }
+        })
+        .await
+    }
+
+    /// Replaces the client pose of a stored keyframe.
+    pub async fn update_pose(&self, session_id: &str, keyframe_id: u64, pose: Pose) -> Result<Ack> {
+        self.check_open()?;
+        validate::pose("pose_update.world_from_camera", &pose)?;
+        self.session_intrinsics(session_id).await?;
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        let found = blocking(move || store.update_client_pose(&sid, keyframe_id, &pose)).await?;
+        if !found {
+            return Err(Error::NotFound { kind: "keyframe", id: format!("{session_id}/{keyframe_id}") });
+        }
+        Ok(Ack { keyframe_id, duplicate: false })
+    }
+
+    /// The latest trajectory of a session.
+    pub async fn trajectory(&self, session_id: &str) -> Result<Trajectory> {
+        self.session_intrinsics(session_id).await?;
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        blocking(move || store.trajectory(&sid)).await
+    }
+
+    /// A page of keyframes in id order, after `after` (from the first with `None`).
+    pub async fn keyframes(&self, session_id: &str, after: Option<u64>, limit: u32) -> Result<Vec<KeyframeInfo>> {
+        self.session_intrinsics(session_id).await?;
+        let limit = if limit == 0 { MAX_PAGE } else { limit.min(MAX_PAGE) };
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        blocking(move || store.keyframes(&sid, after, limit)).await
+    }
+
+    /// A keyframe's image as sent.
+    pub async fn keyframe_image(&self, session_id: &str, keyframe_id: u64) -> Result<(ImageFormat, Vec<u8>)> {
+        self.session_intrinsics(session_id).await?;
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        blocking(move || store.keyframe_image(&sid, keyframe_id))
+            .await?
+            .ok_or_else(|| Error::NotFound { kind: "keyframe", id: format!("{session_id}/{keyframe_id}") })
+    }
+
+    /// The loops of a session.
+    pub async fn loops(&self, session_id: &str) -> Result<Vec<LoopRecord>> {
+        self.session_intrinsics(session_id).await?;
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        blocking(move || store.loops(&sid)).await
+    }
+
+    /// Subscribes to a session's loop and trajectory events.
+    pub async fn subscribe(&self, session_id: &str) -> Result<broadcast::Receiver<Event>> {
+        self.session_intrinsics(session_id).await?;
+        Ok(self.events.subscribe(session_id))
+    }
+
+    /// Sends an event to every stream attached to the session.
+    pub fn publish(&self, session_id: &str, event: Event) -> usize {
+        self.events.publish(session_id, event)
+    }
+}
+
+/// A new random session id: 128 bits as 32 hex digits.
+fn new_id() -> String {
+    use rand::RngCore;
+    let mut b = [0u8; 16];
+    rand::rng().fill_bytes(&mut b);
+    hex::encode(b)
+}

@@ -1,0 +1,257 @@
+//! The embedded store: one SQLite database (WAL, `synchronous = FULL`) in the data directory.
+//!
+//! Every write is one transaction; a call returns only after its commit, so whatever the service
+//! acknowledges is on disk and survives a killed process. One writer connection is shared behind a
+//! mutex (SQLite has a single writer anyway); reads use a small pool of their own connections so
+//! they never wait for a write.
+
+mod rows;
+mod schema;
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use rusqlite::{Connection, OpenFlags, OptionalExtension, params};
+
+use crate::domain::{Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Trajectory};
+use crate::error::{Error, Result};
+
+pub use rows::StoredKeyframe;
+
+/// File name of the database inside the data directory.
+pub const DATABASE_FILE: &str = "loopd.sqlite3";
+
+/// Result of inserting a keyframe.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum InsertOutcome {
+    /// Newly stored.
+    Inserted,
+    /// The same id with the same content hash is already stored.
+    Duplicate,
+    /// The same id is stored with different content.
+    Conflict,
+}
+
+/// The SQLite store.
+pub struct Store {
+    path: PathBuf,
+    writer: Mutex<Connection>,
+    readers: Mutex<Vec<Connection>>,
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    // A panic while holding the lock cannot leave SQLite inconsistent (transactions roll back), so
+    // a poisoned mutex is still safe to use.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Store {
+    /// Opens (creating if needed) the database in `data_dir` and migrates it.
+    pub fn open(data_dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(data_dir).map_err(|e| {
+            Error::Storage(format!("cannot create data directory {}: {e}", data_dir.display()))
+        })?;
+        let path = data_dir.join(DATABASE_FILE);
+        let mut writer = Self::connect(&path, false)?;
+        schema::migrate(&mut writer)?;
+        Ok(Store { path, writer: Mutex::new(writer), readers: Mutex::new(Vec::new()) })
+    }
+
+    /// Path of the database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn connect(path: &Path, read_only: bool) -> Result<Connection> {
+        let flags = if read_only {
+            OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX
+        } else {
+            OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE | OpenFlags::SQLITE_OPEN_NO_MUTEX
+        };
+        let conn = Connection::open_with_flags(path, flags)
+            .map_err(|e| Error::Storage(format!("cannot open {}: {e}", path.display())))?;
+        conn.busy_timeout(std::time::Duration::from_secs(30))?;
+        if !read_only {
+            conn.pragma_update(None, "journal_mode", "WAL")?;
+        }
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        Ok(conn)
+    }
+
+    fn write<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
+        let mut conn = lock(&self.writer);
+        f(&mut conn)
+    }
+
+    fn read<T>(&self, f: impl FnOnce(&Connection) -> Result<T>) -> Result<T> {
+        let conn = lock(&self.readers).pop();
+        let conn = match conn {
+            Some(c) => c,
+            None => Self::connect(&self.path, true)?,
+        };
+        let out = f(&conn);
+        let mut pool = lock(&self.readers);
+        if pool.len() < 8 {
+            pool.push(conn);
+        }
+        out
+    }
+
+    /// Stores a new session, creating its map if needed.
+    pub fn create_session(&self, s: &Session) -> Result<()> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            tx.execute("INSERT OR IGNORE INTO maps(name, created_at) VALUES (?1, ?2)", params![s.map, s.created_at])?;
+            let k = &s.intrinsics;
+            let distortion = serde_json::to_string(&k.distortion).map_err(|e| Error::Internal(e.to_string()))?;
+            tx.execute(
+                "INSERT INTO sessions(id, name, map, fx, fy, cx, cy, distortion, width, height, created_at)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                params![s.id, s.name, s.map, k.fx, k.fy, k.cx, k.cy, distortion, k.width, k.height, s.created_at],
+            )?;
+            tx.commit()?;
+            Ok(())
+        })
+    }
+
+    /// One session, or `None`.
+    pub fn session(&self, id: &str) -> Result<Option<Session>> {
+        self.read(|c| rows::session(c, id))
+    }
+
+    /// All sessions (of one map if given), oldest first.
+    pub fn sessions(&self, map: Option<&str>) -> Result<Vec<Session>> {
+        self.read(|c| rows::sessions(c, map))
+    }
+
+    /// Deletes a session and everything stored for it; returns the number of keyframes deleted,
+    /// or `None` if there was no such session.
+    pub fn delete_session(&self, id: &str) -> Result<Option<u64>> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let exists: Option<i64> =
+                tx.query_row("SELECT 1 FROM sessions WHERE id = ?1", [id], |r| r.get(0)).optional()?;
+            if exists.is_none() {
+                return Ok(None);
+            }
+            let n: u64 = tx.query_row("SELECT COUNT(*) FROM keyframes WHERE session_id = ?1", [id], |r| r.get(0))?;
+            for table in ["optimised_poses", "descriptors", "local_features", "client_poses"] {
+                tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
+            }
+            for table in ["trajectory_revisions", "loops", "keyframes"] {
+                tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
+            }
+            tx.execute("DELETE FROM sessions WHERE id = ?1", [id])?;
+            tx.commit()?;
+            Ok(Some(n))
+        })
+    }
+
+    /// Inserts a keyframe in one transaction, unless one with its id exists already, in which case
+    /// the stored content hash decides between [`InsertOutcome::Duplicate`] and
+    /// [`InsertOutcome::Conflict`] and nothing is written.
+    pub fn insert_keyframe(&self, kf: &StoredKeyframe) -> Result<InsertOutcome> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let existing: Option<Vec<u8>> = tx
+                .query_row(
+                    "SELECT content_hash FROM keyframes WHERE session_id = ?1 AND keyframe_id = ?2",
+                    params![kf.session_id, kf.keyframe_id as i64],
+                    |r| r.get(0),
+                )
+                .optional()?;
+            if let Some(hash) = existing {
+                return Ok(if hash == kf.content_hash { InsertOutcome::Duplicate } else { InsertOutcome::Conflict });
+            }
+            rows::insert_keyframe(&tx, kf)?;
+            tx.commit()?;
+            Ok(InsertOutcome::Inserted)
+        })
+    }
+
+    /// Replaces the client pose of a stored keyframe; `false` if there is no such keyframe.
+    pub fn update_client_pose(&self, session_id: &str, keyframe_id: u64, pose: &Pose) -> Result<bool> {
+        self.write(|c| {
+            let [tx_, ty, tz, qx, qy, qz, qw] = pose.to_array();
+            let n = c.execute(
+                "UPDATE client_poses SET tx=?3, ty=?4, tz=?5, qx=?6, qy=?7, qz=?8, qw=?9, updated_at=?10
+                 WHERE session_id = ?1 AND keyframe_id = ?2",
+                params![session_id, keyframe_id as i64, tx_, ty, tz, qx, qy, qz, qw, unix_now()],
+            )?;
+            Ok(n == 1)
+        })
+    }
+
+    /// Keyframes of a session in id order, starting after `after` (or from the first with `None`).
+    pub fn keyframes(&self, session_id: &str, after: Option<u64>, limit: u32) -> Result<Vec<KeyframeInfo>> {
+        self.read(|c| rows::keyframes(c, session_id, after, limit))
+    }
+
+    /// The encoded image of a keyframe exactly as received.
+    pub fn keyframe_image(&self, session_id: &str, keyframe_id: u64) -> Result<Option<(ImageFormat, Vec<u8>)>> {
+        self.read(|c| rows::keyframe_image(c, session_id, keyframe_id))
+    }
+
+    /// The depth of a keyframe as received.
+    pub fn keyframe_depth(&self, session_id: &str, keyframe_id: u64) -> Result<Option<Depth>> {
+        self.read(|c| rows::keyframe_depth(c, session_id, keyframe_id))
+    }
+
+    /// The latest trajectory: each keyframe's pose in the newest revision that holds it, else its
+    /// client pose.
+    pub fn trajectory(&self, session_id: &str) -> Result<Trajectory> {
+        self.read(|c| rows::trajectory(c, session_id))
+    }
+
+    /// Stores a new trajectory revision (optimised Sim(3) poses) atomically; returns its number.
+    pub fn add_revision(&self, session_id: &str, reason: &str, poses: &[KeyframePose]) -> Result<u64> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let last: Option<i64> = tx.query_row(
+                "SELECT MAX(revision) FROM trajectory_revisions WHERE session_id = ?1",
+                [session_id],
+                |r| r.get(0),
+            )?;
+            let revision = last.unwrap_or(0) + 1;
+            tx.execute(
+                "INSERT INTO trajectory_revisions(session_id, revision, created_at, reason) VALUES (?1, ?2, ?3, ?4)",
+                params![session_id, revision, unix_now(), reason],
+            )?;
+            {
+                let mut stmt = tx.prepare(
+                    "INSERT INTO optimised_poses(session_id, revision, keyframe_id, tx, ty, tz, qx, qy, qz, qw, scale)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                )?;
+                for p in poses {
+                    let [x, y, z, qx, qy, qz, qw] = p.world_from_camera.to_array();
+                    stmt.execute(params![session_id, revision, p.keyframe_id as i64, x, y, z, qx, qy, qz, qw, p.scale])?;
+                }
+            }
+            tx.commit()?;
+            Ok(revision as u64)
+        })
+    }
+
+    /// Loops of a session, oldest first.
+    pub fn loops(&self, session_id: &str) -> Result<Vec<LoopRecord>> {
+        self.read(|c| rows::loops(c, session_id))
+    }
+
+    /// Checks the database file's integrity (`PRAGMA integrity_check`).
+    pub fn integrity_check(&self) -> Result<()> {
+        self.read(|c| {
+            let s: String = c.query_row("PRAGMA integrity_check", [], |r| r.get(0))?;
+            if s == "ok" { Ok(()) } else { Err(Error::Storage(format!("integrity check failed: {s}"))) }
+        })
+    }
+}
+

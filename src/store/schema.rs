@@ -1,0 +1,131 @@
+//! The SQLite schema, versioned with `PRAGMA user_version`.
+//!
+//! Migrations run in order inside one transaction at open; a database written by a newer loopd is
+//! refused rather than guessed at.
+
+use rusqlite::Connection;
+
+use crate::error::{Error, Result};
+
+/// Each entry upgrades the schema from version `i` to `i + 1`.
+const MIGRATIONS: &[&str] = &[
+    // 1: sessions, keyframes with their images and depth, client poses, trajectory revisions with
+    // optimised poses, and tables ready for descriptors, local features and loops.
+    r#"
+    CREATE TABLE maps (
+        name        TEXT PRIMARY KEY,
+        created_at  REAL NOT NULL
+    );
+    CREATE TABLE sessions (
+        id          TEXT PRIMARY KEY,
+        name        TEXT NOT NULL,
+        map         TEXT NOT NULL REFERENCES maps(name),
+        fx REAL NOT NULL, fy REAL NOT NULL, cx REAL NOT NULL, cy REAL NOT NULL,
+        distortion  TEXT NOT NULL,          -- JSON array k1 k2 p1 p2 [k3]
+        width       INTEGER NOT NULL,
+        height      INTEGER NOT NULL,
+        created_at  REAL NOT NULL
+    );
+    CREATE INDEX sessions_by_map ON sessions(map);
+    -- A keyframe exactly as received. The pose columns hold the first pose sent (they take part in
+    -- the content hash that detects conflicting resends); `client_poses` holds the latest.
+    CREATE TABLE keyframes (
+        session_id  TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+        keyframe_id INTEGER NOT NULL,
+        timestamp   REAL NOT NULL,
+        tx REAL NOT NULL, ty REAL NOT NULL, tz REAL NOT NULL,
+        qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
+        image_format TEXT NOT NULL,
+        image       BLOB NOT NULL,
+        depth_kind  TEXT NOT NULL,          -- none | sparse | image
+        depth       BLOB,                   -- sparse: f32 LE triples (u, v, inverse depth); image: PNG
+        depth_points INTEGER NOT NULL,
+        depth_scale REAL,                   -- image: units per metre
+        content_hash BLOB NOT NULL,         -- SHA-256 of timestamp, pose, image and depth
+        received_at REAL NOT NULL,
+        PRIMARY KEY (session_id, keyframe_id)
+    ) WITHOUT ROWID;
+    -- The client's latest odometry pose of each keyframe (world_from_camera).
+    CREATE TABLE client_poses (
+        session_id  TEXT NOT NULL,
+        keyframe_id INTEGER NOT NULL,
+        tx REAL NOT NULL, ty REAL NOT NULL, tz REAL NOT NULL,
+        qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
+        updated_at  REAL NOT NULL,
+        PRIMARY KEY (session_id, keyframe_id),
+        FOREIGN KEY (session_id, keyframe_id) REFERENCES keyframes(session_id, keyframe_id) ON DELETE CASCADE
+    ) WITHOUT ROWID;
+    -- One row per optimisation result; revision 0 (client poses) has no row.
+    CREATE TABLE trajectory_revisions (
+        session_id  TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+        revision    INTEGER NOT NULL,
+        created_at  REAL NOT NULL,
+        reason      TEXT NOT NULL,
+        PRIMARY KEY (session_id, revision)
+    ) WITHOUT ROWID;
+    -- Optimised Sim(3) poses (world_from_camera with scale) of a revision.
+    CREATE TABLE optimised_poses (
+        session_id  TEXT NOT NULL,
+        revision    INTEGER NOT NULL,
+        keyframe_id INTEGER NOT NULL,
+        tx REAL NOT NULL, ty REAL NOT NULL, tz REAL NOT NULL,
+        qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
+        scale       REAL NOT NULL,
+        PRIMARY KEY (session_id, revision, keyframe_id),
+        FOREIGN KEY (session_id, revision) REFERENCES trajectory_revisions(session_id, revision) ON DELETE CASCADE
+    ) WITHOUT ROWID;
+    -- Global place descriptors, with the model, weights hash and settings that made them.
+    CREATE TABLE descriptors (
+        session_id  TEXT NOT NULL,
+        keyframe_id INTEGER NOT NULL,
+        model_id    TEXT NOT NULL,
+        dim         INTEGER NOT NULL,
+        dtype       TEXT NOT NULL,          -- f32 | f16
+        data        BLOB NOT NULL,
+        PRIMARY KEY (session_id, keyframe_id, model_id),
+        FOREIGN KEY (session_id, keyframe_id) REFERENCES keyframes(session_id, keyframe_id) ON DELETE CASCADE
+    ) WITHOUT ROWID;
+    -- Local features (DISK keypoints, scores, descriptors) cached per keyframe.
+    CREATE TABLE local_features (
+        session_id  TEXT NOT NULL,
+        keyframe_id INTEGER NOT NULL,
+        model_id    TEXT NOT NULL,
+        data        BLOB NOT NULL,
+        PRIMARY KEY (session_id, keyframe_id, model_id),
+        FOREIGN KEY (session_id, keyframe_id) REFERENCES keyframes(session_id, keyframe_id) ON DELETE CASCADE
+    ) WITHOUT ROWID;
+    -- Loop constraints, accepted or rejected, with the measured Sim(3) match_from_query.
+    CREATE TABLE loops (
+        id          INTEGER PRIMARY KEY AUTOINCREMENT,
+        session_id  TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+        query_keyframe_id INTEGER NOT NULL,
+        match_session_id  TEXT NOT NULL,
+        match_keyframe_id INTEGER NOT NULL,
+        tx REAL, ty REAL, tz REAL, qx REAL, qy REAL, qz REAL, qw REAL, scale REAL,
+        inliers     INTEGER NOT NULL,
+        similarity  REAL NOT NULL,
+        status      TEXT NOT NULL,
+        reason      TEXT NOT NULL,
+        created_at  REAL NOT NULL
+    );
+    CREATE INDEX loops_by_session ON loops(session_id);
+    "#,
+];
+
+/// Brings the database to the newest schema version.
+pub fn migrate(conn: &mut Connection) -> Result<()> {
+    let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+    let newest = MIGRATIONS.len() as i64;
+    if version > newest {
+        return Err(Error::Storage(format!(
+            "the database has schema version {version}, this loopd knows up to {newest}: use a newer loopd"
+        )));
+    }
+    let tx = conn.transaction()?;
+    for (i, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
+        tx.execute_batch(sql)?;
+        tx.pragma_update(None, "user_version", (i + 1) as i64)?;
+    }
+    tx.commit()?;
+    Ok(())
+}

@@ -1,0 +1,165 @@
+//! Checks of incoming data, each failing with an [`Error::InvalidArgument`] that names the field.
+//!
+//! Nothing here touches the store: a request is validated completely before anything is written,
+//! so a refused request leaves stored data unchanged.
+
+use crate::domain::{Depth, ImageFormat, Intrinsics, KeyframeInput, NewSession, Pose};
+use crate::error::{Error, Result};
+
+/// Largest accepted deviation of a quaternion's norm from 1.
+pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
+
+/// Checks that every number of `pose` is finite and its quaternion is a unit quaternion.
+pub fn pose(field: &str, pose: &Pose) -> Result<()> {
+    for (name, v) in ["tx", "ty", "tz", "qx", "qy", "qz", "qw"].iter().zip(pose.to_array()) {
+        if !v.is_finite() {
+            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite, got {v}")));
+        }
+    }
+    let norm = pose.rotation_xyzw.iter().map(|q| q * q).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
+        return Err(Error::invalid(
+            format!("{field}.q"),
+            format!("quaternion norm is {norm:.6}, must be within {QUATERNION_NORM_TOLERANCE} of 1"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks a session request: non-empty name, positive finite intrinsics, a sane image size.
+pub fn new_session(req: &NewSession) -> Result<()> {
+    if req.name.trim().is_empty() {
+        return Err(Error::invalid("name", "must not be empty"));
+    }
+    if let Some(map) = &req.map {
+        if map.trim().is_empty() || map.len() > 200 {
+            return Err(Error::invalid("map", "must be 1 to 200 characters when given"));
+        }
+    }
+    intrinsics("intrinsics", &req.intrinsics)
+}
+
+fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
+    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite and > 0, got {v}")));
+        }
+    }
+    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() {
+            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite, got {v}")));
+        }
+    }
+    if !matches!(k.distortion.len(), 0 | 4 | 5) {
+        return Err(Error::invalid(
+            format!("{field}.distortion"),
+            format!("needs 0, 4 (k1 k2 p1 p2) or 5 (k1 k2 p1 p2 k3) values, got {}", k.distortion.len()),
+        ));
+    }
+    if let Some(v) = k.distortion.iter().find(|v| !v.is_finite()) {
+        return Err(Error::invalid(format!("{field}.distortion"), format!("must be finite, got {v}")));
+    }
+    for (name, v) in [("width", k.width), ("height", k.height)] {
+        if v == 0 || v > 16384 {
+            return Err(Error::invalid(format!("{field}.{name}"), format!("must be 1..=16384 pixels, got {v}")));
+        }
+    }
+    Ok(())
+}
+
+/// Sniffs the container format from the first bytes.
+pub fn image_format(bytes: &[u8]) -> Option<ImageFormat> {
+    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        Some(ImageFormat::Jpeg)
+    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        Some(ImageFormat::Png)
+    } else {
+        None
+    }
+}
+
+/// True if a JPEG ends with its end-of-image marker `FF D9` (padding of up to 64 bytes after it
+/// is tolerated). Lenient decoders fill a truncated image with grey instead of failing, so the
+/// marker is what tells a cut-off upload.
+fn jpeg_has_end_marker(bytes: &[u8]) -> bool {
+    let tail = &bytes[bytes.len().saturating_sub(66)..];
+    tail.windows(2).any(|w| w == [0xFF, 0xD9])
+}
+
+/// Decodes an encoded image fully (so truncated or corrupt data is caught) and returns its format.
+/// The image must have the session's size.
+pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<ImageFormat> {
+    if bytes.is_empty() {
+        return Err(Error::invalid(field, "is empty; send a JPEG or PNG image"));
+    }
+    let format = image_format(bytes)
+        .ok_or_else(|| Error::invalid(field, "is neither JPEG nor PNG (unknown file signature)"))?;
+    if format == ImageFormat::Jpeg && !jpeg_has_end_marker(bytes) {
+        return Err(Error::invalid(field, "cannot be decoded as jpeg: truncated (no end-of-image marker)"));
+    }
+    let img = image::load_from_memory_with_format(
+        bytes,
+        match format {
+            ImageFormat::Jpeg => image::ImageFormat::Jpeg,
+            ImageFormat::Png => image::ImageFormat::Png,
+        },
+    )
+    .map_err(|e| Error::invalid(field, format!("cannot be decoded as {}: {e}", format.as_str())))?;
+    if img.width() != width || img.height() != height {
+        return Err(Error::invalid(
+            field,
+            format!("is {}x{} pixels, the session's images are {width}x{height}", img.width(), img.height()),
+        ));
+    }
+    Ok(format)
+}
+
+/// Validates a whole keyframe against its session's intrinsics; returns the image format.
+pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
+    if !kf.timestamp.is_finite() {
+        return Err(Error::invalid("keyframe.timestamp", format!("must be finite, got {}", kf.timestamp)));
+    }
+    pose("keyframe.world_from_camera", &kf.world_from_camera)?;
+    let format = image("keyframe.image", &kf.image, k.width, k.height)?;
+    match &kf.depth {
+        Depth::None => {}
+        Depth::Sparse(points) => {
+            for (i, p) in points.iter().enumerate() {
+                let field = format!("keyframe.sparse_depth.points[{i}]");
+                if !(p.u.is_finite() && p.v.is_finite() && p.inverse_depth.is_finite()) {
+                    return Err(Error::invalid(field, "u, v and inverse_depth must be finite"));
+                }
+                if p.inverse_depth <= 0.0 {
+                    return Err(Error::invalid(field, format!("inverse_depth must be > 0, got {}", p.inverse_depth)));
+                }
+                if p.u < -0.5 || p.v < -0.5 || p.u > k.width as f32 - 0.5 || p.v > k.height as f32 - 0.5 {
+                    return Err(Error::invalid(
+                        field,
+                        format!("({}, {}) lies outside the {}x{} image", p.u, p.v, k.width, k.height),
+                    ));
+                }
+            }
+        }
+        Depth::Image { png, scale } => {
+            if !(scale.is_finite() && *scale > 0.0) {
+                return Err(Error::invalid("keyframe.depth_image.scale", format!("must be finite and > 0, got {scale}")));
+            }
+            let field = "keyframe.depth_image.png";
+            if image_format(png) != Some(ImageFormat::Png) {
+                return Err(Error::invalid(field, "must be a 16-bit PNG"));
+            }
+            let img = image::load_from_memory_with_format(png, image::ImageFormat::Png)
+                .map_err(|e| Error::invalid(field, format!("cannot be decoded: {e}")))?;
+            if img.color() != image::ColorType::L16 {
+                return Err(Error::invalid(field, format!("must be 16-bit grayscale, got {:?}", img.color())));
+            }
+            if img.width() != k.width || img.height() != k.height {
+                return Err(Error::invalid(
+                    field,
+                    format!("is {}x{} pixels, the session's images are {}x{}", img.width(), img.height(), k.width, k.height),
+                ));
+            }
+        }
+    }
+    Ok(format)
+}

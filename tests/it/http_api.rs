@@ -1,0 +1,64 @@
+//! The HTTP API's own contract: the OpenAPI document lists exactly the routes served, health and
+//! metrics answer, and the metrics count what happened.
+
+use std::collections::BTreeSet;
+
+use crate::common::*;
+
+#[test]
+fn openapi_document_lists_exactly_the_served_routes() {
+    let doc: serde_json::Value = serde_json::from_str(loopd::api::http::OPENAPI_JSON).expect("valid JSON");
+    assert_eq!(doc["openapi"].as_str().unwrap().chars().next(), Some('3'));
+    let mut documented = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in item.as_object().unwrap().keys() {
+            documented.insert((method.clone(), path.clone()));
+        }
+    }
+    let served: BTreeSet<(String, String)> =
+        loopd::api::http::ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    assert_eq!(documented, served);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_openapi_and_metrics_answer_and_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(dir.path()).await;
+    let base = format!("http://{}", server.http_addr);
+    let http = reqwest::Client::new();
+    assert_eq!(http.get(format!("{base}/healthz")).send().await.unwrap().text().await.unwrap(), "ok\n");
+    let doc: serde_json::Value = http.get(format!("{base}/v1/openapi.json")).send().await.unwrap().json().await.unwrap();
+    assert!(doc["paths"]["/v1/sessions/{id}/trajectory"].is_object());
+
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "metrics").await.id;
+    let frames = tum_frames(3);
+    for f in &frames {
+        client.add_keyframe(keyframe(&session, f)).await.unwrap();
+    }
+    client.add_keyframe(keyframe(&session, &frames[0])).await.unwrap(); // duplicate
+    let mut bad = keyframe(&session, &frames[0]);
+    bad.keyframe_id = 50;
+    bad.image.truncate(10);
+    client.add_keyframe(bad).await.unwrap_err();
+    let mut unknown = keyframe(&session, &frames[0]);
+    unknown.session_id = "nope".into();
+    client.add_keyframe(unknown).await.unwrap_err();
+
+    let m = http.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    let value = |name: &str| -> f64 {
+        m.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("metric {name} missing in\n{m}"))
+    };
+    assert_eq!(value("loopd_keyframes_received_total"), 6.0);
+    assert_eq!(value("loopd_keyframes_stored_total"), 3.0);
+    assert_eq!(value("loopd_keyframes_duplicate_total"), 1.0);
+    assert_eq!(value("loopd_keyframes_rejected_total{reason=\"invalid_argument\"}"), 1.0);
+    assert_eq!(value("loopd_keyframes_rejected_total{reason=\"not_found\"}"), 1.0);
+    assert!(m.contains("loopd_request_duration_seconds_count{api=\"grpc\",method=\"AddKeyframe\"} 6"), "{m}");
+    assert!(m.contains("loopd_streams_active"));
+    server.shutdown().await;
+}

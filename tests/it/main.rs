@@ -1,0 +1,10 @@
+//! loopd's integration tests, in one binary: real gRPC and HTTP over loopback, the server in
+//! process or as a child process (for the crash tests), real keyframes from TUM fr1_rpy.
+
+mod bad_input;
+mod common;
+mod crash;
+mod http_api;
+mod persistence;
+
+mod readme_examples;

@@ -1,0 +1,157 @@
+//! Keyframes streamed over gRPC are read back over HTTP and gRPC, and are identical after a restart.
+
+use loopd_proto::v1 as pb;
+use pb::stream_keyframes_request::Item;
+use pb::stream_keyframes_response::Event;
+use tokio_stream::StreamExt;
+
+use crate::common::*;
+
+/// Streams `frames` on one StreamKeyframes call and returns the acknowledged ids in order.
+pub async fn stream_all(
+    client: &mut loopd_proto::v1::loop_closure_client::LoopClosureClient<tonic::transport::Channel>,
+    session: &str,
+    frames: &[Frame],
+) -> Vec<u64> {
+    let msgs: Vec<pb::StreamKeyframesRequest> = frames
+        .iter()
+        .map(|f| pb::StreamKeyframesRequest { item: Some(Item::Keyframe(keyframe(session, f))) })
+        .collect();
+    let mut responses = client.stream_keyframes(tokio_stream::iter(msgs)).await.expect("stream").into_inner();
+    let mut acked = Vec::new();
+    while let Some(r) = responses.next().await {
+        match r.expect("stream item").event {
+            Some(Event::Ack(a)) => {
+                acked.push(a.keyframe_id);
+                if acked.len() == frames.len() {
+                    break;
+                }
+            }
+            other => panic!("unexpected event {other:?}"),
+        }
+    }
+    acked
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = tum_frames(60);
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "fr1_rpy").await;
+    let acked = stream_all(&mut client, &session.id, &frames).await;
+    assert_eq!(acked, frames.iter().map(|f| f.index).collect::<Vec<_>>(), "every keyframe acknowledged, in order");
+
+    // gRPC read-back: poses and image bytes exactly as sent.
+    let before = snapshot(&mut client, &session.id).await;
+    assert_eq!(before.keyframes.len(), frames.len());
+    for ((k, img), f) in before.keyframes.iter().zip(&before.images).zip(&frames) {
+        assert_eq!(k.0, f.index);
+        assert_eq!(k.1, f.timestamp);
+        assert_eq!(k.2, Some(f.pose));
+        assert_eq!(img, &f.jpeg, "image bytes of keyframe {}", f.index);
+    }
+    assert_eq!(before.trajectory.revision, 0);
+
+    // HTTP read-back.
+    let http = reqwest::Client::new();
+    let base = format!("http://{}", server.http_addr);
+    let s: serde_json::Value = http.get(format!("{base}/v1/sessions/{}", session.id)).send().await.unwrap().json().await.unwrap();
+    assert_eq!(s["keyframe_count"], 60);
+    let list: serde_json::Value =
+        http.get(format!("{base}/v1/sessions/{}/keyframes", session.id)).send().await.unwrap().json().await.unwrap();
+    let kfs = list["keyframes"].as_array().unwrap();
+    assert_eq!(kfs.len(), 60);
+    for (k, f) in kfs.iter().zip(&frames) {
+        let t = &k["world_from_camera"]["translation"];
+        let q = &k["world_from_camera"]["rotation_xyzw"];
+        assert_eq!([t[0].as_f64(), t[1].as_f64(), t[2].as_f64()], [Some(f.pose.tx), Some(f.pose.ty), Some(f.pose.tz)]);
+        assert_eq!(
+            [q[0].as_f64(), q[1].as_f64(), q[2].as_f64(), q[3].as_f64()],
+            [Some(f.pose.qx), Some(f.pose.qy), Some(f.pose.qz), Some(f.pose.qw)]
+        );
+    }
+    for f in frames.iter().step_by(7) {
+        let r = http.get(format!("{base}/v1/sessions/{}/keyframes/{}/image", session.id, f.index)).send().await.unwrap();
+        assert_eq!(r.headers()["content-type"], "image/jpeg");
+        assert_eq!(r.bytes().await.unwrap().as_ref(), f.jpeg.as_slice());
+    }
+    let tum = http
+        .get(format!("{base}/v1/sessions/{}/trajectory?format=tum", session.id))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(tum.lines().filter(|l| !l.starts_with('#')).count(), 60);
+
+    // Restart on the same directory: everything is back, identical.
+    server.shutdown().await;
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let sessions = client.list_sessions(pb::ListSessionsRequest::default()).await.unwrap().into_inner().sessions;
+    assert_eq!(sessions.len(), 1);
+    assert_eq!(sessions[0].id, session.id);
+    assert_eq!(sessions[0].keyframe_count, 60);
+    let after = snapshot(&mut client, &session.id).await;
+    assert_eq!(after, before);
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pose_updates_change_the_client_pose_and_persist() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = tum_frames(3);
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "updates").await;
+    stream_all(&mut client, &session.id, &frames).await;
+    let new_pose = pb::Pose { tx: 9.0, ty: 8.0, tz: 7.0, qx: 0.0, qy: 0.0, qz: 0.0, qw: 1.0 };
+    let upd = pb::StreamKeyframesRequest {
+        item: Some(Item::PoseUpdate(pb::PoseUpdate {
+            session_id: session.id.clone(),
+            keyframe_id: frames[1].index,
+            world_from_camera: Some(new_pose),
+        })),
+    };
+    let mut r = client.stream_keyframes(tokio_stream::iter(vec![upd])).await.unwrap().into_inner();
+    match r.next().await.unwrap().unwrap().event {
+        Some(Event::Ack(a)) => assert!(a.pose_update && a.keyframe_id == frames[1].index),
+        other => panic!("expected an ack, got {other:?}"),
+    }
+    server.shutdown().await;
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let t = client.get_trajectory(pb::GetTrajectoryRequest { session_id: session.id.clone() }).await.unwrap().into_inner();
+    assert_eq!(t.poses[1].world_from_camera, Some(new_pose));
+    assert_eq!(t.poses[0].world_from_camera, Some(frames[0].pose));
+    // The original pose is kept for the resend check: an identical resend is still a duplicate.
+    let ack = client.add_keyframe(keyframe(&session.id, &frames[1])).await.unwrap().into_inner();
+    assert!(ack.duplicate);
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deleting_a_session_removes_it_and_only_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = tum_frames(4);
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let a = create_session(&mut client, "a").await;
+    let b = create_session(&mut client, "b").await;
+    stream_all(&mut client, &a.id, &frames).await;
+    stream_all(&mut client, &b.id, &frames).await;
+    let before_b = snapshot(&mut client, &b.id).await;
+    let http = reqwest::Client::new();
+    let r = http.delete(format!("http://{}/v1/sessions/{}", server.http_addr, a.id)).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(v["deleted_keyframes"], 4);
+    let err = client.get_session(pb::GetSessionRequest { session_id: a.id.clone() }).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::NotFound);
+    assert_eq!(snapshot(&mut client, &b.id).await, before_b);
+    server.service.store().integrity_check().unwrap();
+    server.shutdown().await;
+}

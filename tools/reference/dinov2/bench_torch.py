@@ -1,0 +1,37 @@
+#!/usr/bin/env python3
+"""PyTorch side of `crates/loopd-place/examples/bench_dinov2.rs`.
+
+Times transformers' Dinov2Model (random weights, default sdpa attention, full model) on one
+3xSxS image for S in 224, 322, 448 and prints the median milliseconds, space separated.
+"""
+import argparse
+import statistics
+import time
+
+import torch
+from transformers import Dinov2Config, Dinov2Model
+
+ARCH = {"vits14": (384, 12, 6), "vitb14": (768, 12, 12)}
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--arch", required=True, choices=sorted(ARCH))
+ap.add_argument("--threads", type=int, default=2)
+ap.add_argument("--reps", type=int, default=3)
+a = ap.parse_args()
+torch.set_num_threads(a.threads)
+dim, depth, heads = ARCH[a.arch]
+cfg = Dinov2Config(hidden_size=dim, num_hidden_layers=depth, num_attention_heads=heads, image_size=518,
+                   patch_size=14, layer_norm_eps=1e-6)
+model = Dinov2Model(cfg).eval()
+out = []
+with torch.inference_mode():
+    for s in (224, 322, 448):
+        x = torch.ones(1, 3, s, s)
+        model(pixel_values=x)
+        ts = []
+        for _ in range(a.reps):
+            t0 = time.perf_counter()
+            model(pixel_values=x)
+            ts.append((time.perf_counter() - t0) * 1e3)
+        out.append(statistics.median(ts))
+print(" ".join(f"{t:.3f}" for t in out))

@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Runs loopd's whole test suite after installing what it needs (tools/setup.sh). Tests run in the
+# release profile: the networks and the odometry are too slow unoptimised.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. tools/setup.sh
+export LOOPD_REQUIRE_GRPCURL=1 LOOPD_REQUIRE_WEIGHTS=1
+cargo test --workspace --release "$@"
