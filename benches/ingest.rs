@@ -38,8 +38,15 @@ fn peak_rss_mib() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-async fn one_stream(addr: std::net::SocketAddr, session: String, frames: std::sync::Arc<Vec<(f64, Vec<u8>)>>, n: usize) -> usize {
-    let mut client = LoopClosureClient::connect(format!("http://{addr}")).await.expect("connect");
+async fn one_stream(
+    addr: std::net::SocketAddr,
+    session: String,
+    frames: std::sync::Arc<Vec<(f64, Vec<u8>)>>,
+    n: usize,
+) -> usize {
+    let mut client = LoopClosureClient::connect(format!("http://{addr}"))
+        .await
+        .expect("connect");
     let msgs: Vec<_> = (0..n)
         .map(|i| {
             let (t, jpeg) = &frames[i % frames.len()];
@@ -49,13 +56,25 @@ async fn one_stream(addr: std::net::SocketAddr, session: String, frames: std::sy
                     keyframe_id: i as u64,
                     timestamp: *t + i as f64,
                     image: jpeg.clone(),
-                    world_from_camera: Some(pb::Pose { tx: i as f64, ty: 0.0, tz: 0.0, qx: 0.0, qy: 0.0, qz: 0.0, qw: 1.0 }),
+                    world_from_camera: Some(pb::Pose {
+                        tx: i as f64,
+                        ty: 0.0,
+                        tz: 0.0,
+                        qx: 0.0,
+                        qy: 0.0,
+                        qz: 0.0,
+                        qw: 1.0,
+                    }),
                     depth: None,
                 })),
             }
         })
         .collect();
-    let mut r = client.stream_keyframes(tokio_stream::iter(msgs)).await.expect("stream").into_inner();
+    let mut r = client
+        .stream_keyframes(tokio_stream::iter(msgs))
+        .await
+        .expect("stream")
+        .into_inner();
     let mut acked = 0;
     while let Some(Ok(m)) = r.next().await {
         if let Some(Event::Ack(_)) = m.event {
@@ -69,23 +88,42 @@ async fn one_stream(addr: std::net::SocketAddr, session: String, frames: std::sy
 }
 
 fn main() {
-    let n: usize = std::env::var("LOOPD_BENCH_KEYFRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(200);
+    let n: usize = std::env::var("LOOPD_BENCH_KEYFRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
     let root = shared_data().join("tum_fr1_rpy");
-    let mut files: Vec<_> = std::fs::read_dir(root.join("rgb")).expect("rgb").filter_map(|e| e.ok()).map(|e| e.path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(root.join("rgb"))
+        .expect("rgb")
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .collect();
     files.sort();
     let frames: Vec<(f64, Vec<u8>)> = files
         .iter()
         .take(100)
         .map(|p| {
-            let t = p.file_stem().and_then(|s| s.to_str()).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+            let t = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(0.0);
             (t, std::fs::read(p).expect("frame"))
         })
         .collect();
-    let mean_kib = frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / frames.len() as f64 / 1024.0;
+    let mean_kib =
+        frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / frames.len() as f64 / 1024.0;
     let frames = std::sync::Arc::new(frames);
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
-    println!("keyframe ingest over loopback gRPC: 640x480 JPEG ({mean_kib:.0} KiB mean), {n} keyframes per stream");
-    println!("| streams | keyframes | seconds | keyframes/s | MiB/s | peak RSS (MiB, server + clients) |");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    println!(
+        "keyframe ingest over loopback gRPC: 640x480 JPEG ({mean_kib:.0} KiB mean), {n} keyframes per stream"
+    );
+    println!(
+        "| streams | keyframes | seconds | keyframes/s | MiB/s | peak RSS (MiB, server + clients) |"
+    );
     println!("|---|---|---|---|---|---|");
     for streams in [1usize, 8] {
         let dir = tempfile::tempdir().unwrap();
@@ -95,15 +133,32 @@ fn main() {
             config.server.http_addr = "127.0.0.1:0".parse().unwrap();
             config.server.data_dir = dir.path().to_path_buf();
             let server = loopd::server::start(&config).await.unwrap();
-            let mut client = LoopClosureClient::connect(format!("http://{}", server.grpc_addr)).await.unwrap();
+            let mut client = LoopClosureClient::connect(format!("http://{}", server.grpc_addr))
+                .await
+                .unwrap();
             let mut sessions = Vec::new();
             for s in 0..streams {
-                let k = pb::CameraIntrinsics { fx: 517.3, fy: 516.5, cx: 318.6, cy: 255.3, distortion: vec![], width: 640, height: 480 };
-                let r = pb::CreateSessionRequest { name: format!("bench-{s}"), intrinsics: Some(k), map: String::new() };
+                let k = pb::CameraIntrinsics {
+                    fx: 517.3,
+                    fy: 516.5,
+                    cx: 318.6,
+                    cy: 255.3,
+                    distortion: vec![],
+                    width: 640,
+                    height: 480,
+                };
+                let r = pb::CreateSessionRequest {
+                    name: format!("bench-{s}"),
+                    intrinsics: Some(k),
+                    map: String::new(),
+                };
                 sessions.push(client.create_session(r).await.unwrap().into_inner().id);
             }
             let t = Instant::now();
-            let tasks: Vec<_> = sessions.into_iter().map(|s| tokio::spawn(one_stream(server.grpc_addr, s, frames.clone(), n))).collect();
+            let tasks: Vec<_> = sessions
+                .into_iter()
+                .map(|s| tokio::spawn(one_stream(server.grpc_addr, s, frames.clone(), n)))
+                .collect();
             let mut total = 0;
             for task in tasks {
                 total += task.await.unwrap();

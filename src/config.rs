@@ -114,20 +114,28 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 }
 
 fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
-    text.parse::<toml::Table>()
-        .map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })
+    text.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
+        origin: origin.to_string(),
+        message: e.to_string(),
+    })
 }
 
 impl Config {
     /// The built-in defaults.
     pub fn defaults() -> Result<Self, ConfigError> {
-        Self::from_tables(parse_table(DEFAULT_TOML, "built-in defaults")?, "built-in defaults")
+        Self::from_tables(
+            parse_table(DEFAULT_TOML, "built-in defaults")?,
+            "built-in defaults",
+        )
     }
 
     fn from_tables(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
         toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })
+            .map_err(|e: toml::de::Error| ConfigError::Parse {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })
     }
 
     /// Defaults, overlaid by `file` if given.
@@ -135,8 +143,10 @@ impl Config {
         let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;
         let origin = match file {
             Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
                 let origin = format!("file {}", path.display());
                 merge(&mut table, parse_table(&text, &origin)?);
                 origin
@@ -189,12 +199,22 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
         std::fs::write(&path, "[server]\nhttp_addr = \"0.0.0.0:9000\"\n").unwrap();
-        let o = Overrides { config: Some(path.clone()), ..Default::default() };
+        let o = Overrides {
+            config: Some(path.clone()),
+            ..Default::default()
+        };
         let c = Config::resolve(&o).unwrap();
         assert_eq!(c.server.http_addr, "0.0.0.0:9000".parse().unwrap());
         assert_eq!(c.server.grpc_addr, "127.0.0.1:50051".parse().unwrap());
-        let o = Overrides { config: Some(path), http_addr: Some("127.0.0.1:1".parse().unwrap()), ..Default::default() };
-        assert_eq!(Config::resolve(&o).unwrap().server.http_addr, "127.0.0.1:1".parse().unwrap());
+        let o = Overrides {
+            config: Some(path),
+            http_addr: Some("127.0.0.1:1".parse().unwrap()),
+            ..Default::default()
+        };
+        assert_eq!(
+            Config::resolve(&o).unwrap().server.http_addr,
+            "127.0.0.1:1".parse().unwrap()
+        );
     }
 
     #[test]

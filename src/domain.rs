@@ -17,7 +17,10 @@ pub struct Pose {
 
 impl Pose {
     /// The identity pose.
-    pub const IDENTITY: Pose = Pose { translation: [0.0; 3], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+    pub const IDENTITY: Pose = Pose {
+        translation: [0.0; 3],
+        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
 
     /// The seven numbers `tx ty tz qx qy qz qw`, as TUM writes them.
     pub fn to_array(&self) -> [f64; 7] {
@@ -28,7 +31,10 @@ impl Pose {
 
     /// From `tx ty tz qx qy qz qw`.
     pub fn from_array(v: [f64; 7]) -> Self {
-        Pose { translation: [v[0], v[1], v[2]], rotation_xyzw: [v[3], v[4], v[5], v[6]] }
+        Pose {
+            translation: [v[0], v[1], v[2]],
+            rotation_xyzw: [v[3], v[4], v[5], v[6]],
+        }
     }
 }
 

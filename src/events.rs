@@ -21,17 +21,24 @@ impl EventHub {
     /// Subscribes to a session's events.
     pub fn subscribe(&self, session_id: &str) -> broadcast::Receiver<Event> {
         let mut map = self.channels.lock().unwrap_or_else(|p| p.into_inner());
-        map.entry(session_id.to_string()).or_insert_with(|| broadcast::channel(CHANNEL_CAPACITY).0).subscribe()
+        map.entry(session_id.to_string())
+            .or_insert_with(|| broadcast::channel(CHANNEL_CAPACITY).0)
+            .subscribe()
     }
 
     /// Sends an event to the session's subscribers; returns how many received it.
     pub fn publish(&self, session_id: &str, event: Event) -> usize {
         let map = self.channels.lock().unwrap_or_else(|p| p.into_inner());
-        map.get(session_id).map(|tx| tx.send(event).unwrap_or(0)).unwrap_or(0)
+        map.get(session_id)
+            .map(|tx| tx.send(event).unwrap_or(0))
+            .unwrap_or(0)
     }
 
     /// Drops the channel of a deleted session.
     pub fn remove(&self, session_id: &str) {
-        self.channels.lock().unwrap_or_else(|p| p.into_inner()).remove(session_id);
+        self.channels
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(session_id);
     }
 }

@@ -6,7 +6,11 @@ use tracing_subscriber::EnvFilter;
 use loopd::config::{Config, LogFormat, Overrides};
 
 #[derive(Parser)]
-#[command(name = "loopd", version, about = "Loop-closure server for monocular visual SLAM")]
+#[command(
+    name = "loopd",
+    version,
+    about = "Loop-closure server for monocular visual SLAM"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -18,11 +22,32 @@ enum Command {
     Serve(Overrides),
     /// Print the default configuration (deploy/loopd.toml).
     DefaultConfig,
+    /// Evaluate trajectories (as evo: ate, rpe, plot) and place recognition (vpr).
+    #[command(subcommand)]
+    Eval(EvalCommand),
+    /// Local features: DISK keypoints matched by LightGlue.
+    Features(loopd_features::cli::FeaturesArgs),
+    /// Compute the global place descriptor of an image.
+    Describe(loopd_place::cli::DescribeArgs),
+    /// Build place-recognition vocabularies (VLAD centres or a bag-of-words tree).
+    #[command(subcommand)]
+    Vocab(loopd_place::cli::VocabCommand),
+}
+
+/// `loopd eval ...`.
+#[derive(Subcommand)]
+enum EvalCommand {
+    #[command(flatten)]
+    Trajectory(loopd_eval::cli::EvalCommand),
+    /// Place-recognition recall@k on an image database with ground truth (Gardens Point format).
+    Vpr(loopd_place::cli::EvalVprArgs),
 }
 
 fn init_logging(format: LogFormat, filter: &str) {
     let filter = EnvFilter::try_from_env("RUST_LOG").unwrap_or_else(|_| EnvFilter::new(filter));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     match format {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
@@ -32,7 +57,9 @@ fn init_logging(format: LogFormat, filter: &str) {
 fn serve(overrides: Overrides) -> anyhow::Result<()> {
     let config = Config::resolve(&overrides)?;
     init_logging(config.log.format, &config.log.filter);
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async {
         let server = loopd::server::start(&config).await?;
         // One line on stdout that tools and tests can read to find the bound ports.
@@ -54,6 +81,23 @@ fn main() -> anyhow::Result<()> {
         Command::DefaultConfig => {
             print!("{}", loopd::config::DEFAULT_TOML);
             Ok(())
+        }
+        Command::Eval(EvalCommand::Trajectory(cmd)) => loopd_eval::cli::run(cmd),
+        Command::Eval(EvalCommand::Vpr(args)) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd_place::cli::run_eval_vpr(args)
+        }
+        Command::Features(args) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd_features::cli::run(args)
+        }
+        Command::Describe(args) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd_place::cli::run_describe(args)
+        }
+        Command::Vocab(cmd) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd_place::cli::run_vocab(cmd)
         }
     }
 }

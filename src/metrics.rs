@@ -58,12 +58,36 @@ impl Metrics {
         let request_seconds = Family::<RequestLabel, Histogram>::new_with_constructor(|| {
             Histogram::new(exponential_buckets(0.0001, 2.0, 18))
         });
-        registry.register("keyframes_received", "Keyframes received, valid or not", keyframes_received.clone());
-        registry.register("keyframes_stored", "Keyframes newly stored", keyframes_stored.clone());
-        registry.register("keyframes_duplicate", "Identical keyframe resends acknowledged again", keyframes_duplicate.clone());
-        registry.register("keyframes_rejected", "Keyframes refused, by reason", keyframes_rejected.clone());
-        registry.register("streams_active", "Open StreamKeyframes streams", streams_active.clone());
-        registry.register("request_duration_seconds", "Request latency in seconds", request_seconds.clone());
+        registry.register(
+            "keyframes_received",
+            "Keyframes received, valid or not",
+            keyframes_received.clone(),
+        );
+        registry.register(
+            "keyframes_stored",
+            "Keyframes newly stored",
+            keyframes_stored.clone(),
+        );
+        registry.register(
+            "keyframes_duplicate",
+            "Identical keyframe resends acknowledged again",
+            keyframes_duplicate.clone(),
+        );
+        registry.register(
+            "keyframes_rejected",
+            "Keyframes refused, by reason",
+            keyframes_rejected.clone(),
+        );
+        registry.register(
+            "streams_active",
+            "Open StreamKeyframes streams",
+            streams_active.clone(),
+        );
+        registry.register(
+            "request_duration_seconds",
+            "Request latency in seconds",
+            request_seconds.clone(),
+        );
         Metrics {
             registry,
             keyframes_received,
@@ -77,13 +101,20 @@ impl Metrics {
 
     /// Counts a rejected keyframe.
     pub fn reject(&self, reason: &str) {
-        self.keyframes_rejected.get_or_create(&ReasonLabel { reason: reason.to_string() }).inc();
+        self.keyframes_rejected
+            .get_or_create(&ReasonLabel {
+                reason: reason.to_string(),
+            })
+            .inc();
     }
 
     /// Records one request's latency.
     pub fn observe(&self, api: &str, method: &str, seconds: f64) {
         self.request_seconds
-            .get_or_create(&RequestLabel { api: api.to_string(), method: method.to_string() })
+            .get_or_create(&RequestLabel {
+                api: api.to_string(),
+                method: method.to_string(),
+            })
             .observe(seconds);
     }
 

@@ -36,7 +36,9 @@ pub enum StartError {
     #[error("cannot open the store: {0}")]
     Store(#[from] crate::error::Error),
     /// A listen address could not be bound.
-    #[error("cannot listen on {addr} ({what}): {source}; is another loopd running? choose another address with --{what}-addr")]
+    #[error(
+        "cannot listen on {addr} ({what}): {source}; is another loopd running? choose another address with --{what}-addr"
+    )]
     Bind {
         /// `grpc` or `http`.
         what: &'static str,
@@ -48,7 +50,9 @@ pub enum StartError {
 }
 
 async fn bind(what: &'static str, addr: SocketAddr) -> Result<TcpListener, StartError> {
-    TcpListener::bind(addr).await.map_err(|source| StartError::Bind { what, addr, source })
+    TcpListener::bind(addr)
+        .await
+        .map_err(|source| StartError::Bind { what, addr, source })
 }
 
 /// Opens the store and starts both servers; returns once they listen.
@@ -65,16 +69,20 @@ pub async fn start(config: &Config) -> Result<RunningServer, StartError> {
 
     let grpc_listener = bind("grpc", config.server.grpc_addr).await?;
     let http_listener = bind("http", config.server.http_addr).await?;
-    let grpc_addr = grpc_listener.local_addr().map_err(|source| StartError::Bind {
-        what: "grpc",
-        addr: config.server.grpc_addr,
-        source,
-    })?;
-    let http_addr = http_listener.local_addr().map_err(|source| StartError::Bind {
-        what: "http",
-        addr: config.server.http_addr,
-        source,
-    })?;
+    let grpc_addr = grpc_listener
+        .local_addr()
+        .map_err(|source| StartError::Bind {
+            what: "grpc",
+            addr: config.server.grpc_addr,
+            source,
+        })?;
+    let http_addr = http_listener
+        .local_addr()
+        .map_err(|source| StartError::Bind {
+            what: "http",
+            addr: config.server.http_addr,
+            source,
+        })?;
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter
@@ -140,7 +148,10 @@ impl RunningServer {
         let _ = self.shutdown.send(true);
         let all = futures::future::join_all(self.tasks);
         if tokio::time::timeout(self.grace, all).await.is_err() {
-            tracing::warn!(grace_secs = self.grace.as_secs(), "shutdown grace period elapsed; stopping anyway");
+            tracing::warn!(
+                grace_secs = self.grace.as_secs(),
+                "shutdown grace period elapsed; stopping anyway"
+            );
         }
         tracing::info!("loopd stopped");
     }
@@ -151,13 +162,14 @@ pub async fn termination_signal() {
     let ctrl_c = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(s) => s,
-            Err(_) => {
-                let _ = ctrl_c.await;
-                return;
-            }
-        };
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => {
+                    let _ = ctrl_c.await;
+                    return;
+                }
+            };
         tokio::select! {
             _ = ctrl_c => {}
             _ = term.recv() => {}

@@ -11,16 +11,24 @@ pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 
 /// Checks that every number of `pose` is finite and its quaternion is a unit quaternion.
 pub fn pose(field: &str, pose: &Pose) -> Result<()> {
-    for (name, v) in ["tx", "ty", "tz", "qx", "qy", "qz", "qw"].iter().zip(pose.to_array()) {
+    for (name, v) in ["tx", "ty", "tz", "qx", "qy", "qz", "qw"]
+        .iter()
+        .zip(pose.to_array())
+    {
         if !v.is_finite() {
-            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite, got {v}")));
+            return Err(Error::invalid(
+                format!("{field}.{name}"),
+                format!("must be finite, got {v}"),
+            ));
         }
     }
     let norm = pose.rotation_xyzw.iter().map(|q| q * q).sum::<f64>().sqrt();
     if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
         return Err(Error::invalid(
             format!("{field}.q"),
-            format!("quaternion norm is {norm:.6}, must be within {QUATERNION_NORM_TOLERANCE} of 1"),
+            format!(
+                "quaternion norm is {norm:.6}, must be within {QUATERNION_NORM_TOLERANCE} of 1"
+            ),
         ));
     }
     Ok(())
@@ -31,10 +39,13 @@ pub fn new_session(req: &NewSession) -> Result<()> {
     if req.name.trim().is_empty() {
         return Err(Error::invalid("name", "must not be empty"));
     }
-    if let Some(map) = &req.map {
-        if map.trim().is_empty() || map.len() > 200 {
-            return Err(Error::invalid("map", "must be 1 to 200 characters when given"));
-        }
+    if let Some(map) = &req.map
+        && (map.trim().is_empty() || map.len() > 200)
+    {
+        return Err(Error::invalid(
+            "map",
+            "must be 1 to 200 characters when given",
+        ));
     }
     intrinsics("intrinsics", &req.intrinsics)
 }
@@ -42,26 +53,41 @@ pub fn new_session(req: &NewSession) -> Result<()> {
 fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
     for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite and > 0, got {v}")));
+            return Err(Error::invalid(
+                format!("{field}.{name}"),
+                format!("must be finite and > 0, got {v}"),
+            ));
         }
     }
     for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
         if !v.is_finite() {
-            return Err(Error::invalid(format!("{field}.{name}"), format!("must be finite, got {v}")));
+            return Err(Error::invalid(
+                format!("{field}.{name}"),
+                format!("must be finite, got {v}"),
+            ));
         }
     }
     if !matches!(k.distortion.len(), 0 | 4 | 5) {
         return Err(Error::invalid(
             format!("{field}.distortion"),
-            format!("needs 0, 4 (k1 k2 p1 p2) or 5 (k1 k2 p1 p2 k3) values, got {}", k.distortion.len()),
+            format!(
+                "needs 0, 4 (k1 k2 p1 p2) or 5 (k1 k2 p1 p2 k3) values, got {}",
+                k.distortion.len()
+            ),
         ));
     }
     if let Some(v) = k.distortion.iter().find(|v| !v.is_finite()) {
-        return Err(Error::invalid(format!("{field}.distortion"), format!("must be finite, got {v}")));
+        return Err(Error::invalid(
+            format!("{field}.distortion"),
+            format!("must be finite, got {v}"),
+        ));
     }
     for (name, v) in [("width", k.width), ("height", k.height)] {
         if v == 0 || v > 16384 {
-            return Err(Error::invalid(format!("{field}.{name}"), format!("must be 1..=16384 pixels, got {v}")));
+            return Err(Error::invalid(
+                format!("{field}.{name}"),
+                format!("must be 1..=16384 pixels, got {v}"),
+            ));
         }
     }
     Ok(())
@@ -95,7 +121,10 @@ pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<Image
     let format = image_format(bytes)
         .ok_or_else(|| Error::invalid(field, "is neither JPEG nor PNG (unknown file signature)"))?;
     if format == ImageFormat::Jpeg && !jpeg_has_end_marker(bytes) {
-        return Err(Error::invalid(field, "cannot be decoded as jpeg: truncated (no end-of-image marker)"));
+        return Err(Error::invalid(
+            field,
+            "cannot be decoded as jpeg: truncated (no end-of-image marker)",
+        ));
     }
     let img = image::load_from_memory_with_format(
         bytes,
@@ -104,11 +133,20 @@ pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<Image
             ImageFormat::Png => image::ImageFormat::Png,
         },
     )
-    .map_err(|e| Error::invalid(field, format!("cannot be decoded as {}: {e}", format.as_str())))?;
+    .map_err(|e| {
+        Error::invalid(
+            field,
+            format!("cannot be decoded as {}: {e}", format.as_str()),
+        )
+    })?;
     if img.width() != width || img.height() != height {
         return Err(Error::invalid(
             field,
-            format!("is {}x{} pixels, the session's images are {width}x{height}", img.width(), img.height()),
+            format!(
+                "is {}x{} pixels, the session's images are {width}x{height}",
+                img.width(),
+                img.height()
+            ),
         ));
     }
     Ok(format)
@@ -117,7 +155,10 @@ pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<Image
 /// Validates a whole keyframe against its session's intrinsics; returns the image format.
 pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
     if !kf.timestamp.is_finite() {
-        return Err(Error::invalid("keyframe.timestamp", format!("must be finite, got {}", kf.timestamp)));
+        return Err(Error::invalid(
+            "keyframe.timestamp",
+            format!("must be finite, got {}", kf.timestamp),
+        ));
     }
     pose("keyframe.world_from_camera", &kf.world_from_camera)?;
     let format = image("keyframe.image", &kf.image, k.width, k.height)?;
@@ -127,22 +168,38 @@ pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
             for (i, p) in points.iter().enumerate() {
                 let field = format!("keyframe.sparse_depth.points[{i}]");
                 if !(p.u.is_finite() && p.v.is_finite() && p.inverse_depth.is_finite()) {
-                    return Err(Error::invalid(field, "u, v and inverse_depth must be finite"));
-                }
-                if p.inverse_depth <= 0.0 {
-                    return Err(Error::invalid(field, format!("inverse_depth must be > 0, got {}", p.inverse_depth)));
-                }
-                if p.u < -0.5 || p.v < -0.5 || p.u > k.width as f32 - 0.5 || p.v > k.height as f32 - 0.5 {
                     return Err(Error::invalid(
                         field,
-                        format!("({}, {}) lies outside the {}x{} image", p.u, p.v, k.width, k.height),
+                        "u, v and inverse_depth must be finite",
+                    ));
+                }
+                if p.inverse_depth <= 0.0 {
+                    return Err(Error::invalid(
+                        field,
+                        format!("inverse_depth must be > 0, got {}", p.inverse_depth),
+                    ));
+                }
+                if p.u < -0.5
+                    || p.v < -0.5
+                    || p.u > k.width as f32 - 0.5
+                    || p.v > k.height as f32 - 0.5
+                {
+                    return Err(Error::invalid(
+                        field,
+                        format!(
+                            "({}, {}) lies outside the {}x{} image",
+                            p.u, p.v, k.width, k.height
+                        ),
                     ));
                 }
             }
         }
         Depth::Image { png, scale } => {
             if !(scale.is_finite() && *scale > 0.0) {
-                return Err(Error::invalid("keyframe.depth_image.scale", format!("must be finite and > 0, got {scale}")));
+                return Err(Error::invalid(
+                    "keyframe.depth_image.scale",
+                    format!("must be finite and > 0, got {scale}"),
+                ));
             }
             let field = "keyframe.depth_image.png";
             if image_format(png) != Some(ImageFormat::Png) {
@@ -151,12 +208,21 @@ pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
             let img = image::load_from_memory_with_format(png, image::ImageFormat::Png)
                 .map_err(|e| Error::invalid(field, format!("cannot be decoded: {e}")))?;
             if img.color() != image::ColorType::L16 {
-                return Err(Error::invalid(field, format!("must be 16-bit grayscale, got {:?}", img.color())));
+                return Err(Error::invalid(
+                    field,
+                    format!("must be 16-bit grayscale, got {:?}", img.color()),
+                ));
             }
             if img.width() != k.width || img.height() != k.height {
                 return Err(Error::invalid(
                     field,
-                    format!("is {}x{} pixels, the session's images are {}x{}", img.width(), img.height(), k.width, k.height),
+                    format!(
+                        "is {}x{} pixels, the session's images are {}x{}",
+                        img.width(),
+                        img.height(),
+                        k.width,
+                        k.height
+                    ),
                 ));
             }
         }

@@ -5,13 +5,21 @@ use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../proto");
-    let files = ["loopd/v1/common.proto", "loopd/v1/sessions.proto", "loopd/v1/keyframes.proto", "loopd/v1/loop_closure.proto"];
+    let files = [
+        "loopd/v1/common.proto",
+        "loopd/v1/sessions.proto",
+        "loopd/v1/keyframes.proto",
+        "loopd/v1/loop_closure.proto",
+    ];
     for f in &files {
         println!("cargo:rerun-if-changed={}", root.join(f).display());
     }
     let fds = protox::compile(files, [&root])?;
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(out.join("loopd_descriptor.bin"), prost::Message::encode_to_vec(&fds))?;
+    std::fs::write(
+        out.join("loopd_descriptor.bin"),
+        prost::Message::encode_to_vec(&fds),
+    )?;
     tonic_prost_build::configure()
         .build_client(true)
         .build_server(true)

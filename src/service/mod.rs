@@ -15,8 +15,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use tokio::sync::broadcast;
 
 use crate::domain::{
-    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, NewSession, Pose, Session,
-    Trajectory,
+    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, NewSession, Pose,
+    Session, Trajectory,
 };
 use crate::error::{Error, Result};
 use crate::events::EventHub;
@@ -40,7 +40,9 @@ pub struct Service {
 }
 
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
-    tokio::task::spawn_blocking(f).await.map_err(|e| Error::Internal(format!("worker task failed: {e}")))?
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| Error::Internal(format!("worker task failed: {e}")))?
 }
 
 impl Service {
@@ -72,7 +74,9 @@ impl Service {
 
     fn check_open(&self) -> Result<()> {
         if self.shutting_down.load(Ordering::SeqCst) {
-            Err(Error::Unavailable("the server is shutting down; retry against the restarted server".into()))
+            Err(Error::Unavailable(
+                "the server is shutting down; retry against the restarted server".into(),
+            ))
         } else {
             Ok(())
         }
@@ -113,7 +117,10 @@ impl Service {
         let key = id.to_string();
         blocking(move || store.session(&key))
             .await?
-            .ok_or_else(|| Error::NotFound { kind: "session", id: id.to_string() })
+            .ok_or_else(|| Error::NotFound {
+                kind: "session",
+                id: id.to_string(),
+            })
     }
 
     /// All sessions, or those of one map.
@@ -129,15 +136,26 @@ impl Service {
         let key = id.to_string();
         let n = blocking(move || store.delete_session(&key))
             .await?
-            .ok_or_else(|| Error::NotFound { kind: "session", id: id.to_string() })?;
-        self.intrinsics.write().unwrap_or_else(|p| p.into_inner()).remove(id);
+            .ok_or_else(|| Error::NotFound {
+                kind: "session",
+                id: id.to_string(),
+            })?;
+        self.intrinsics
+            .write()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(id);
         self.events.remove(id);
         tracing::info!(session = %id, keyframes = n, "session deleted");
         Ok(n)
     }
 
     async fn session_intrinsics(&self, id: &str) -> Result<Intrinsics> {
-        if let Some(k) = self.intrinsics.read().unwrap_or_else(|p| p.into_inner()).get(id) {
+        if let Some(k) = self
+            .intrinsics
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(id)
+        {
             return Ok(k.clone());
         }
         let s = self.get_session(id).await?;
@@ -181,14 +199,21 @@ impl Service {
             };
             let outcome = store.insert_keyframe(&stored).map_err(|e| match e {
                 // The session was deleted between the lookup and the insert.
-                Error::Storage(msg) if msg.contains("FOREIGN KEY") => {
-                    Error::NotFound { kind: "session", id: stored.session_id.clone() }
-                }
+                Error::Storage(msg) if msg.contains("FOREIGN KEY") => Error::NotFound {
+                    kind: "session",
+                    id: stored.session_id.clone(),
+                },
                 e => e,
             })?;
             match outcome {
-                InsertOutcome::Inserted => Ok(Ack { keyframe_id: stored.keyframe_id, duplicate: false }),
-                InsertOutcome::Duplicate => Ok(Ack { keyframe_id: stored.keyframe_id, duplicate: true }),
+                InsertOutcome::Inserted => Ok(Ack {
+                    keyframe_id: stored.keyframe_id,
+                    duplicate: false,
+                }),
+                InsertOutcome::Duplicate => Ok(Ack {
+                    keyframe_id: stored.keyframe_id,
+                    duplicate: true,
+                }),
                 InsertOutcome::Conflict => Err(Error::AlreadyExists {
                     kind: "keyframe",
                     id: format!("{}/{}", stored.session_id, stored.keyframe_id),
@@ -210,9 +235,15 @@ impl Service {
         let sid = session_id.to_string();
         let found = blocking(move || store.update_client_pose(&sid, keyframe_id, &pose)).await?;
         if !found {
-            return Err(Error::NotFound { kind: "keyframe", id: format!("{session_id}/{keyframe_id}") });
+            return Err(Error::NotFound {
+                kind: "keyframe",
+                id: format!("{session_id}/{keyframe_id}"),
+            });
         }
-        Ok(Ack { keyframe_id, duplicate: false })
+        Ok(Ack {
+            keyframe_id,
+            duplicate: false,
+        })
     }
 
     /// The latest trajectory of a session.
@@ -224,22 +255,38 @@ impl Service {
     }
 
     /// A page of keyframes in id order, after `after` (from the first with `None`).
-    pub async fn keyframes(&self, session_id: &str, after: Option<u64>, limit: u32) -> Result<Vec<KeyframeInfo>> {
+    pub async fn keyframes(
+        &self,
+        session_id: &str,
+        after: Option<u64>,
+        limit: u32,
+    ) -> Result<Vec<KeyframeInfo>> {
         self.session_intrinsics(session_id).await?;
-        let limit = if limit == 0 { MAX_PAGE } else { limit.min(MAX_PAGE) };
+        let limit = if limit == 0 {
+            MAX_PAGE
+        } else {
+            limit.min(MAX_PAGE)
+        };
         let store = self.store.clone();
         let sid = session_id.to_string();
         blocking(move || store.keyframes(&sid, after, limit)).await
     }
 
     /// A keyframe's image as sent.
-    pub async fn keyframe_image(&self, session_id: &str, keyframe_id: u64) -> Result<(ImageFormat, Vec<u8>)> {
+    pub async fn keyframe_image(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+    ) -> Result<(ImageFormat, Vec<u8>)> {
         self.session_intrinsics(session_id).await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
         blocking(move || store.keyframe_image(&sid, keyframe_id))
             .await?
-            .ok_or_else(|| Error::NotFound { kind: "keyframe", id: format!("{session_id}/{keyframe_id}") })
+            .ok_or_else(|| Error::NotFound {
+                kind: "keyframe",
+                id: format!("{session_id}/{keyframe_id}"),
+            })
     }
 
     /// The loops of a session.

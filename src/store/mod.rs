@@ -13,7 +13,9 @@ use std::sync::Mutex;
 
 use rusqlite::{Connection, OpenFlags, OptionalExtension, params};
 
-use crate::domain::{Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Trajectory};
+use crate::domain::{
+    Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Trajectory,
+};
 use crate::error::{Error, Result};
 
 pub use rows::StoredKeyframe;
@@ -57,12 +59,19 @@ impl Store {
     /// Opens (creating if needed) the database in `data_dir` and migrates it.
     pub fn open(data_dir: &Path) -> Result<Self> {
         std::fs::create_dir_all(data_dir).map_err(|e| {
-            Error::Storage(format!("cannot create data directory {}: {e}", data_dir.display()))
+            Error::Storage(format!(
+                "cannot create data directory {}: {e}",
+                data_dir.display()
+            ))
         })?;
         let path = data_dir.join(DATABASE_FILE);
         let mut writer = Self::connect(&path, false)?;
         schema::migrate(&mut writer)?;
-        Ok(Store { path, writer: Mutex::new(writer), readers: Mutex::new(Vec::new()) })
+        Ok(Store {
+            path,
+            writer: Mutex::new(writer),
+            readers: Mutex::new(Vec::new()),
+        })
     }
 
     /// Path of the database file.
@@ -74,7 +83,9 @@ impl Store {
         let flags = if read_only {
             OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX
         } else {
-            OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE | OpenFlags::SQLITE_OPEN_NO_MUTEX
+            OpenFlags::SQLITE_OPEN_READ_WRITE
+                | OpenFlags::SQLITE_OPEN_CREATE
+                | OpenFlags::SQLITE_OPEN_NO_MUTEX
         };
         let conn = Connection::open_with_flags(path, flags)
             .map_err(|e| Error::Storage(format!("cannot open {}: {e}", path.display())))?;
@@ -138,13 +149,23 @@ impl Store {
     pub fn delete_session(&self, id: &str) -> Result<Option<u64>> {
         self.write(|c| {
             let tx = c.transaction()?;
-            let exists: Option<i64> =
-                tx.query_row("SELECT 1 FROM sessions WHERE id = ?1", [id], |r| r.get(0)).optional()?;
+            let exists: Option<i64> = tx
+                .query_row("SELECT 1 FROM sessions WHERE id = ?1", [id], |r| r.get(0))
+                .optional()?;
             if exists.is_none() {
                 return Ok(None);
             }
-            let n: u64 = tx.query_row("SELECT COUNT(*) FROM keyframes WHERE session_id = ?1", [id], |r| r.get(0))?;
-            for table in ["optimised_poses", "descriptors", "local_features", "client_poses"] {
+            let n: u64 = tx.query_row(
+                "SELECT COUNT(*) FROM keyframes WHERE session_id = ?1",
+                [id],
+                |r| r.get(0),
+            )?;
+            for table in [
+                "optimised_poses",
+                "descriptors",
+                "local_features",
+                "client_poses",
+            ] {
                 tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
             }
             for table in ["trajectory_revisions", "loops", "keyframes"] {
@@ -170,7 +191,11 @@ impl Store {
                 )
                 .optional()?;
             if let Some(hash) = existing {
-                return Ok(if hash == kf.content_hash { InsertOutcome::Duplicate } else { InsertOutcome::Conflict });
+                return Ok(if hash == kf.content_hash {
+                    InsertOutcome::Duplicate
+                } else {
+                    InsertOutcome::Conflict
+                });
             }
             rows::insert_keyframe(&tx, kf)?;
             tx.commit()?;
@@ -179,7 +204,12 @@ impl Store {
     }
 
     /// Replaces the client pose of a stored keyframe; `false` if there is no such keyframe.
-    pub fn update_client_pose(&self, session_id: &str, keyframe_id: u64, pose: &Pose) -> Result<bool> {
+    pub fn update_client_pose(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+        pose: &Pose,
+    ) -> Result<bool> {
         self.write(|c| {
             let [tx_, ty, tz, qx, qy, qz, qw] = pose.to_array();
             let n = c.execute(
@@ -192,12 +222,21 @@ impl Store {
     }
 
     /// Keyframes of a session in id order, starting after `after` (or from the first with `None`).
-    pub fn keyframes(&self, session_id: &str, after: Option<u64>, limit: u32) -> Result<Vec<KeyframeInfo>> {
+    pub fn keyframes(
+        &self,
+        session_id: &str,
+        after: Option<u64>,
+        limit: u32,
+    ) -> Result<Vec<KeyframeInfo>> {
         self.read(|c| rows::keyframes(c, session_id, after, limit))
     }
 
     /// The encoded image of a keyframe exactly as received.
-    pub fn keyframe_image(&self, session_id: &str, keyframe_id: u64) -> Result<Option<(ImageFormat, Vec<u8>)>> {
+    pub fn keyframe_image(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+    ) -> Result<Option<(ImageFormat, Vec<u8>)>> {
         self.read(|c| rows::keyframe_image(c, session_id, keyframe_id))
     }
 
@@ -213,7 +252,12 @@ impl Store {
     }
 
     /// Stores a new trajectory revision (optimised Sim(3) poses) atomically; returns its number.
-    pub fn add_revision(&self, session_id: &str, reason: &str, poses: &[KeyframePose]) -> Result<u64> {
+    pub fn add_revision(
+        &self,
+        session_id: &str,
+        reason: &str,
+        poses: &[KeyframePose],
+    ) -> Result<u64> {
         self.write(|c| {
             let tx = c.transaction()?;
             let last: Option<i64> = tx.query_row(
@@ -250,8 +294,11 @@ impl Store {
     pub fn integrity_check(&self) -> Result<()> {
         self.read(|c| {
             let s: String = c.query_row("PRAGMA integrity_check", [], |r| r.get(0))?;
-            if s == "ok" { Ok(()) } else { Err(Error::Storage(format!("integrity check failed: {s}"))) }
+            if s == "ok" {
+                Ok(())
+            } else {
+                Err(Error::Storage(format!("integrity check failed: {s}")))
+            }
         })
     }
 }
-

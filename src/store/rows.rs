@@ -3,8 +3,8 @@
 use rusqlite::{Connection, OptionalExtension, Row, Transaction, params};
 
 use crate::domain::{
-    Depth, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Sim3Pose,
-    Trajectory,
+    Depth, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord, Pose,
+    Session, Sim3Pose, Trajectory,
 };
 use crate::error::{Error, Result};
 
@@ -43,7 +43,8 @@ fn storage(e: impl std::fmt::Display) -> Error {
     Error::Storage(e.to_string())
 }
 
-const SESSION_COLUMNS: &str = "s.id, s.name, s.map, s.fx, s.fy, s.cx, s.cy, s.distortion, s.width, s.height, s.created_at,
+const SESSION_COLUMNS: &str =
+    "s.id, s.name, s.map, s.fx, s.fy, s.cx, s.cy, s.distortion, s.width, s.height, s.created_at,
     (SELECT COUNT(*) FROM keyframes k WHERE k.session_id = s.id),
     (SELECT COALESCE(MAX(revision), 0) FROM trajectory_revisions t WHERE t.session_id = s.id)";
 
@@ -78,7 +79,11 @@ fn finish_session((mut s, distortion): (Session, String)) -> Result<Session> {
 
 pub fn session(c: &Connection, id: &str) -> Result<Option<Session>> {
     let row = c
-        .query_row(&format!("SELECT {SESSION_COLUMNS} FROM sessions s WHERE s.id = ?1"), [id], session_row)
+        .query_row(
+            &format!("SELECT {SESSION_COLUMNS} FROM sessions s WHERE s.id = ?1"),
+            [id],
+            session_row,
+        )
         .optional()?;
     row.map(finish_session).transpose()
 }
@@ -102,24 +107,32 @@ fn sparse_to_bytes(points: &[DepthPoint]) -> Vec<u8> {
 }
 
 fn sparse_from_bytes(b: &[u8]) -> Result<Vec<DepthPoint>> {
-    if b.len() % 12 != 0 {
-        return Err(Error::Storage(format!("sparse depth blob of {} bytes is not a multiple of 12", b.len())));
+    if !b.len().is_multiple_of(12) {
+        return Err(Error::Storage(format!(
+            "sparse depth blob of {} bytes is not a multiple of 12",
+            b.len()
+        )));
     }
     Ok(b.chunks_exact(12)
         .map(|c| {
             let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
-            DepthPoint { u: f(0), v: f(4), inverse_depth: f(8) }
+            DepthPoint {
+                u: f(0),
+                v: f(4),
+                inverse_depth: f(8),
+            }
         })
         .collect())
 }
 
 pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> Result<()> {
     let [x, y, z, qx, qy, qz, qw] = kf.world_from_camera.to_array();
-    let (depth_blob, depth_points, depth_scale): (Option<Vec<u8>>, u32, Option<f64>) = match &kf.depth {
-        Depth::None => (None, 0, None),
-        Depth::Sparse(p) => (Some(sparse_to_bytes(p)), p.len() as u32, None),
-        Depth::Image { png, scale } => (Some(png.clone()), 0, Some(*scale)),
-    };
+    let (depth_blob, depth_points, depth_scale): (Option<Vec<u8>>, u32, Option<f64>) =
+        match &kf.depth {
+            Depth::None => (None, 0, None),
+            Depth::Sparse(p) => (Some(sparse_to_bytes(p)), p.len() as u32, None),
+            Depth::Image { png, scale } => (Some(png.clone()), 0, Some(*scale)),
+        };
     tx.execute(
         "INSERT INTO keyframes(session_id, keyframe_id, timestamp, tx, ty, tz, qx, qy, qz, qw, image_format, image,
                                depth_kind, depth, depth_points, depth_scale, content_hash, received_at)
@@ -148,12 +161,28 @@ pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> Result<()> 
     tx.execute(
         "INSERT INTO client_poses(session_id, keyframe_id, tx, ty, tz, qx, qy, qz, qw, updated_at)
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-        params![kf.session_id, kf.keyframe_id as i64, x, y, z, qx, qy, qz, qw, kf.received_at],
+        params![
+            kf.session_id,
+            kf.keyframe_id as i64,
+            x,
+            y,
+            z,
+            qx,
+            qy,
+            qz,
+            qw,
+            kf.received_at
+        ],
     )?;
     Ok(())
 }
 
-pub fn keyframes(c: &Connection, session_id: &str, after: Option<u64>, limit: u32) -> Result<Vec<KeyframeInfo>> {
+pub fn keyframes(
+    c: &Connection,
+    session_id: &str,
+    after: Option<u64>,
+    limit: u32,
+) -> Result<Vec<KeyframeInfo>> {
     let mut stmt = c.prepare(
         "SELECT k.keyframe_id, k.timestamp, p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw,
                 k.tx, k.ty, k.tz, k.qx, k.qy, k.qz, k.qw,
@@ -181,14 +210,19 @@ pub fn keyframes(c: &Connection, session_id: &str, after: Option<u64>, limit: u3
     })?;
     rows.map(|r| {
         let (mut info, format) = r?;
-        info.image_format = ImageFormat::parse(&format)
-            .ok_or_else(|| Error::Storage(format!("unknown image format `{format}` in the store")))?;
+        info.image_format = ImageFormat::parse(&format).ok_or_else(|| {
+            Error::Storage(format!("unknown image format `{format}` in the store"))
+        })?;
         Ok(info)
     })
     .collect()
 }
 
-pub fn keyframe_image(c: &Connection, session_id: &str, keyframe_id: u64) -> Result<Option<(ImageFormat, Vec<u8>)>> {
+pub fn keyframe_image(
+    c: &Connection,
+    session_id: &str,
+    keyframe_id: u64,
+) -> Result<Option<(ImageFormat, Vec<u8>)>> {
     let row: Option<(String, Vec<u8>)> = c
         .query_row(
             "SELECT image_format, image FROM keyframes WHERE session_id = ?1 AND keyframe_id = ?2",
@@ -197,7 +231,8 @@ pub fn keyframe_image(c: &Connection, session_id: &str, keyframe_id: u64) -> Res
         )
         .optional()?;
     row.map(|(f, data)| {
-        let format = ImageFormat::parse(&f).ok_or_else(|| Error::Storage(format!("unknown image format `{f}`")))?;
+        let format = ImageFormat::parse(&f)
+            .ok_or_else(|| Error::Storage(format!("unknown image format `{f}`")))?;
         Ok((format, data))
     })
     .transpose()
@@ -215,7 +250,9 @@ pub fn keyframe_depth(c: &Connection, session_id: &str, keyframe_id: u64) -> Res
         ("none", _, _) => Ok(Depth::None),
         ("sparse", Some(b), _) => Ok(Depth::Sparse(sparse_from_bytes(&b)?)),
         ("image", Some(png), Some(scale)) => Ok(Depth::Image { png, scale }),
-        (k, _, _) => Err(Error::Storage(format!("inconsistent depth of kind `{k}` in the store"))),
+        (k, _, _) => Err(Error::Storage(format!(
+            "inconsistent depth of kind `{k}` in the store"
+        ))),
     })
     .transpose()
 }
@@ -249,7 +286,11 @@ pub fn trajectory(c: &Connection, session_id: &str) -> Result<Trajectory> {
             })
         })?
         .collect::<rusqlite::Result<Vec<_>>>()?;
-    Ok(Trajectory { session_id: session_id.to_string(), revision: revision as u64, poses })
+    Ok(Trajectory {
+        session_id: session_id.to_string(),
+        revision: revision as u64,
+        poses,
+    })
 }
 
 pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
@@ -261,7 +302,10 @@ pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
     let rows = stmt.query_map([session_id], |r| {
         let scale: Option<f64> = r.get(12)?;
         let match_from_query = match scale {
-            Some(scale) => Some(Sim3Pose { pose: pose_at(r, 5)?, scale }),
+            Some(scale) => Some(Sim3Pose {
+                pose: pose_at(r, 5)?,
+                scale,
+            }),
             None => None,
         };
         Ok(LoopRecord {

@@ -21,7 +21,9 @@ pub fn shared_data() -> PathBuf {
             return candidate;
         }
         if !dir.pop() {
-            panic!("shared data not found: set LOOPD_SHARED to the folder that holds data/tum_fr1_rpy");
+            panic!(
+                "shared data not found: set LOOPD_SHARED to the folder that holds data/tum_fr1_rpy"
+            );
         }
     }
 }
@@ -38,19 +40,29 @@ pub struct Frame {
 /// The first `n` frames of TUM fr1_rpy with their nearest ground-truth poses.
 pub fn tum_frames(n: usize) -> Vec<Frame> {
     let root = shared_data().join("tum_fr1_rpy");
-    let text = std::fs::read_to_string(root.join("frame_poses_nearest_gt.txt")).expect("frame_poses_nearest_gt.txt");
+    let text = std::fs::read_to_string(root.join("frame_poses_nearest_gt.txt"))
+        .expect("frame_poses_nearest_gt.txt");
     text.lines()
         .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
         .take(n)
         .map(|l| {
             let v: Vec<&str> = l.split_whitespace().collect();
             let f = |i: usize| v[i].parse::<f64>().expect("number");
-            let jpeg = std::fs::read(root.join("rgb").join(format!("{}.jpg", v[1]))).expect("frame jpeg");
+            let jpeg =
+                std::fs::read(root.join("rgb").join(format!("{}.jpg", v[1]))).expect("frame jpeg");
             Frame {
                 index: v[0].parse().expect("index"),
                 timestamp: f(1),
                 jpeg,
-                pose: pb::Pose { tx: f(4), ty: f(5), tz: f(6), qx: f(7), qy: f(8), qz: f(9), qw: f(10) },
+                pose: pb::Pose {
+                    tx: f(4),
+                    ty: f(5),
+                    tz: f(6),
+                    qx: f(7),
+                    qy: f(8),
+                    qz: f(9),
+                    qw: f(10),
+                },
             }
         })
         .collect()
@@ -93,7 +105,9 @@ pub fn config(dir: &Path) -> Config {
 
 /// Starts a server in this process.
 pub async fn start(dir: &Path) -> RunningServer {
-    loopd::server::start(&config(dir)).await.expect("server starts")
+    loopd::server::start(&config(dir))
+        .await
+        .expect("server starts")
 }
 
 /// A gRPC client of a server.
@@ -108,7 +122,11 @@ pub async fn grpc(addr: std::net::SocketAddr) -> LoopClosureClient<Channel> {
 /// Creates a TUM-sized session.
 pub async fn create_session(client: &mut LoopClosureClient<Channel>, name: &str) -> pb::Session {
     client
-        .create_session(pb::CreateSessionRequest { name: name.into(), intrinsics: Some(tum_intrinsics()), map: String::new() })
+        .create_session(pb::CreateSessionRequest {
+            name: name.into(),
+            intrinsics: Some(tum_intrinsics()),
+            map: String::new(),
+        })
         .await
         .expect("create session")
         .into_inner()
@@ -126,7 +144,11 @@ pub struct Snapshot {
 /// Reads a session's snapshot over gRPC.
 pub async fn snapshot(client: &mut LoopClosureClient<Channel>, session: &str) -> Snapshot {
     let infos = client
-        .list_keyframes(pb::ListKeyframesRequest { session_id: session.into(), after_keyframe_id: None, limit: 0 })
+        .list_keyframes(pb::ListKeyframesRequest {
+            session_id: session.into(),
+            after_keyframe_id: None,
+            limit: 0,
+        })
         .await
         .expect("list keyframes")
         .into_inner()
@@ -134,21 +156,35 @@ pub async fn snapshot(client: &mut LoopClosureClient<Channel>, session: &str) ->
     let mut images = Vec::new();
     for k in &infos {
         let img = client
-            .get_keyframe_image(pb::GetKeyframeImageRequest { session_id: session.into(), keyframe_id: k.keyframe_id })
+            .get_keyframe_image(pb::GetKeyframeImageRequest {
+                session_id: session.into(),
+                keyframe_id: k.keyframe_id,
+            })
             .await
             .expect("image")
             .into_inner();
         images.push(img.data);
     }
     let trajectory = client
-        .get_trajectory(pb::GetTrajectoryRequest { session_id: session.into() })
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: session.into(),
+        })
         .await
         .expect("trajectory")
         .into_inner();
     Snapshot {
         keyframes: infos
             .into_iter()
-            .map(|k| (k.keyframe_id, k.timestamp, k.world_from_camera, k.image_format, k.image_bytes, k.depth_kind))
+            .map(|k| {
+                (
+                    k.keyframe_id,
+                    k.timestamp,
+                    k.world_from_camera,
+                    k.image_format,
+                    k.image_bytes,
+                    k.depth_kind,
+                )
+            })
             .collect(),
         images,
         trajectory,
@@ -166,7 +202,14 @@ pub struct ServerProcess {
 pub fn spawn_server(dir: &Path, grpc_port: u16) -> ServerProcess {
     use std::io::BufRead;
     let mut child = Command::new(env!("CARGO_BIN_EXE_loopd"))
-        .args(["serve", "--grpc-addr", &format!("127.0.0.1:{grpc_port}"), "--http-addr", "127.0.0.1:0", "--data-dir"])
+        .args([
+            "serve",
+            "--grpc-addr",
+            &format!("127.0.0.1:{grpc_port}"),
+            "--http-addr",
+            "127.0.0.1:0",
+            "--data-dir",
+        ])
         .arg(dir)
         .env("LOOPD_LOG", "warn")
         .stdout(Stdio::piped())
@@ -175,8 +218,11 @@ pub fn spawn_server(dir: &Path, grpc_port: u16) -> ServerProcess {
         .expect("spawn loopd");
     let stdout = child.stdout.take().expect("stdout");
     let mut line = String::new();
-    std::io::BufReader::new(stdout).read_line(&mut line).expect("read listening line");
-    let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("bad listening line {line:?}: {e}"));
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("read listening line");
+    let v: serde_json::Value =
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("bad listening line {line:?}: {e}"));
     ServerProcess {
         child,
         grpc: v["grpc"].as_str().expect("grpc").parse().expect("addr"),
@@ -185,5 +231,9 @@ pub fn spawn_server(dir: &Path, grpc_port: u16) -> ServerProcess {
 
 /// A free TCP port on loopback (bound and released; good enough for tests).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }

@@ -12,15 +12,27 @@ use tokio_stream::StreamExt;
 use crate::common::*;
 
 /// Streams frames until the server dies, recording each acknowledged id.
-async fn stream_until_dead(addr: std::net::SocketAddr, session: String, frames: Arc<Vec<Frame>>, acked: Arc<Mutex<Vec<u64>>>) {
-    let Ok(mut client) = loopd_proto::v1::loop_closure_client::LoopClosureClient::connect(format!("http://{addr}")).await else {
+async fn stream_until_dead(
+    addr: std::net::SocketAddr,
+    session: String,
+    frames: Arc<Vec<Frame>>,
+    acked: Arc<Mutex<Vec<u64>>>,
+) {
+    let Ok(mut client) =
+        loopd_proto::v1::loop_closure_client::LoopClosureClient::connect(format!("http://{addr}"))
+            .await
+    else {
         return;
     };
     let msgs: Vec<pb::StreamKeyframesRequest> = frames
         .iter()
-        .map(|f| pb::StreamKeyframesRequest { item: Some(Item::Keyframe(keyframe(&session, f))) })
+        .map(|f| pb::StreamKeyframesRequest {
+            item: Some(Item::Keyframe(keyframe(&session, f))),
+        })
         .collect();
-    let Ok(r) = client.stream_keyframes(tokio_stream::iter(msgs)).await else { return };
+    let Ok(r) = client.stream_keyframes(tokio_stream::iter(msgs)).await else {
+        return;
+    };
     let mut responses = r.into_inner();
     while let Some(Ok(r)) = responses.next().await {
         if let Some(Event::Ack(a)) = r.event {
@@ -39,9 +51,16 @@ async fn sigkill_at_20_random_moments_loses_no_acknowledged_keyframe() {
     for round in 0..20 {
         let mut server = spawn_server(dir.path(), 0);
         let mut client = grpc(server.grpc).await;
-        let session = create_session(&mut client, &format!("crash-{round}")).await.id;
+        let session = create_session(&mut client, &format!("crash-{round}"))
+            .await
+            .id;
         let acked = Arc::new(Mutex::new(Vec::new()));
-        let task = tokio::spawn(stream_until_dead(server.grpc, session.clone(), frames.clone(), acked.clone()));
+        let task = tokio::spawn(stream_until_dead(
+            server.grpc,
+            session.clone(),
+            frames.clone(),
+            acked.clone(),
+        ));
         let delay = Duration::from_millis(rng.random_range(5..600));
         tokio::time::sleep(delay).await;
         server.child.kill().expect("SIGKILL");
@@ -56,7 +75,10 @@ async fn sigkill_at_20_random_moments_loses_no_acknowledged_keyframe() {
         let snap = snapshot(&mut client, &session).await;
         let stored: Vec<u64> = snap.keyframes.iter().map(|k| k.0).collect();
         for id in &acked {
-            assert!(stored.contains(id), "round {round} (kill after {delay:?}): acknowledged keyframe {id} lost");
+            assert!(
+                stored.contains(id),
+                "round {round} (kill after {delay:?}): acknowledged keyframe {id} lost"
+            );
         }
         // Whatever is stored (acknowledged or committed just before the kill) is intact.
         for (k, img) in snap.keyframes.iter().zip(&snap.images) {
@@ -65,16 +87,28 @@ async fn sigkill_at_20_random_moments_loses_no_acknowledged_keyframe() {
             assert_eq!(img, &f.jpeg, "round {round}: image of keyframe {}", k.0);
         }
         // Earlier rounds' sessions are untouched.
-        let all = client.list_sessions(pb::ListSessionsRequest::default()).await.unwrap().into_inner().sessions;
+        let all = client
+            .list_sessions(pb::ListSessionsRequest::default())
+            .await
+            .unwrap()
+            .into_inner()
+            .sessions;
         for (s, n) in &sessions {
             let count = all.iter().find(|x| &x.id == s).map(|x| x.keyframe_count);
-            assert_eq!(count, Some(*n as u64), "an earlier session changed after round {round}");
+            assert_eq!(
+                count,
+                Some(*n as u64),
+                "an earlier session changed after round {round}"
+            );
         }
         sessions.push((session, stored.len()));
         restarted.child.kill().unwrap();
         restarted.child.wait().unwrap();
     }
-    assert!(total_acked > 0, "the kills all came before any acknowledgement: the test checked nothing");
+    assert!(
+        total_acked > 0,
+        "the kills all came before any acknowledgement: the test checked nothing"
+    );
     let store = loopd::store::Store::open(dir.path()).unwrap();
     store.integrity_check().unwrap();
     eprintln!("20 kills, {total_acked} acknowledged keyframes checked");
@@ -94,7 +128,11 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     let endpoint = loopd_client::link::endpoint(&format!("http://127.0.0.1:{port}")).unwrap();
     let (kf_tx, kf_rx) = tokio::sync::mpsc::channel(8);
     let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel(1024);
-    let config = LinkConfig { session_id: session.clone(), max_in_flight: 8, reconnect_deadline: Duration::from_secs(30) };
+    let config = LinkConfig {
+        session_id: session.clone(),
+        max_in_flight: 8,
+        reconnect_deadline: Duration::from_secs(30),
+    };
     let link = tokio::spawn(run(endpoint, config, kf_rx, ev_tx));
     let sid = session.clone();
     let to_send = frames.clone();
@@ -115,14 +153,22 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let mut server = spawn_server(dir.path(), port);
     producer.await.unwrap();
-    let stats = tokio::time::timeout(Duration::from_secs(60), link).await.expect("link finishes").unwrap().unwrap();
+    let stats = tokio::time::timeout(Duration::from_secs(60), link)
+        .await
+        .expect("link finishes")
+        .unwrap()
+        .unwrap();
     assert!(stats.reconnects >= 1, "{stats:?}");
     assert_eq!(stats.acknowledged, frames.len() as u64, "{stats:?}");
     assert_eq!(stats.rejected, 0);
     let mut client = grpc(server.grpc).await;
     let snap = snapshot(&mut client, &session).await;
     let ids: Vec<u64> = snap.keyframes.iter().map(|k| k.0).collect();
-    assert_eq!(ids, frames.iter().map(|f| f.index).collect::<Vec<_>>(), "each keyframe stored exactly once");
+    assert_eq!(
+        ids,
+        frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+        "each keyframe stored exactly once"
+    );
     for (img, f) in snap.images.iter().zip(&frames) {
         assert_eq!(img, &f.jpeg);
     }

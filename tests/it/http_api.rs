@@ -7,7 +7,8 @@ use crate::common::*;
 
 #[test]
 fn openapi_document_lists_exactly_the_served_routes() {
-    let doc: serde_json::Value = serde_json::from_str(loopd::api::http::OPENAPI_JSON).expect("valid JSON");
+    let doc: serde_json::Value =
+        serde_json::from_str(loopd::api::http::OPENAPI_JSON).expect("valid JSON");
     assert_eq!(doc["openapi"].as_str().unwrap().chars().next(), Some('3'));
     let mut documented = BTreeSet::new();
     for (path, item) in doc["paths"].as_object().unwrap() {
@@ -15,8 +16,10 @@ fn openapi_document_lists_exactly_the_served_routes() {
             documented.insert((method.clone(), path.clone()));
         }
     }
-    let served: BTreeSet<(String, String)> =
-        loopd::api::http::ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    let served: BTreeSet<(String, String)> = loopd::api::http::ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
     assert_eq!(documented, served);
 }
 
@@ -26,8 +29,24 @@ async fn health_openapi_and_metrics_answer_and_count() {
     let server = start(dir.path()).await;
     let base = format!("http://{}", server.http_addr);
     let http = reqwest::Client::new();
-    assert_eq!(http.get(format!("{base}/healthz")).send().await.unwrap().text().await.unwrap(), "ok\n");
-    let doc: serde_json::Value = http.get(format!("{base}/v1/openapi.json")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(
+        http.get(format!("{base}/healthz"))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap(),
+        "ok\n"
+    );
+    let doc: serde_json::Value = http
+        .get(format!("{base}/v1/openapi.json"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert!(doc["paths"]["/v1/sessions/{id}/trajectory"].is_object());
 
     let mut client = grpc(server.grpc_addr).await;
@@ -36,7 +55,10 @@ async fn health_openapi_and_metrics_answer_and_count() {
     for f in &frames {
         client.add_keyframe(keyframe(&session, f)).await.unwrap();
     }
-    client.add_keyframe(keyframe(&session, &frames[0])).await.unwrap(); // duplicate
+    client
+        .add_keyframe(keyframe(&session, &frames[0]))
+        .await
+        .unwrap(); // duplicate
     let mut bad = keyframe(&session, &frames[0]);
     bad.keyframe_id = 50;
     bad.image.truncate(10);
@@ -45,7 +67,14 @@ async fn health_openapi_and_metrics_answer_and_count() {
     unknown.session_id = "nope".into();
     client.add_keyframe(unknown).await.unwrap_err();
 
-    let m = http.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    let m = http
+        .get(format!("{base}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
     let value = |name: &str| -> f64 {
         m.lines()
             .find(|l| l.starts_with(name))
@@ -56,9 +85,18 @@ async fn health_openapi_and_metrics_answer_and_count() {
     assert_eq!(value("loopd_keyframes_received_total"), 6.0);
     assert_eq!(value("loopd_keyframes_stored_total"), 3.0);
     assert_eq!(value("loopd_keyframes_duplicate_total"), 1.0);
-    assert_eq!(value("loopd_keyframes_rejected_total{reason=\"invalid_argument\"}"), 1.0);
-    assert_eq!(value("loopd_keyframes_rejected_total{reason=\"not_found\"}"), 1.0);
-    assert!(m.contains("loopd_request_duration_seconds_count{api=\"grpc\",method=\"AddKeyframe\"} 6"), "{m}");
+    assert_eq!(
+        value("loopd_keyframes_rejected_total{reason=\"invalid_argument\"}"),
+        1.0
+    );
+    assert_eq!(
+        value("loopd_keyframes_rejected_total{reason=\"not_found\"}"),
+        1.0
+    );
+    assert!(
+        m.contains("loopd_request_duration_seconds_count{api=\"grpc\",method=\"AddKeyframe\"} 6"),
+        "{m}"
+    );
     assert!(m.contains("loopd_streams_active"));
     server.shutdown().await;
 }

@@ -15,9 +15,15 @@ pub async fn stream_all(
 ) -> Vec<u64> {
     let msgs: Vec<pb::StreamKeyframesRequest> = frames
         .iter()
-        .map(|f| pb::StreamKeyframesRequest { item: Some(Item::Keyframe(keyframe(session, f))) })
+        .map(|f| pb::StreamKeyframesRequest {
+            item: Some(Item::Keyframe(keyframe(session, f))),
+        })
         .collect();
-    let mut responses = client.stream_keyframes(tokio_stream::iter(msgs)).await.expect("stream").into_inner();
+    let mut responses = client
+        .stream_keyframes(tokio_stream::iter(msgs))
+        .await
+        .expect("stream")
+        .into_inner();
     let mut acked = Vec::new();
     while let Some(r) = responses.next().await {
         match r.expect("stream item").event {
@@ -41,7 +47,11 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
     let mut client = grpc(server.grpc_addr).await;
     let session = create_session(&mut client, "fr1_rpy").await;
     let acked = stream_all(&mut client, &session.id, &frames).await;
-    assert_eq!(acked, frames.iter().map(|f| f.index).collect::<Vec<_>>(), "every keyframe acknowledged, in order");
+    assert_eq!(
+        acked,
+        frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+        "every keyframe acknowledged, in order"
+    );
 
     // gRPC read-back: poses and image bytes exactly as sent.
     let before = snapshot(&mut client, &session.id).await;
@@ -57,28 +67,59 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
     // HTTP read-back.
     let http = reqwest::Client::new();
     let base = format!("http://{}", server.http_addr);
-    let s: serde_json::Value = http.get(format!("{base}/v1/sessions/{}", session.id)).send().await.unwrap().json().await.unwrap();
+    let s: serde_json::Value = http
+        .get(format!("{base}/v1/sessions/{}", session.id))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert_eq!(s["keyframe_count"], 60);
-    let list: serde_json::Value =
-        http.get(format!("{base}/v1/sessions/{}/keyframes", session.id)).send().await.unwrap().json().await.unwrap();
+    let list: serde_json::Value = http
+        .get(format!("{base}/v1/sessions/{}/keyframes", session.id))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     let kfs = list["keyframes"].as_array().unwrap();
     assert_eq!(kfs.len(), 60);
     for (k, f) in kfs.iter().zip(&frames) {
         let t = &k["world_from_camera"]["translation"];
         let q = &k["world_from_camera"]["rotation_xyzw"];
-        assert_eq!([t[0].as_f64(), t[1].as_f64(), t[2].as_f64()], [Some(f.pose.tx), Some(f.pose.ty), Some(f.pose.tz)]);
+        assert_eq!(
+            [t[0].as_f64(), t[1].as_f64(), t[2].as_f64()],
+            [Some(f.pose.tx), Some(f.pose.ty), Some(f.pose.tz)]
+        );
         assert_eq!(
             [q[0].as_f64(), q[1].as_f64(), q[2].as_f64(), q[3].as_f64()],
-            [Some(f.pose.qx), Some(f.pose.qy), Some(f.pose.qz), Some(f.pose.qw)]
+            [
+                Some(f.pose.qx),
+                Some(f.pose.qy),
+                Some(f.pose.qz),
+                Some(f.pose.qw)
+            ]
         );
     }
     for f in frames.iter().step_by(7) {
-        let r = http.get(format!("{base}/v1/sessions/{}/keyframes/{}/image", session.id, f.index)).send().await.unwrap();
+        let r = http
+            .get(format!(
+                "{base}/v1/sessions/{}/keyframes/{}/image",
+                session.id, f.index
+            ))
+            .send()
+            .await
+            .unwrap();
         assert_eq!(r.headers()["content-type"], "image/jpeg");
         assert_eq!(r.bytes().await.unwrap().as_ref(), f.jpeg.as_slice());
     }
     let tum = http
-        .get(format!("{base}/v1/sessions/{}/trajectory?format=tum", session.id))
+        .get(format!(
+            "{base}/v1/sessions/{}/trajectory?format=tum",
+            session.id
+        ))
         .send()
         .await
         .unwrap()
@@ -91,7 +132,12 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
     server.shutdown().await;
     let server = start(dir.path()).await;
     let mut client = grpc(server.grpc_addr).await;
-    let sessions = client.list_sessions(pb::ListSessionsRequest::default()).await.unwrap().into_inner().sessions;
+    let sessions = client
+        .list_sessions(pb::ListSessionsRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .sessions;
     assert_eq!(sessions.len(), 1);
     assert_eq!(sessions[0].id, session.id);
     assert_eq!(sessions[0].keyframe_count, 60);
@@ -108,7 +154,15 @@ async fn pose_updates_change_the_client_pose_and_persist() {
     let mut client = grpc(server.grpc_addr).await;
     let session = create_session(&mut client, "updates").await;
     stream_all(&mut client, &session.id, &frames).await;
-    let new_pose = pb::Pose { tx: 9.0, ty: 8.0, tz: 7.0, qx: 0.0, qy: 0.0, qz: 0.0, qw: 1.0 };
+    let new_pose = pb::Pose {
+        tx: 9.0,
+        ty: 8.0,
+        tz: 7.0,
+        qx: 0.0,
+        qy: 0.0,
+        qz: 0.0,
+        qw: 1.0,
+    };
     let upd = pb::StreamKeyframesRequest {
         item: Some(Item::PoseUpdate(pb::PoseUpdate {
             session_id: session.id.clone(),
@@ -116,7 +170,11 @@ async fn pose_updates_change_the_client_pose_and_persist() {
             world_from_camera: Some(new_pose),
         })),
     };
-    let mut r = client.stream_keyframes(tokio_stream::iter(vec![upd])).await.unwrap().into_inner();
+    let mut r = client
+        .stream_keyframes(tokio_stream::iter(vec![upd]))
+        .await
+        .unwrap()
+        .into_inner();
     match r.next().await.unwrap().unwrap().event {
         Some(Event::Ack(a)) => assert!(a.pose_update && a.keyframe_id == frames[1].index),
         other => panic!("expected an ack, got {other:?}"),
@@ -124,11 +182,21 @@ async fn pose_updates_change_the_client_pose_and_persist() {
     server.shutdown().await;
     let server = start(dir.path()).await;
     let mut client = grpc(server.grpc_addr).await;
-    let t = client.get_trajectory(pb::GetTrajectoryRequest { session_id: session.id.clone() }).await.unwrap().into_inner();
+    let t = client
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: session.id.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(t.poses[1].world_from_camera, Some(new_pose));
     assert_eq!(t.poses[0].world_from_camera, Some(frames[0].pose));
     // The original pose is kept for the resend check: an identical resend is still a duplicate.
-    let ack = client.add_keyframe(keyframe(&session.id, &frames[1])).await.unwrap().into_inner();
+    let ack = client
+        .add_keyframe(keyframe(&session.id, &frames[1]))
+        .await
+        .unwrap()
+        .into_inner();
     assert!(ack.duplicate);
     server.shutdown().await;
 }
@@ -145,11 +213,20 @@ async fn deleting_a_session_removes_it_and_only_it() {
     stream_all(&mut client, &b.id, &frames).await;
     let before_b = snapshot(&mut client, &b.id).await;
     let http = reqwest::Client::new();
-    let r = http.delete(format!("http://{}/v1/sessions/{}", server.http_addr, a.id)).send().await.unwrap();
+    let r = http
+        .delete(format!("http://{}/v1/sessions/{}", server.http_addr, a.id))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
     let v: serde_json::Value = r.json().await.unwrap();
     assert_eq!(v["deleted_keyframes"], 4);
-    let err = client.get_session(pb::GetSessionRequest { session_id: a.id.clone() }).await.unwrap_err();
+    let err = client
+        .get_session(pb::GetSessionRequest {
+            session_id: a.id.clone(),
+        })
+        .await
+        .unwrap_err();
     assert_eq!(err.code(), tonic::Code::NotFound);
     assert_eq!(snapshot(&mut client, &b.id).await, before_b);
     server.service.store().integrity_check().unwrap();

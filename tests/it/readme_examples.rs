@@ -8,14 +8,28 @@ use crate::common::*;
 
 /// The fenced block that follows the `<!-- tested: api-examples -->` marker.
 fn readme_block() -> String {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).expect("README.md");
-    let after = readme.split("<!-- tested: api-examples -->").nth(1).expect("marker in README.md");
-    let body = after.split("```bash\n").nth(1).expect("bash block after the marker");
-    body.split("\n```").next().expect("closing fence").to_string()
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
+        .expect("README.md");
+    let after = readme
+        .split("<!-- tested: api-examples -->")
+        .nth(1)
+        .expect("marker in README.md");
+    let body = after
+        .split("```bash\n")
+        .nth(1)
+        .expect("bash block after the marker");
+    body.split("\n```")
+        .next()
+        .expect("closing fence")
+        .to_string()
 }
 
 fn grpcurl_available() -> bool {
-    Command::new("grpcurl").arg("-version").output().map(|o| o.status.success()).unwrap_or(false)
+    Command::new("grpcurl")
+        .arg("-version")
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -48,7 +62,10 @@ async fn readme_grpcurl_and_curl_examples_work_as_printed() {
     .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "README examples failed\nstdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(
+        out.status.success(),
+        "README examples failed\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
     // What each kind of call must have shown.
     for needle in [
         "loopd.v1.LoopClosure\n",
@@ -62,10 +79,17 @@ async fn readme_grpcurl_and_curl_examples_work_as_printed() {
         "loopd_keyframes_stored_total 1",
         "\"openapi\"",
     ] {
-        assert!(stdout.contains(needle), "README output lacks {needle:?}:\n{stdout}");
+        assert!(
+            stdout.contains(needle),
+            "README output lacks {needle:?}:\n{stdout}"
+        );
     }
     let image = std::fs::read("/tmp/loopd-keyframe-0.jpg").unwrap();
-    let original = std::fs::read(shared_data().join("tum_fr1_rpy/rgb/1305031229.528748.jpg")).unwrap();
-    assert_eq!(image, original, "the image read back over HTTP is the one sent");
+    let original =
+        std::fs::read(shared_data().join("tum_fr1_rpy/rgb/1305031229.528748.jpg")).unwrap();
+    assert_eq!(
+        image, original,
+        "the image read back over HTTP is the one sent"
+    );
     server.shutdown().await;
 }

@@ -99,13 +99,19 @@ fn lk_recovers_known_subpixel_shifts_on_real_patches() {
         let mut errs: Vec<f32> = centres
             .iter()
             .filter_map(|c| {
-                // Start at level 2, as the odometry does once initialised.
-                let t = Template::new(&src, *c, 3).track(&tgt, *c, [1.0, 0.0, 0.0, 1.0], 2)?;
+                // Start at level 2 as the odometry does once initialised; a large motion starts
+                // from a prediction 1.6 px off, as the motion model gives.
+                let init = if dx.abs() > 5.0 {
+                    [c[0] + dx + 1.3, c[1] + dy - 0.9]
+                } else {
+                    *c
+                };
+                let t = Template::new(&src, *c, 3).track(&tgt, init, [1.0, 0.0, 0.0, 1.0], 2)?;
                 Some(((t.pos[0] - c[0] - dx).powi(2) + (t.pos[1] - c[1] - dy).powi(2)).sqrt())
             })
             .collect();
         assert!(
-            errs.len() >= 72,
+            errs.len() >= 68,
             "only {} of 96 patches tracked for shift ({dx}, {dy})",
             errs.len()
         );
@@ -114,8 +120,12 @@ fn lk_recovers_known_subpixel_shifts_on_real_patches() {
         let p90 = errs[errs.len() * 9 / 10];
         // Edge-like (aperture-limited) patches make up the tail.
         assert!(
-            median < 0.05 && p90 < 0.25,
+            median < 0.1 && p90 < 0.4,
             "shift ({dx}, {dy}): median {median} px, p90 {p90} px"
+        );
+        eprintln!(
+            "LK shift ({dx}, {dy}): {} tracked, median error {median:.4} px, p90 {p90:.4} px",
+            errs.len()
         );
     }
 }

@@ -12,7 +12,12 @@ use crate::error::EvalError;
 use crate::trajectory::Trajectory;
 
 /// evo's `matching_time_indices(stamps_1, stamps_2, max_diff, offset_2)`.
-pub fn matching_time_indices(s1: &[f64], s2: &[f64], max_diff: f64, offset_2: f64) -> (Vec<usize>, Vec<usize>) {
+pub fn matching_time_indices(
+    s1: &[f64],
+    s2: &[f64],
+    max_diff: f64,
+    offset_2: f64,
+) -> (Vec<usize>, Vec<usize>) {
     let s2: Vec<f64> = s2.iter().map(|s| s + offset_2).collect();
     let (mut m1, mut m2) = (Vec::new(), Vec::new());
     if s2.is_empty() {
@@ -43,7 +48,11 @@ pub fn matching_time_indices(s1: &[f64], s2: &[f64], max_diff: f64, offset_2: f6
             i2 = s2.len() - 1;
         }
         let diff_ub = s2[i2] - t;
-        let diff_lb = if i2 > 0 { t - s2[i2 - 1] } else { f64::INFINITY };
+        let diff_lb = if i2 > 0 {
+            t - s2[i2 - 1]
+        } else {
+            f64::INFINITY
+        };
         let best = if diff_ub <= max_diff && diff_ub < diff_lb {
             i2
         } else if diff_lb <= max_diff && diff_lb <= diff_ub {
@@ -77,8 +86,11 @@ pub fn associate(
         _ => return Err(EvalError::MixedStamps),
     };
     let second_longer = estimate.len() > reference.len();
-    let (short, long, s_short, s_long) =
-        if second_longer { (reference, estimate, s_ref, s_est) } else { (estimate, reference, s_est, s_ref) };
+    let (short, long, s_short, s_long) = if second_longer {
+        (reference, estimate, s_ref, s_est)
+    } else {
+        (estimate, reference, s_est, s_ref)
+    };
     let off = if second_longer { offset_2 } else { -offset_2 };
     let (i_short, i_long) = matching_time_indices(s_short, s_long, max_diff, off);
     if i_short.is_empty() {
@@ -86,5 +98,9 @@ pub fn associate(
     }
     let short = short.reduce_to_ids(&i_short);
     let long = long.reduce_to_ids(&i_long);
-    Ok(if second_longer { (short, long) } else { (long, short) })
+    Ok(if second_longer {
+        (short, long)
+    } else {
+        (long, short)
+    })
 }

@@ -55,6 +55,9 @@ pub struct RpeArgs {
     /// Unit of the delta: frames (`f`) or metres of reference path (`m`).
     #[arg(long, value_enum, default_value = "f")]
     pub delta_unit: DeltaUnit,
+    /// Choose pose pairs on the reference instead of the estimate (evo's `--pairs_from_reference`).
+    #[arg(long)]
+    pub pairs_from_reference: bool,
 }
 
 /// `loopd eval plot` arguments.
@@ -86,8 +89,14 @@ pub fn load_pair(inp: &Inputs) -> anyhow::Result<(Trajectory, Trajectory)> {
     };
     let (r, e) = match inp.format {
         Format::Tum => (read(&inp.reference, read_tum)?, read(&inp.est, read_tum)?),
-        Format::Kitti => (read(&inp.reference, read_kitti)?, read(&inp.est, read_kitti)?),
-        Format::Euroc => (read(&inp.reference, read_euroc_csv)?, read(&inp.est, read_tum)?),
+        Format::Kitti => (
+            read(&inp.reference, read_kitti)?,
+            read(&inp.est, read_kitti)?,
+        ),
+        Format::Euroc => (
+            read(&inp.reference, read_euroc_csv)?,
+            read(&inp.est, read_tum)?,
+        ),
     };
     Ok(associate(&r, &e, inp.t_max_diff, 0.0)?)
 }
@@ -104,8 +113,19 @@ fn print(name: &str, res: &MetricResult, json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         let s = &res.stats;
-        println!("{name} (translation, m), {} pairs, alignment scale {:.10}", res.num_pairs, res.alignment_scale);
-        for (k, v) in [("rmse", s.rmse), ("mean", s.mean), ("median", s.median), ("std", s.std), ("min", s.min), ("max", s.max), ("sse", s.sse)] {
+        println!(
+            "{name} (translation, m), {} pairs, alignment scale {:.10}",
+            res.num_pairs, res.alignment_scale
+        );
+        for (k, v) in [
+            ("rmse", s.rmse),
+            ("mean", s.mean),
+            ("median", s.median),
+            ("std", s.std),
+            ("min", s.min),
+            ("max", s.max),
+            ("sse", s.sse),
+        ] {
             println!("{k:>8}\t{v:.6}");
         }
     }
@@ -122,7 +142,14 @@ pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
         }
         EvalCommand::Rpe(a) => {
             let (r, e) = load_pair(&a.inputs)?;
-            let res = rpe_translation(&r, &e, a.inputs.align, a.delta, a.delta_unit)?;
+            let res = rpe_translation(
+                &r,
+                &e,
+                a.inputs.align,
+                a.delta,
+                a.delta_unit,
+                a.pairs_from_reference,
+            )?;
             print("RPE", &res, a.inputs.json)
         }
         EvalCommand::Plot(a) => {

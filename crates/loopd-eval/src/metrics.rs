@@ -4,7 +4,8 @@
 //!   the estimate's translations are multiplied by `s` and every pose is left-multiplied by
 //!   `[R|t]`.
 //! - APE translation: `e_k = ‖p_est,k − p_ref,k‖` over all associated poses.
-//! - RPE translation: for index pairs `(i, j)` chosen on the reference (every `delta` frames, or
+//! - RPE translation: for index pairs `(i, j)` chosen on the (aligned) estimate as evo does by
+//!   default (`--pairs_from_reference` off), or on the reference (every `delta` frames, or
 //!   each time the travelled path reaches `delta` metres, evo ≥ 1.3x: the first pose always starts
 //!   a pair), `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The
 //!   inverse is evo's `se3_inverse` (`[Rᵀ, −Rᵀt]`).
@@ -70,7 +71,11 @@ impl Stats {
         let mut s = e.to_vec();
         s.sort_by(f64::total_cmp);
         let m = s.len();
-        let median = if m % 2 == 1 { s[m / 2] } else { 0.5 * (s[m / 2 - 1] + s[m / 2]) };
+        let median = if m % 2 == 1 {
+            s[m / 2]
+        } else {
+            0.5 * (s[m / 2 - 1] + s[m / 2])
+        };
         Self {
             rmse: (sse / n).sqrt(),
             mean,
@@ -100,15 +105,25 @@ pub struct MetricResult {
 
 /// Aligns `est` onto `reference` (positions only); returns the aligned estimate and the 4×4
 /// `reference_from_estimate` similarity.
-pub fn align(reference: &Trajectory, est: &Trajectory, how: Alignment) -> Result<(Trajectory, Matrix4<f64>), EvalError> {
+pub fn align(
+    reference: &Trajectory,
+    est: &Trajectory,
+    how: Alignment,
+) -> Result<(Trajectory, Matrix4<f64>), EvalError> {
     if how == Alignment::None {
         return Ok((est.clone(), Matrix4::identity()));
     }
-    let sim = umeyama(&est.positions(), &reference.positions(), how == Alignment::Sim3)?;
+    let sim = umeyama(
+        &est.positions(),
+        &reference.positions(),
+        how == Alignment::Sim3,
+    )?;
     let r: Matrix3<f64> = sim.rotation_matrix();
     let mut rigid = Matrix4::identity();
     rigid.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    rigid.fixed_view_mut::<3, 1>(0, 3).copy_from(&sim.translation);
+    rigid
+        .fixed_view_mut::<3, 1>(0, 3)
+        .copy_from(&sim.translation);
     let poses = est
         .poses
         .iter()
@@ -120,7 +135,13 @@ pub fn align(reference: &Trajectory, est: &Trajectory, how: Alignment) -> Result
             rigid * q
         })
         .collect();
-    Ok((Trajectory { stamps: est.stamps.clone(), poses }, sim.to_matrix()))
+    Ok((
+        Trajectory {
+            stamps: est.stamps.clone(),
+            poses,
+        },
+        sim.to_matrix(),
+    ))
 }
 
 fn to_rows(m: &Matrix4<f64>) -> [[f64; 4]; 4] {
@@ -134,18 +155,32 @@ fn to_rows(m: &Matrix4<f64>) -> [[f64; 4]; 4] {
 }
 
 /// APE on the translation part of already associated trajectories.
-pub fn ape_translation(reference: &Trajectory, est: &Trajectory, how: Alignment) -> Result<MetricResult, EvalError> {
+pub fn ape_translation(
+    reference: &Trajectory,
+    est: &Trajectory,
+    how: Alignment,
+) -> Result<MetricResult, EvalError> {
     if reference.len() != est.len() {
         return Err(EvalError::LengthMismatch(reference.len(), est.len()));
     }
     let (aligned, t) = align(reference, est, how)?;
-    let errors: Vec<f64> =
-        aligned.positions().iter().zip(reference.positions()).map(|(a, b)| (a - b).norm()).collect();
+    let errors: Vec<f64> = aligned
+        .positions()
+        .iter()
+        .zip(reference.positions())
+        .map(|(a, b)| (a - b).norm())
+        .collect();
     if errors.is_empty() {
         return Err(EvalError::NoPairs(0.0));
     }
     let s = t.fixed_view::<3, 3>(0, 0).determinant().cbrt();
-    Ok(MetricResult { stats: Stats::from_errors(&errors), num_pairs: errors.len(), alignment_scale: s, alignment: to_rows(&t), errors })
+    Ok(MetricResult {
+        stats: Stats::from_errors(&errors),
+        num_pairs: errors.len(),
+        alignment_scale: s,
+        alignment: to_rows(&t),
+        errors,
+    })
 }
 
 /// evo's `se3_inverse`: `[Rᵀ, −Rᵀt]`.
@@ -160,19 +195,27 @@ fn se3_inverse(p: &Matrix4<f64>) -> Matrix4<f64> {
 
 /// Consecutive index pairs for a delta, as evo's `filter_pairs_by_index` / `filter_pairs_by_path`
 /// (`all_pairs = False`).
-pub fn pose_pairs(reference: &Trajectory, delta: f64, unit: DeltaUnit) -> Result<Vec<(usize, usize)>, EvalError> {
+pub fn pose_pairs(
+    traj: &Trajectory,
+    delta: f64,
+    unit: DeltaUnit,
+) -> Result<Vec<(usize, usize)>, EvalError> {
     let ids: Vec<usize> = match unit {
         DeltaUnit::Frames => {
             if !(delta >= 1.0 && delta.fract() == 0.0) {
-                return Err(EvalError::InvalidArgument(format!("frame delta must be a positive integer, got {delta}")));
+                return Err(EvalError::InvalidArgument(format!(
+                    "frame delta must be a positive integer, got {delta}"
+                )));
             }
-            (0..reference.len()).step_by(delta as usize).collect()
+            (0..traj.len()).step_by(delta as usize).collect()
         }
         DeltaUnit::Meters => {
             if !(delta > 0.0) {
-                return Err(EvalError::InvalidArgument(format!("metre delta must be > 0, got {delta}")));
+                return Err(EvalError::InvalidArgument(format!(
+                    "metre delta must be > 0, got {delta}"
+                )));
             }
-            let pos = reference.positions();
+            let pos = traj.positions();
             let mut ids = vec![0];
             let mut path = 0.0;
             for i in 1..pos.len() {
@@ -192,19 +235,29 @@ pub fn pose_pairs(reference: &Trajectory, delta: f64, unit: DeltaUnit) -> Result
     Ok(pairs)
 }
 
-/// RPE on the translation part of already associated trajectories.
+/// RPE on the translation part of already associated trajectories. Pairs are chosen on the
+/// aligned estimate unless `pairs_from_reference` (evo's default is the estimate).
 pub fn rpe_translation(
     reference: &Trajectory,
     est: &Trajectory,
     how: Alignment,
     delta: f64,
     unit: DeltaUnit,
+    pairs_from_reference: bool,
 ) -> Result<MetricResult, EvalError> {
     if reference.len() != est.len() {
         return Err(EvalError::LengthMismatch(reference.len(), est.len()));
     }
     let (aligned, t) = align(reference, est, how)?;
-    let pairs = pose_pairs(reference, delta, unit)?;
+    let pairs = pose_pairs(
+        if pairs_from_reference {
+            reference
+        } else {
+            &aligned
+        },
+        delta,
+        unit,
+    )?;
     let errors: Vec<f64> = pairs
         .iter()
         .map(|&(i, j)| {
@@ -215,5 +268,11 @@ pub fn rpe_translation(
         })
         .collect();
     let s = t.fixed_view::<3, 3>(0, 0).determinant().cbrt();
-    Ok(MetricResult { stats: Stats::from_errors(&errors), num_pairs: errors.len(), alignment_scale: s, alignment: to_rows(&t), errors })
+    Ok(MetricResult {
+        stats: Stats::from_errors(&errors),
+        num_pairs: errors.len(),
+        alignment_scale: s,
+        alignment: to_rows(&t),
+        errors,
+    })
 }

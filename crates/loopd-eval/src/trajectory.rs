@@ -35,29 +35,48 @@ impl Trajectory {
 
     /// Positions (translation parts).
     pub fn positions(&self) -> Vec<Vector3<f64>> {
-        self.poses.iter().map(|p| p.fixed_view::<3, 1>(0, 3).into_owned()).collect()
+        self.poses
+            .iter()
+            .map(|p| p.fixed_view::<3, 1>(0, 3).into_owned())
+            .collect()
     }
 
     /// Keeps the poses at `ids`, in that order.
     pub fn reduce_to_ids(&self, ids: &[usize]) -> Self {
         Self {
-            stamps: self.stamps.as_ref().map(|s| ids.iter().map(|&i| s[i]).collect()),
+            stamps: self
+                .stamps
+                .as_ref()
+                .map(|s| ids.iter().map(|&i| s[i]).collect()),
             poses: ids.iter().map(|&i| self.poses[i]).collect(),
         }
     }
 }
 
 fn pose_from_xyz_quat(xyz: [f64; 3], q_wxyz: [f64; 4]) -> Matrix4<f64> {
-    let q = UnitQuaternion::new_normalize(Quaternion::new(q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]));
+    let q =
+        UnitQuaternion::new_normalize(Quaternion::new(q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]));
     let mut m = Matrix4::identity();
-    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&q.to_rotation_matrix().into_inner());
-    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::from(xyz));
+    m.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&q.to_rotation_matrix().into_inner());
+    m.fixed_view_mut::<3, 1>(0, 3)
+        .copy_from(&Vector3::from(xyz));
     m
 }
 
-fn parse_row(path: &Path, line_no: usize, line: &str, sep: &[char], want: usize) -> Result<Vec<f64>, EvalError> {
-    let vals: Result<Vec<f64>, _> =
-        line.split(sep).map(str::trim).filter(|t| !t.is_empty()).map(str::parse::<f64>).collect();
+fn parse_row(
+    path: &Path,
+    line_no: usize,
+    line: &str,
+    sep: &[char],
+    want: usize,
+) -> Result<Vec<f64>, EvalError> {
+    let vals: Result<Vec<f64>, _> = line
+        .split(sep)
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(str::parse::<f64>)
+        .collect();
     let vals = vals.map_err(|e| EvalError::Parse {
         path: path.display().to_string(),
         line: line_no,
@@ -74,8 +93,10 @@ fn parse_row(path: &Path, line_no: usize, line: &str, sep: &[char], want: usize)
 }
 
 fn rows(path: &Path, sep: &[char], want: usize) -> Result<Vec<Vec<f64>>, EvalError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| EvalError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| EvalError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     let mut out = Vec::new();
     for (k, line) in text.lines().enumerate() {
         let l = line.trim();
@@ -95,7 +116,10 @@ pub fn read_tum(path: &Path) -> Result<Trajectory, EvalError> {
     let rows = rows(path, &[' ', '\t'], 8)?;
     Ok(Trajectory {
         stamps: Some(rows.iter().map(|r| r[0]).collect()),
-        poses: rows.iter().map(|r| pose_from_xyz_quat([r[1], r[2], r[3]], [r[7], r[4], r[5], r[6]])).collect(),
+        poses: rows
+            .iter()
+            .map(|r| pose_from_xyz_quat([r[1], r[2], r[3]], [r[7], r[4], r[5], r[6]]))
+            .collect(),
     })
 }
 
@@ -114,7 +138,10 @@ pub fn read_kitti(path: &Path) -> Result<Trajectory, EvalError> {
             m
         })
         .collect();
-    Ok(Trajectory { stamps: None, poses })
+    Ok(Trajectory {
+        stamps: None,
+        poses,
+    })
 }
 
 /// Reads an EuRoC ASL ground-truth csv (stamps in ns → s; quaternion w first).
@@ -122,6 +149,9 @@ pub fn read_euroc_csv(path: &Path) -> Result<Trajectory, EvalError> {
     let rows = rows(path, &[','], 8)?;
     Ok(Trajectory {
         stamps: Some(rows.iter().map(|r| r[0] / 1e9).collect()),
-        poses: rows.iter().map(|r| pose_from_xyz_quat([r[1], r[2], r[3]], [r[4], r[5], r[6], r[7]])).collect(),
+        poses: rows
+            .iter()
+            .map(|r| pose_from_xyz_quat([r[1], r[2], r[3]], [r[4], r[5], r[6], r[7]]))
+            .collect(),
     })
 }

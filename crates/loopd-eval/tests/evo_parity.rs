@@ -8,7 +8,10 @@
 
 use std::path::{Path, PathBuf};
 
-use loopd_eval::{Alignment, DeltaUnit, MetricResult, Stats, associate, ape_translation, read_euroc_csv, read_kitti, read_tum, rpe_translation};
+use loopd_eval::{
+    Alignment, DeltaUnit, MetricResult, Stats, ape_translation, associate, read_euroc_csv,
+    read_kitti, read_tum, rpe_translation,
+};
 use serde_json::Value;
 
 fn shared_dir() -> PathBuf {
@@ -21,7 +24,11 @@ fn shared_dir() -> PathBuf {
         if cand.join("data").is_dir() {
             return cand;
         }
-        assert!(dir.pop(), "no shared/data above {}; set LOOPD_SHARED", env!("CARGO_MANIFEST_DIR"));
+        assert!(
+            dir.pop(),
+            "no shared/data above {}; set LOOPD_SHARED",
+            env!("CARGO_MANIFEST_DIR")
+        );
     }
 }
 
@@ -31,11 +38,22 @@ fn vectors() -> PathBuf {
 
 fn close(name: &str, what: &str, got: f64, want: f64) {
     let rel = (got - want).abs() / want.abs().max(1e-300);
-    assert!(rel <= 1e-6, "{name}: {what} = {got}, evo {want} (rel err {rel:e})");
+    assert!(
+        rel <= 1e-6,
+        "{name}: {what} = {got}, evo {want} (rel err {rel:e})"
+    );
 }
 
 fn check_stats(name: &str, got: &Stats, want: &Value) {
-    for (k, v) in [("rmse", got.rmse), ("mean", got.mean), ("median", got.median), ("std", got.std), ("min", got.min), ("max", got.max), ("sse", got.sse)] {
+    for (k, v) in [
+        ("rmse", got.rmse),
+        ("mean", got.mean),
+        ("median", got.median),
+        ("std", got.std),
+        ("min", got.min),
+        ("max", got.max),
+        ("sse", got.sse),
+    ] {
         close(name, k, v, want[k].as_f64().expect(k));
     }
 }
@@ -74,7 +92,7 @@ fn run_evo_command(cmd: &str) -> Option<MetricResult> {
                 "m" => DeltaUnit::Meters,
                 _ => DeltaUnit::Frames,
             };
-            rpe_translation(&rt, &et, align, delta, unit).unwrap()
+            rpe_translation(&rt, &et, align, delta, unit, false).unwrap()
         }
         t => panic!("tool {t}"),
     })
@@ -92,20 +110,36 @@ fn reproduces_every_expected_result_of_evo_1_38_1() {
             skipped.push(name.clone());
             continue;
         };
-        assert_eq!(res.num_pairs as u64, case["num_pairs"].as_u64().unwrap(), "{name}: pair count");
+        assert_eq!(
+            res.num_pairs as u64,
+            case["num_pairs"].as_u64().unwrap(),
+            "{name}: pair count"
+        );
         check_stats(name, &res.stats, &case["stats"]);
         if let Some(s) = case["alignment_scale"].as_f64() {
             close(name, "scale", res.alignment_scale, s);
         }
         // Per-element errors, where evo saved them.
         if let Some(f) = case["error_array_file"].as_str() {
-            let want: Vec<f64> = std::fs::read_to_string(vectors().join(f)).unwrap().lines().map(|l| l.trim().parse().unwrap()).collect();
+            let want: Vec<f64> = std::fs::read_to_string(vectors().join(f))
+                .unwrap()
+                .lines()
+                .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+                .map(|l| l.trim().parse().unwrap())
+                .collect();
             assert_eq!(want.len(), res.errors.len(), "{name}: error array length");
             for (k, (g, w)) in res.errors.iter().zip(&want).enumerate() {
-                assert!((g - w).abs() <= 1e-6 * w.abs().max(1e-3), "{name}[{k}]: {g} vs {w}");
+                assert!(
+                    (g - w).abs() <= 1e-6 * w.abs().max(1e-3),
+                    "{name}[{k}]: {g} vs {w}"
+                );
             }
         }
-        if cmd.starts_with("evo_ape") { ape += 1 } else { rpe += 1 }
+        if cmd.starts_with("evo_ape") {
+            ape += 1
+        } else {
+            rpe += 1
+        }
     }
     println!("checked {ape} APE and {rpe} RPE cases; skipped (rotation RPE) {skipped:?}");
     assert!(ape >= 14, "only {ape} APE cases found");
@@ -115,13 +149,28 @@ fn reproduces_every_expected_result_of_evo_1_38_1() {
 #[test]
 fn fr1_xyz_orb_kf_mono_sim3_alignment_matches_evo() {
     let b = vectors().join("evo_test_data");
-    let (r, e) = associate(&read_tum(&b.join("freiburg1_xyz-groundtruth.txt")).unwrap(), &read_tum(&b.join("freiburg1_xyz-ORB_kf_mono.txt")).unwrap(), 0.01, 0.0).unwrap();
+    let (r, e) = associate(
+        &read_tum(&b.join("freiburg1_xyz-groundtruth.txt")).unwrap(),
+        &read_tum(&b.join("freiburg1_xyz-ORB_kf_mono.txt")).unwrap(),
+        0.01,
+        0.0,
+    )
+    .unwrap();
     let res = ape_translation(&r, &e, Alignment::Sim3).unwrap();
     close("fr1", "scale", res.alignment_scale, 1.1056223637370342);
-    close("fr1", "rmse", res.stats.rmse, 0.009755);
+    // evo prints rmse 0.009755 (6 decimals); the full value is checked in the test above.
+    assert!(
+        (res.stats.rmse - 0.009755).abs() < 5e-7,
+        "rmse {}",
+        res.stats.rmse
+    );
     assert_eq!(res.num_pairs, 32);
     // evo's printed rotation (8 significant digits).
-    let want_r = [[0.0317823, 0.73325918, -0.67920605], [0.99928379, -0.03727492, 0.00651844], [-0.02053764, -0.67892677, -0.73391869]];
+    let want_r = [
+        [0.0317823, 0.73325918, -0.67920605],
+        [0.99928379, -0.03727492, 0.00651844],
+        [-0.02053764, -0.67892677, -0.73391869],
+    ];
     for i in 0..3 {
         for j in 0..3 {
             let got = res.alignment[i][j] / res.alignment_scale;
@@ -148,10 +197,15 @@ fn reproduces_evo_stored_kitti00_results() {
         check_stats(key, &ape.stats, &want["stats"]);
         // RPE 10 m: the stored (older evo) result has one pair fewer — it did not start the
         // first pair at pose 0. evo 1.38.1 (what loopd matches) = stored result + that pair.
-        let rpe = rpe_translation(&gt, &est, Alignment::None, 10.0, DeltaUnit::Meters).unwrap();
+        let rpe =
+            rpe_translation(&gt, &est, Alignment::None, 10.0, DeltaUnit::Meters, false).unwrap();
         let want = &fx[format!("{key}_rpe")];
         let n_old = want["num_pairs"].as_u64().unwrap() as usize;
         assert_eq!(rpe.num_pairs, n_old + 1, "{key}: evo 1.38.1 pair count");
-        check_stats(&format!("{key}_rpe(old)"), &Stats::from_errors(&rpe.errors[1..]), &want["stats"]);
+        check_stats(
+            &format!("{key}_rpe(old)"),
+            &Stats::from_errors(&rpe.errors[1..]),
+            &want["stats"],
+        );
     }
 }

@@ -30,8 +30,10 @@ mod sim3;
 
 pub use error::GeometryError;
 pub use lie::{LieGroup, RelativeResidual, relative_residual};
-pub use pose_graph::{Edge, EdgeKind, LoopReport, LoopStatus, PoseGraphParams, PoseGraphResult, RobustKernel};
+pub use pose_graph::{
+    Edge, EdgeKind, LoopReport, LoopStatus, PoseGraphParams, PoseGraphResult, RobustKernel,
+};
 pub use ransac::{InlierTest, RansacParams, RansacResult, ransac_sim3};
 pub use se3::SE3;
-pub use umeyama::umeyama;
 pub use sim3::{Matrix7, Sim3, Vector7};
+pub use umeyama::umeyama;

@@ -70,7 +70,10 @@ mod tests {
         // ∫₀¹ e^{7s} sin(πs) ds, closed form.
         let (a, b) = (7.0f64, std::f64::consts::PI);
         let exact = (a.exp() * (a * b.sin() - b * b.cos()) + b) / (a * a + b * b);
-        let i: f64 = rule.iter().map(|(s, w)| w * (a * s).exp() * (b * s).sin()).sum();
+        let i: f64 = rule
+            .iter()
+            .map(|(s, w)| w * (a * s).exp() * (b * s).sin())
+            .sum();
         assert!(((i - exact) / exact).abs() < 1e-14, "{i} vs {exact}");
     }
 }

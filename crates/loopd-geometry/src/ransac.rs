@@ -133,7 +133,11 @@ fn refit(src: &[Vector3<f64>], tgt: &[Vector3<f64>], mask: &[bool]) -> Option<Si
     umeyama(&s, &t, true).ok()
 }
 
-fn validate(src: &[Vector3<f64>], tgt: &[Vector3<f64>], p: &RansacParams) -> Result<(), GeometryError> {
+fn validate(
+    src: &[Vector3<f64>],
+    tgt: &[Vector3<f64>],
+    p: &RansacParams,
+) -> Result<(), GeometryError> {
     if src.len() != tgt.len() {
         return Err(GeometryError::LengthMismatch {
             source_len: src.len(),
@@ -150,13 +154,16 @@ fn validate(src: &[Vector3<f64>], tgt: &[Vector3<f64>], p: &RansacParams) -> Res
         });
     }
     let bad = match p.inlier_test {
-        InlierTest::RelativeDepth { ratio } => !(ratio > 0.0),
+        InlierTest::RelativeDepth { ratio } => ratio.is_nan() || ratio <= 0.0,
         InlierTest::Reprojection { fx, fy, max_px, .. } => !(fx > 0.0 && fy > 0.0 && max_px > 0.0),
     };
     if bad {
         return Err(GeometryError::InvalidParameter {
             name: "inlier_test",
-            reason: format!("{:?}: thresholds and focal lengths must be > 0", p.inlier_test),
+            reason: format!(
+                "{:?}: thresholds and focal lengths must be > 0",
+                p.inlier_test
+            ),
         });
     }
     Ok(())
@@ -188,7 +195,13 @@ pub fn ransac_sim3(
         let Ok(sample_model) = umeyama(&s, &t, true) else {
             continue; // degenerate sample
         };
-        let count = count_inliers(&sample_model, source, target, &params.inlier_test, &mut mask);
+        let count = count_inliers(
+            &sample_model,
+            source,
+            target,
+            &params.inlier_test,
+            &mut mask,
+        );
         if count <= best_count || count < 3 {
             continue;
         }
@@ -196,7 +209,9 @@ pub fn ransac_sim3(
         let (mut model, mut model_count) = (sample_model, count);
         let mut model_mask = mask.clone();
         for _ in 0..2 {
-            let Some(m) = refit(source, target, &model_mask) else { break };
+            let Some(m) = refit(source, target, &model_mask) else {
+                break;
+            };
             let c = count_inliers(&m, source, target, &params.inlier_test, &mut mask);
             if c < model_count {
                 break;
@@ -215,7 +230,11 @@ pub fn ransac_sim3(
                 needed = it;
             } else {
                 let k = ((1.0 - params.confidence).ln() / miss.ln()).ceil();
-                needed = if k.is_finite() && k >= 0.0 { k as usize } else { params.iterations };
+                needed = if k.is_finite() && k >= 0.0 {
+                    k as usize
+                } else {
+                    params.iterations
+                };
             }
         }
     }

@@ -129,7 +129,8 @@ impl SE3 {
         let r = self.rotation_matrix();
         let mut j = nalgebra::Matrix3x6::zeros();
         j.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-r * so3::hat(p)));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-r * so3::hat(p)));
         j
     }
 

@@ -48,7 +48,11 @@ impl Sim3 {
 
     /// Builds `p ↦ scale·rotation·p + translation`. The caller guarantees `scale > 0`; use
     /// [`Sim3::try_from_parts`] for unchecked input.
-    pub fn from_parts(rotation: UnitQuaternion<f64>, translation: Vector3<f64>, scale: f64) -> Self {
+    pub fn from_parts(
+        rotation: UnitQuaternion<f64>,
+        translation: Vector3<f64>,
+        scale: f64,
+    ) -> Self {
         Self {
             rotation,
             translation,
@@ -151,7 +155,8 @@ impl Sim3 {
         ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&(r * self.scale));
         ad.fixed_view_mut::<3, 3>(0, 3)
             .copy_from(&(so3::hat(&self.translation) * r));
-        ad.fixed_view_mut::<3, 1>(0, 6).copy_from(&(-self.translation));
+        ad.fixed_view_mut::<3, 1>(0, 6)
+            .copy_from(&(-self.translation));
         ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
         ad[(6, 6)] = 1.0;
         ad
@@ -163,7 +168,8 @@ impl Sim3 {
         let sr = self.rotation_matrix() * self.scale;
         let mut j = SMatrix::<f64, 3, 7>::zeros();
         j.fixed_view_mut::<3, 3>(0, 0).copy_from(&sr);
-        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sr * so3::hat(p)));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-sr * so3::hat(p)));
         j.fixed_view_mut::<3, 1>(0, 6).copy_from(&(sr * p));
         j
     }

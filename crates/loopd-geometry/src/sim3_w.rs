@@ -70,7 +70,9 @@ mod tests {
             } else {
                 2.0
             };
-            let r = crate::so3::exp(&(omega * u)).to_rotation_matrix().into_inner();
+            let r = crate::so3::exp(&(omega * u))
+                .to_rotation_matrix()
+                .into_inner();
             acc += r * ((u * sigma).exp() * wgt);
         }
         acc / (3.0 * n as f64)
@@ -114,7 +116,10 @@ mod tests {
             let lo = w_coefficients(0.5 - 1e-12, sigma);
             let hi = w_coefficients(0.5, sigma);
             assert!((lo.0 - hi.0).abs() < 1e-12 * lo.0.abs().max(1.0));
-            assert!((lo.1 - hi.1).abs() < 1e-11 * lo.1.abs().max(1.0), "{lo:?} {hi:?}");
+            assert!(
+                (lo.1 - hi.1).abs() < 1e-11 * lo.1.abs().max(1.0),
+                "{lo:?} {hi:?}"
+            );
         }
     }
 }

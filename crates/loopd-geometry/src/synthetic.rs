@@ -84,7 +84,11 @@ fn truth_pose(k: usize, n: usize, laps: usize, radius: f64) -> Sim3 {
     let p = Vector3::new(radius * a.cos(), radius * a.sin(), 0.5 * (3.0 * a).sin());
     // Camera looks along the direction of travel (z forward), y down.
     let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a + std::f64::consts::FRAC_PI_2);
-    let cam = UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, -std::f64::consts::FRAC_PI_2);
+    let cam = UnitQuaternion::from_euler_angles(
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+        -std::f64::consts::FRAC_PI_2,
+    );
     Sim3::from_parts(yaw * cam, p, 1.0)
 }
 
@@ -104,14 +108,28 @@ pub fn generate(s: &Scenario) -> Problem {
     let mut initial = vec![truth[0]];
     for k in 1..n {
         let rel = truth[k - 1].inverse().compose(&truth[k]);
-        let z = rel.compose(&bias).compose(&Sim3::exp(&noise(&mut rng, &s.sigma)));
+        let z = rel
+            .compose(&bias)
+            .compose(&Sim3::exp(&noise(&mut rng, &s.sigma)));
         initial.push(initial[k - 1].compose(&z));
-        edges.push(Edge { i: k - 1, j: k, i_from_j: z, information: info, kind: EdgeKind::Odometry });
+        edges.push(Edge {
+            i: k - 1,
+            j: k,
+            i_from_j: z,
+            information: info,
+            kind: EdgeKind::Odometry,
+        });
     }
     let add_loop = |i: usize, j: usize, rng: &mut ChaCha8Rng, edges: &mut Vec<Edge>| {
         let rel = truth[i].inverse().compose(&truth[j]);
         let z = rel.compose(&Sim3::exp(&noise(rng, &s.sigma)));
-        edges.push(Edge { i, j, i_from_j: z, information: info, kind: EdgeKind::Loop });
+        edges.push(Edge {
+            i,
+            j,
+            i_from_j: z,
+            information: info,
+            kind: EdgeKind::Loop,
+        });
     };
     if s.laps <= 1 {
         add_loop(n - 1, 0, &mut rng, &mut edges);
@@ -135,19 +153,37 @@ pub fn generate(s: &Scenario) -> Problem {
             u * [1.0, 1.0, 1.0, 0.2, 0.2, 0.2, 0.1][k]
         });
         false_loop_edges.push(edges.len());
-        edges.push(Edge { i, j, i_from_j: Sim3::exp(&claim), information: info, kind: EdgeKind::Loop });
+        edges.push(Edge {
+            i,
+            j,
+            i_from_j: Sim3::exp(&claim),
+            information: info,
+            kind: EdgeKind::Loop,
+        });
     }
-    Problem { truth, initial, edges, false_loop_edges }
+    Problem {
+        truth,
+        initial,
+        edges,
+        false_loop_edges,
+    }
 }
 
 /// Position errors `‖t_est − t_true‖` (m): RMSE and maximum.
 pub fn position_error(est: &[Sim3], truth: &[Sim3]) -> (f64, f64) {
-    let errs: Vec<f64> = est.iter().zip(truth).map(|(a, b)| (a.translation - b.translation).norm()).collect();
+    let errs: Vec<f64> = est
+        .iter()
+        .zip(truth)
+        .map(|(a, b)| (a.translation - b.translation).norm())
+        .collect();
     let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
     (rmse, errs.iter().cloned().fold(0.0, f64::max))
 }
 
 /// Maximum position difference between two solutions (m).
 pub fn max_difference(a: &[Sim3], b: &[Sim3]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x.translation - y.translation).norm()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x.translation - y.translation).norm())
+        .fold(0.0, f64::max)
 }

@@ -63,8 +63,16 @@ fn check_axioms<G: LieGroup<D>, const D: usize>(x: &G, y: &G, z: &G) {
     let x_yz = x.compose(&y.compose(z)).to_matrix();
     assert!(mat_close(&xy_z, &x_yz, tol), "associativity");
     let id = G::identity().to_matrix();
-    assert!(mat_close(&x.compose(&G::identity()).to_matrix(), &x.to_matrix(), tol));
-    assert!(mat_close(&G::identity().compose(x).to_matrix(), &x.to_matrix(), tol));
+    assert!(mat_close(
+        &x.compose(&G::identity()).to_matrix(),
+        &x.to_matrix(),
+        tol
+    ));
+    assert!(mat_close(
+        &G::identity().compose(x).to_matrix(),
+        &x.to_matrix(),
+        tol
+    ));
     // Rounding in x·x⁻¹ scales with ‖x‖·‖x⁻¹‖ (large translations, extreme scales).
     let cond = x.to_matrix().norm() * x.inverse().to_matrix().norm();
     let e = (x.compose(&x.inverse()).to_matrix() - id).norm();
@@ -73,7 +81,10 @@ fn check_axioms<G: LieGroup<D>, const D: usize>(x: &G, y: &G, z: &G) {
     assert!(e <= tol * cond, "x⁻¹·x: {e:e}, cond {cond:e}");
     // The 4×4 matrix is a homomorphism and the action agrees with it.
     let prod = x.to_matrix() * y.to_matrix();
-    assert!(mat_close(&x.compose(y).to_matrix(), &prod, tol), "homomorphism");
+    assert!(
+        mat_close(&x.compose(y).to_matrix(), &prod, tol),
+        "homomorphism"
+    );
     let p = Vector3::new(0.3, -1.2, 2.5);
     let ph = x.to_matrix() * p.push(1.0);
     let q = x.act(&p);
@@ -84,7 +95,10 @@ fn check_round_trips<G: LieGroup<D>, const D: usize>(xi: &SVector<f64, D>) {
     let x = G::exp(xi);
     let back = x.log();
     let err = (back - xi).norm();
-    assert!(err <= 1e-9 * xi.norm().max(1.0), "log∘exp: {xi:?} → {back:?} ({err:e})");
+    assert!(
+        err <= 1e-9 * xi.norm().max(1.0),
+        "log∘exp: {xi:?} → {back:?} ({err:e})"
+    );
     let x2 = G::exp(&back);
     assert!(mat_close(&x2.to_matrix(), &x.to_matrix(), 1e-12), "exp∘log");
 }
@@ -143,13 +157,26 @@ fn check_jacobians<G: LieGroup<D>, const D: usize>(xi: &SVector<f64, D>) {
     let num = fd(|d| x.compose(&G::exp(d)).act(&p));
     assert_jac("act", &x.act_jacobian(&p), &num, mag);
     // Relative-pose residual of the pose graph, both blocks.
-    let t_i = G::exp(&(xi * 0.5)).compose(&G::exp(&tangent([0.1, 0.2, -0.3], [0.2, 0.1, 0.3], 0.1)));
+    let t_i =
+        G::exp(&(xi * 0.5)).compose(&G::exp(&tangent([0.1, 0.2, -0.3], [0.2, 0.1, 0.3], 0.1)));
     let t_j = x;
-    let z = G::between(&t_i, &t_j).compose(&G::exp(&tangent([0.05, -0.02, 0.03], [0.01, 0.03, -0.02], 0.02)));
+    let z = G::between(&t_i, &t_j).compose(&G::exp(&tangent(
+        [0.05, -0.02, 0.03],
+        [0.01, 0.03, -0.02],
+        0.02,
+    )));
     let rr = relative_residual(&t_i, &t_j, &z).expect("residual");
-    let num = fd(|d| relative_residual(&t_i.compose(&G::exp(d)), &t_j, &z).expect("r").residual);
+    let num = fd(|d| {
+        relative_residual(&t_i.compose(&G::exp(d)), &t_j, &z)
+            .expect("r")
+            .residual
+    });
     assert_jac("dr/dT_i", &rr.d_i, &num, mag);
-    let num = fd(|d| relative_residual(&t_i, &t_j.compose(&G::exp(d)), &z).expect("r").residual);
+    let num = fd(|d| {
+        relative_residual(&t_i, &t_j.compose(&G::exp(d)), &z)
+            .expect("r")
+            .residual
+    });
     assert_jac("dr/dT_j", &rr.d_j, &num, mag);
 }
 
@@ -173,7 +200,11 @@ fn arb_tangent<const D: usize>() -> impl Strategy<Value = SVector<f64, D>> {
     )
         .prop_map(|(rho, axis, angle, sigma)| {
             let a = Vector3::from(axis);
-            let a = if a.norm() < 1e-3 { Vector3::x() } else { a.normalize() } * angle;
+            let a = if a.norm() < 1e-3 {
+                Vector3::x()
+            } else {
+                a.normalize()
+            } * angle;
             tangent::<D>(rho, [a.x, a.y, a.z], sigma)
         })
 }

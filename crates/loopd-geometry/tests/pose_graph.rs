@@ -6,13 +6,20 @@ use loopd_geometry::{LoopStatus, PoseGraphParams};
 
 #[test]
 fn one_loop_edge_corrects_sim3_drift() {
-    let sc = Scenario { nodes: 1000, laps: 1, ..Scenario::default() };
+    let sc = Scenario {
+        nodes: 1000,
+        laps: 1,
+        ..Scenario::default()
+    };
     let p = generate(&sc);
     let (rmse0, max0) = position_error(&p.initial, &p.truth);
     let res = optimize(&p.initial, &p.edges, &PoseGraphParams::default()).expect("pgo");
     let (rmse, max) = position_error(&res.poses, &p.truth);
     // Same scenario without drift: the error noise alone leaves after optimisation.
-    let sc0 = Scenario { drift: [0.0; 7], ..sc };
+    let sc0 = Scenario {
+        drift: [0.0; 7],
+        ..sc
+    };
     let p0 = generate(&sc0);
     let res0 = optimize(&p0.initial, &p0.edges, &PoseGraphParams::default()).expect("pgo");
     let (rmse_noise, max_noise) = position_error(&res0.poses, &p0.truth);
@@ -33,7 +40,14 @@ fn one_loop_edge_corrects_sim3_drift() {
 }
 
 fn multi_loop(false_loops: usize) -> loopd_geometry::synthetic::Problem {
-    generate(&Scenario { nodes: 1200, laps: 2, loop_every: 10, false_loops, seed: 7, ..Scenario::default() })
+    generate(&Scenario {
+        nodes: 1200,
+        laps: 2,
+        loop_every: 10,
+        false_loops,
+        seed: 7,
+        ..Scenario::default()
+    })
 }
 
 #[test]
@@ -46,19 +60,35 @@ fn false_loops_are_rejected_and_kernel_is_needed() {
     assert_eq!(dirty.false_loop_edges.len(), n_edges / 10);
     let robust = optimize(&dirty.initial, &dirty.edges, &params).expect("robust");
     let d_robust = max_difference(&robust.poses, &ref_sol.poses);
-    let flagged: Vec<usize> = robust.loops.iter().filter(|l| l.status != LoopStatus::Accepted).map(|l| l.edge).collect();
-    let no_kernel = PoseGraphParams { kernel: None, ..params };
+    let flagged: Vec<usize> = robust
+        .loops
+        .iter()
+        .filter(|l| l.status != LoopStatus::Accepted)
+        .map(|l| l.edge)
+        .collect();
+    let no_kernel = PoseGraphParams {
+        kernel: None,
+        ..params
+    };
     let plain = optimize(&dirty.initial, &dirty.edges, &no_kernel).expect("no kernel");
     let d_plain = max_difference(&plain.poses, &ref_sol.poses);
     let (rmse_ref, _) = position_error(&ref_sol.poses, &clean.truth);
     println!(
         "clean rmse vs truth {rmse_ref:.5}; robust max diff {d_robust:.6} m; without kernel {d_plain:.4} m; \
          flagged {} of {} false; iters {}",
-        flagged.len(), dirty.false_loop_edges.len(), robust.iterations
+        flagged.len(),
+        dirty.false_loop_edges.len(),
+        robust.iterations
     );
-    assert!(d_robust < 0.01, "robust solution {d_robust} m from the outlier-free one");
+    assert!(
+        d_robust < 0.01,
+        "robust solution {d_robust} m from the outlier-free one"
+    );
     for f in &dirty.false_loop_edges {
         assert!(flagged.contains(f), "false loop {f} not flagged");
     }
-    assert!(d_plain > 0.01, "without the kernel the false loops must break the bound, got {d_plain}");
+    assert!(
+        d_plain > 0.01,
+        "without the kernel the false loops must break the bound, got {d_plain}"
+    );
 }

@@ -7,7 +7,9 @@
 //!
 //! Reference column: a straightforward single-threaded scalar scan (dot product per row, then a
 //! full sort), so the ratio shows what the blocked, threaded GEMM scan buys. Data are random unit
-//! vectors (timing does not depend on the values).
+//! vectors (timing does not depend on the values). The NumPy reference (what AnyLoc's faiss
+//! `IndexFlatIP` does: `X @ q` + argpartition) is `tools/reference/index/numpy_flat_ip.py`; run it
+//! right after this binary on the same machine for the side-by-side ratio.
 
 use std::time::Instant;
 

@@ -259,6 +259,12 @@ pub struct VocabBuildArgs {
     /// k-means seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Branching factor k of a bovw vocabulary tree.
+    #[arg(long, default_value_t = 10)]
+    pub bovw_branching: usize,
+    /// Depth L of a bovw vocabulary tree.
+    #[arg(long, default_value_t = 5)]
+    pub bovw_levels: usize,
     /// Resize for anyloc vocabulary images (AnyLoc: 320x320, cropped to 308x308).
     #[arg(long, default_value = "320x320")]
     pub vocab_resize: String,
@@ -270,7 +276,15 @@ pub struct VocabBuildArgs {
 pub fn run_vocab(cmd: VocabCommand) -> anyhow::Result<()> {
     let VocabCommand::Build(args) = cmd;
     if args.kind == VocabKind::Bovw {
-        bail!("bovw vocabularies are built by loopd-bovw; that adapter is not wired here yet");
+        return loopd_bovw::cli::run_vocab_build(&loopd_bovw::cli::VocabBuildArgs {
+            images: args.images,
+            out: args.out,
+            branching: args.bovw_branching,
+            levels: args.bovw_levels,
+            features: 500,
+            stride: args.every,
+            seed: args.seed,
+        });
     }
     let mut files = Vec::new();
     for dir in &args.images {
@@ -385,6 +399,25 @@ pub fn run_eval_vpr(args: EvalVprArgs) -> anyhow::Result<()> {
 
 /// Evaluates and prints; returns recall@k (in `args.ks` order) per query folder.
 pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> {
+    if args.backend.backend == BackendKind::Bovw {
+        // Bag-of-words vectors are sparse and scored by DBoW2's L1 score, so they are evaluated
+        // by loopd-bovw's inverted-file database rather than the dense VLAD path.
+        let vocab = args
+            .backend
+            .vocab
+            .clone()
+            .context("--backend bovw needs --vocab FILE (from `loopd vocab build --kind bovw`)")?;
+        for q in &args.query {
+            loopd_bovw::cli::run_eval_vpr(&loopd_bovw::cli::EvalVprArgs {
+                db: args.db.clone(),
+                query: q.clone(),
+                gt: args.gt.clone(),
+                vocab: vocab.clone(),
+                features: 500,
+            })?;
+        }
+        return Ok(Vec::new());
+    }
     let backend = args.backend.build()?;
     let mut table = Vec::new();
     let db = describe_all(backend.as_ref(), &args.db)?;

@@ -13,13 +13,23 @@ fn required<T>(v: Option<T>, field: &str) -> Result<T> {
 /// A wire pose (field path given for errors; validated later by the service).
 pub fn pose(p: Option<pb::Pose>, field: &str) -> Result<domain::Pose> {
     let p = required(p, field)?;
-    Ok(domain::Pose::from_array([p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw]))
+    Ok(domain::Pose::from_array([
+        p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw,
+    ]))
 }
 
 /// To wire.
 pub fn pose_out(p: &domain::Pose) -> pb::Pose {
     let [tx, ty, tz, qx, qy, qz, qw] = p.to_array();
-    pb::Pose { tx, ty, tz, qx, qy, qz, qw }
+    pb::Pose {
+        tx,
+        ty,
+        tz,
+        qx,
+        qy,
+        qz,
+        qw,
+    }
 }
 
 /// Wire intrinsics to domain.
@@ -80,10 +90,17 @@ pub fn keyframe(k: pb::Keyframe) -> Result<KeyframeInput> {
         Some(pb::keyframe::Depth::SparseDepth(s)) => Depth::Sparse(
             s.points
                 .into_iter()
-                .map(|p| DepthPoint { u: p.u, v: p.v, inverse_depth: p.inverse_depth })
+                .map(|p| DepthPoint {
+                    u: p.u,
+                    v: p.v,
+                    inverse_depth: p.inverse_depth,
+                })
                 .collect(),
         ),
-        Some(pb::keyframe::Depth::DepthImage(d)) => Depth::Image { png: d.png, scale: d.scale },
+        Some(pb::keyframe::Depth::DepthImage(d)) => Depth::Image {
+            png: d.png,
+            scale: d.scale,
+        },
     };
     Ok(KeyframeInput {
         world_from_camera: pose(k.world_from_camera, "keyframe.world_from_camera")?,
@@ -97,7 +114,12 @@ pub fn keyframe(k: pb::Keyframe) -> Result<KeyframeInput> {
 
 /// Ack to wire.
 pub fn ack_out(session_id: &str, a: &domain::Ack, pose_update: bool) -> pb::Ack {
-    pb::Ack { session_id: session_id.to_string(), keyframe_id: a.keyframe_id, duplicate: a.duplicate, pose_update }
+    pb::Ack {
+        session_id: session_id.to_string(),
+        keyframe_id: a.keyframe_id,
+        duplicate: a.duplicate,
+        pose_update,
+    }
 }
 
 /// Trajectory to wire.
@@ -133,7 +155,10 @@ pub fn keyframe_info_out(k: &domain::KeyframeInfo) -> pb::KeyframeInfo {
 }
 
 fn sim3_out(s: &domain::Sim3Pose) -> pb::Sim3 {
-    pb::Sim3 { pose: Some(pose_out(&s.pose)), scale: s.scale }
+    pb::Sim3 {
+        pose: Some(pose_out(&s.pose)),
+        scale: s.scale,
+    }
 }
 
 /// Loop to wire.

@@ -35,28 +35,51 @@ impl GrpcApi {
             .max_encoding_message_size(max_message_bytes.saturating_mul(4))
     }
 
-    fn timed<T>(&self, method: &str, start: Instant, r: crate::error::Result<T>) -> Result<Response<T>, Status> {
-        self.service.metrics().observe("grpc", method, start.elapsed().as_secs_f64());
+    fn timed<T>(
+        &self,
+        method: &str,
+        start: Instant,
+        r: crate::error::Result<T>,
+    ) -> Result<Response<T>, Status> {
+        self.service
+            .metrics()
+            .observe("grpc", method, start.elapsed().as_secs_f64());
         r.map(Response::new).map_err(status)
     }
 }
 
-type EventStream = std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::StreamKeyframesResponse, Status>> + Send>>;
+type EventStream = std::pin::Pin<
+    Box<dyn futures::Stream<Item = Result<pb::StreamKeyframesResponse, Status>> + Send>,
+>;
 
 #[tonic::async_trait]
 impl LoopClosure for GrpcApi {
-    async fn create_session(&self, req: Request<pb::CreateSessionRequest>) -> Result<Response<pb::Session>, Status> {
+    async fn create_session(
+        &self,
+        req: Request<pb::CreateSessionRequest>,
+    ) -> Result<Response<pb::Session>, Status> {
         let t = Instant::now();
         let r = match convert::new_session(req.into_inner()) {
-            Ok(n) => self.service.create_session(n).await.map(|s| convert::session_out(&s)),
+            Ok(n) => self
+                .service
+                .create_session(n)
+                .await
+                .map(|s| convert::session_out(&s)),
             Err(e) => Err(e),
         };
         self.timed("CreateSession", t, r)
     }
 
-    async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
+    async fn get_session(
+        &self,
+        req: Request<pb::GetSessionRequest>,
+    ) -> Result<Response<pb::Session>, Status> {
         let t = Instant::now();
-        let r = self.service.get_session(&req.into_inner().session_id).await.map(|s| convert::session_out(&s));
+        let r = self
+            .service
+            .get_session(&req.into_inner().session_id)
+            .await
+            .map(|s| convert::session_out(&s));
         self.timed("GetSession", t, r)
     }
 
@@ -70,7 +93,9 @@ impl LoopClosure for GrpcApi {
             .service
             .list_sessions(if map.is_empty() { None } else { Some(map) })
             .await
-            .map(|v| pb::ListSessionsResponse { sessions: v.iter().map(convert::session_out).collect() });
+            .map(|v| pb::ListSessionsResponse {
+                sessions: v.iter().map(convert::session_out).collect(),
+            });
         self.timed("ListSessions", t, r)
     }
 
@@ -83,7 +108,9 @@ impl LoopClosure for GrpcApi {
             .service
             .delete_session(&req.into_inner().session_id)
             .await
-            .map(|n| pb::DeleteSessionResponse { deleted_keyframes: n });
+            .map(|n| pb::DeleteSessionResponse {
+                deleted_keyframes: n,
+            });
         self.timed("DeleteSession", t, r)
     }
 
@@ -93,7 +120,11 @@ impl LoopClosure for GrpcApi {
         &self,
         req: Request<Streaming<pb::StreamKeyframesRequest>>,
     ) -> Result<Response<Self::StreamKeyframesStream>, Status> {
-        let out = stream::spawn(self.service.clone(), req.into_inner(), self.shutdown.clone());
+        let out = stream::spawn(
+            self.service.clone(),
+            req.into_inner(),
+            self.shutdown.clone(),
+        );
         Ok(Response::new(Box::pin(out)))
     }
 
@@ -102,7 +133,10 @@ impl LoopClosure for GrpcApi {
         let r = match convert::keyframe(req.into_inner()) {
             Ok(kf) => {
                 let sid = kf.session_id.clone();
-                self.service.add_keyframe(kf).await.map(|a| convert::ack_out(&sid, &a, false))
+                self.service
+                    .add_keyframe(kf)
+                    .await
+                    .map(|a| convert::ack_out(&sid, &a, false))
             }
             Err(e) => {
                 self.service.metrics().keyframes_received.inc();
@@ -113,9 +147,16 @@ impl LoopClosure for GrpcApi {
         self.timed("AddKeyframe", t, r)
     }
 
-    async fn get_trajectory(&self, req: Request<pb::GetTrajectoryRequest>) -> Result<Response<pb::Trajectory>, Status> {
+    async fn get_trajectory(
+        &self,
+        req: Request<pb::GetTrajectoryRequest>,
+    ) -> Result<Response<pb::Trajectory>, Status> {
         let t = Instant::now();
-        let r = self.service.trajectory(&req.into_inner().session_id).await.map(|t| convert::trajectory_out(&t));
+        let r = self
+            .service
+            .trajectory(&req.into_inner().session_id)
+            .await
+            .map(|t| convert::trajectory_out(&t));
         self.timed("GetTrajectory", t, r)
     }
 
@@ -129,7 +170,9 @@ impl LoopClosure for GrpcApi {
             .service
             .keyframes(&q.session_id, q.after_keyframe_id, q.limit)
             .await
-            .map(|v| pb::ListKeyframesResponse { keyframes: v.iter().map(convert::keyframe_info_out).collect() });
+            .map(|v| pb::ListKeyframesResponse {
+                keyframes: v.iter().map(convert::keyframe_info_out).collect(),
+            });
         self.timed("ListKeyframes", t, r)
     }
 
@@ -143,17 +186,25 @@ impl LoopClosure for GrpcApi {
             .service
             .keyframe_image(&q.session_id, q.keyframe_id)
             .await
-            .map(|(f, data)| pb::KeyframeImage { format: f.as_str().to_string(), data });
+            .map(|(f, data)| pb::KeyframeImage {
+                format: f.as_str().to_string(),
+                data,
+            });
         self.timed("GetKeyframeImage", t, r)
     }
 
-    async fn list_loops(&self, req: Request<pb::ListLoopsRequest>) -> Result<Response<pb::ListLoopsResponse>, Status> {
+    async fn list_loops(
+        &self,
+        req: Request<pb::ListLoopsRequest>,
+    ) -> Result<Response<pb::ListLoopsResponse>, Status> {
         let t = Instant::now();
         let r = self
             .service
             .loops(&req.into_inner().session_id)
             .await
-            .map(|v| pb::ListLoopsResponse { loops: v.iter().map(convert::loop_out).collect() });
+            .map(|v| pb::ListLoopsResponse {
+                loops: v.iter().map(convert::loop_out).collect(),
+            });
         self.timed("ListLoops", t, r)
     }
 }

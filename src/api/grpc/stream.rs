@@ -50,9 +50,9 @@ fn rejected(session_id: &str, keyframe_id: u64, e: &Error) -> Reply {
 fn event_out(e: Event) -> Out {
     match e {
         Event::LoopClosed(l) => Out::LoopClosed(convert::loop_closed_out(&l)),
-        Event::TrajectoryUpdated(t) => {
-            Out::TrajectoryUpdate(pb::TrajectoryUpdate { trajectory: Some(convert::trajectory_out(&t)) })
-        }
+        Event::TrajectoryUpdated(t) => Out::TrajectoryUpdate(pb::TrajectoryUpdate {
+            trajectory: Some(convert::trajectory_out(&t)),
+        }),
     }
 }
 
@@ -90,20 +90,24 @@ async fn run(
                     continue;
                 };
                 let (session_id, answer) = handle(&service, item).await;
-                if !session_id.is_empty() && !attached.contains(&session_id) {
-                    if let Ok(rx) = service.subscribe(&session_id).await {
-                        attached.insert(session_id.clone());
-                        events.insert(session_id.clone(), BroadcastStream::new(rx));
-                        // A (re)connecting client gets the latest revision once it attaches.
-                        if let Ok(t) = service.trajectory(&session_id).await {
-                            if t.revision > 0 && tx.send(reply(event_out(Event::TrajectoryUpdated(t)))).await.is_err() {
-                                break;
-                            }
-                        }
+                if !session_id.is_empty()
+                    && !attached.contains(&session_id)
+                    && let Ok(rx) = service.subscribe(&session_id).await
+                {
+                    attached.insert(session_id.clone());
+                    events.insert(session_id.clone(), BroadcastStream::new(rx));
+                    // A (re)connecting client gets the latest revision once it attaches.
+                    if let Ok(t) = service.trajectory(&session_id).await
+                        && t.revision > 0
+                        && tx.send(reply(event_out(Event::TrajectoryUpdated(t)))).await.is_err()
+                    {
+                        break;
                     }
                 }
-                if let Some(answer) = answer {
-                    if tx.send(answer).await.is_err() { break; }
+                if let Some(answer) = answer
+                    && tx.send(answer).await.is_err()
+                {
+                    break;
                 }
             }
             Some((session_id, ev)) = events.next(), if !events.is_empty() => {
@@ -139,10 +143,23 @@ async fn handle(service: &Service, item: Item) -> (String, Option<Reply>) {
                 }
             };
             match result {
-                Ok(ack) => (sid.clone(), Some(reply(Out::Ack(convert::ack_out(&sid, &ack, false))))),
+                Ok(ack) => (
+                    sid.clone(),
+                    Some(reply(Out::Ack(convert::ack_out(&sid, &ack, false)))),
+                ),
                 Err(e) => {
                     tracing::info!(session = %sid, keyframe = kid, error = %e, "keyframe rejected");
-                    let attach = if matches!(e, Error::NotFound { kind: "session", .. }) { String::new() } else { sid.clone() };
+                    let attach = if matches!(
+                        e,
+                        Error::NotFound {
+                            kind: "session",
+                            ..
+                        }
+                    ) {
+                        String::new()
+                    } else {
+                        sid.clone()
+                    };
                     (attach, Some(rejected(&sid, kid, &e)))
                 }
             }
@@ -155,7 +172,10 @@ async fn handle(service: &Service, item: Item) -> (String, Option<Reply>) {
                 Err(e) => Err(e),
             };
             match result {
-                Ok(ack) => (sid.clone(), Some(reply(Out::Ack(convert::ack_out(&sid, &ack, true))))),
+                Ok(ack) => (
+                    sid.clone(),
+                    Some(reply(Out::Ack(convert::ack_out(&sid, &ack, true)))),
+                ),
                 Err(e) => (String::new(), Some(rejected(&sid, kid, &e))),
             }
         }

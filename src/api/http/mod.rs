@@ -53,8 +53,14 @@ pub fn router(service: Arc<Service>, max_body_bytes: usize) -> Router {
         .route("/v1/openapi.json", get(openapi))
         .route("/v1/sessions", get(list_sessions).post(create_session))
         .route("/v1/sessions/{id}", get(get_session).delete(delete_session))
-        .route("/v1/sessions/{id}/keyframes", get(list_keyframes).post(add_keyframe))
-        .route("/v1/sessions/{id}/keyframes/{kf}/image", get(keyframe_image))
+        .route(
+            "/v1/sessions/{id}/keyframes",
+            get(list_keyframes).post(add_keyframe),
+        )
+        .route(
+            "/v1/sessions/{id}/keyframes/{kf}/image",
+            get(keyframe_image),
+        )
         .route("/v1/sessions/{id}/trajectory", get(trajectory))
         .route("/v1/sessions/{id}/loops", get(loops))
         .layer(middleware::from_fn_with_state(service.clone(), observe))
@@ -63,12 +69,17 @@ pub fn router(service: Arc<Service>, max_body_bytes: usize) -> Router {
 }
 
 async fn observe(State(service): State<AppState>, req: Request, next: Next) -> Response {
-    let route = req.extensions().get::<MatchedPath>().map(|p| p.as_str().to_string());
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string());
     let method = req.method().clone();
     let t = Instant::now();
     let resp = next.run(req).await;
     let name = format!("{method} {}", route.as_deref().unwrap_or("unmatched"));
-    service.metrics().observe("http", &name, t.elapsed().as_secs_f64());
+    service
+        .metrics()
+        .observe("http", &name, t.elapsed().as_secs_f64());
     resp
 }
 
@@ -78,7 +89,10 @@ async fn healthz() -> &'static str {
 
 async fn metrics(State(service): State<AppState>) -> Response {
     (
-        [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
         service.metrics().render(),
     )
         .into_response()
@@ -93,7 +107,10 @@ struct MapQuery {
     map: Option<String>,
 }
 
-async fn list_sessions(State(s): State<AppState>, Query(q): Query<MapQuery>) -> ApiResult<Response> {
+async fn list_sessions(
+    State(s): State<AppState>,
+    Query(q): Query<MapQuery>,
+) -> ApiResult<Response> {
     let sessions = s.list_sessions(q.map.filter(|m| !m.is_empty())).await?;
     Ok(Json(serde_json::json!({ "sessions": sessions })).into_response())
 }
@@ -111,7 +128,13 @@ async fn create_session(
     body: Result<Json<CreateSessionBody>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
-    let session = s.create_session(NewSession { name: b.name, intrinsics: b.intrinsics, map: b.map }).await?;
+    let session = s
+        .create_session(NewSession {
+            name: b.name,
+            intrinsics: b.intrinsics,
+            map: b.map,
+        })
+        .await?;
     Ok((StatusCode::CREATED, Json(session)).into_response())
 }
 
@@ -142,7 +165,10 @@ async fn list_keyframes(
 /// A JSON body that could not be read: over the size limit, or malformed.
 fn json_error(e: axum::extract::rejection::JsonRejection) -> Error {
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-        Error::ResourceExhausted(format!("request body over the configured limit: {}", e.body_text()))
+        Error::ResourceExhausted(format!(
+            "request body over the configured limit: {}",
+            e.body_text()
+        ))
     } else {
         Error::invalid("body", e.body_text())
     }
@@ -177,15 +203,27 @@ async fn add_keyframe(
         depth: b.sparse_depth.map(Depth::Sparse).unwrap_or(Depth::None),
     };
     let ack = s.add_keyframe(kf).await?;
-    let status = if ack.duplicate { StatusCode::OK } else { StatusCode::CREATED };
+    let status = if ack.duplicate {
+        StatusCode::OK
+    } else {
+        StatusCode::CREATED
+    };
     Ok((status, Json(serde_json::json!({ "session_id": id, "keyframe_id": ack.keyframe_id, "duplicate": ack.duplicate }))).into_response())
 }
 
 fn parse_kf(kf: &str) -> Result<u64, Error> {
-    kf.parse().map_err(|_| Error::invalid("kf", format!("`{kf}` is not a keyframe id (an unsigned integer)")))
+    kf.parse().map_err(|_| {
+        Error::invalid(
+            "kf",
+            format!("`{kf}` is not a keyframe id (an unsigned integer)"),
+        )
+    })
 }
 
-async fn keyframe_image(State(s): State<AppState>, Path((id, kf)): Path<(String, String)>) -> ApiResult<Response> {
+async fn keyframe_image(
+    State(s): State<AppState>,
+    Path((id, kf)): Path<(String, String)>,
+) -> ApiResult<Response> {
     let (format, bytes) = s.keyframe_image(&id, parse_kf(&kf)?).await?;
     Ok(([(header::CONTENT_TYPE, format.mime())], bytes).into_response())
 }
@@ -202,11 +240,17 @@ async fn trajectory(
 ) -> ApiResult<Response> {
     let format = q.format.unwrap_or_else(|| "json".into());
     if format != "json" && format != "tum" {
-        return Err(Error::invalid("format", format!("must be `json` or `tum`, got `{format}`")).into());
+        return Err(
+            Error::invalid("format", format!("must be `json` or `tum`, got `{format}`")).into(),
+        );
     }
     let t = s.trajectory(&id).await?;
     Ok(if format == "tum" {
-        ([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], t.to_tum()).into_response()
+        (
+            [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+            t.to_tum(),
+        )
+            .into_response()
     } else {
         Json(t).into_response()
     })

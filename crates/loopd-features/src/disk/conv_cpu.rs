@@ -3,7 +3,8 @@
 //! `out[o, y, x] = b[o] + Σ_{c, i, j} W[o, c, i, j] · in[c, y + i − 2, x + j − 2]` (zero outside),
 //! computed band by band: a band of output rows gets its `(C·25) × (rows·W)` patch matrix, then one
 //! GEMM `W (O × C·25) · patches` writes the band. Used for burn's CPU device, where burn-flex's
-//! convolution is ~3× slower than PyTorch's (issue 5); other devices use burn's conv.
+//! convolution was reported ~3× slower than PyTorch's (issue 5). Opt-in (`Disk::with_host_conv`):
+//! on this 2-core machine it measured slower than burn-flex's own convolution.
 
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -89,12 +90,16 @@ impl HostConv {
             let patches_ref = MatRef::from_row_major_slice(&*cols, rows, n);
             let start = y0 * w;
             let len = (self.c_out - 1) * hw + n;
-            let dst = MatMut::from_row_major_slice_with_stride_mut(
+            // Row-major `c_out × n` view with row stride `hw`, built as the transpose of a
+            // column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut` passes the
+            // strides swapped (it makes a column-major view) and writes out of bounds.
+            let dst = MatMut::from_column_major_slice_with_stride_mut(
                 &mut out[start..start + len],
-                self.c_out,
                 n,
+                self.c_out,
                 hw,
-            );
+            )
+            .transpose_mut();
             faer::linalg::matmul::matmul(
                 dst,
                 Accum::Replace,

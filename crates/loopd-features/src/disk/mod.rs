@@ -92,10 +92,10 @@ impl Disk {
         })
     }
 
-    /// Use burn's convolution even on the CPU device (instead of im2col + faer GEMM); for
-    /// benchmarks and cross-checks.
-    pub fn with_burn_conv(mut self) -> Self {
-        self.unet = self.unet.without_host_conv();
+    /// Run the convolutions as im2col + faer GEMM on the CPU device instead of burn-flex's
+    /// convolution (opt-in; for benchmarks and cross-checks).
+    pub fn with_host_conv(mut self) -> Self {
+        self.unet = self.unet.with_host_conv();
         self
     }
 

@@ -32,8 +32,9 @@ struct ConvBlock {
     prelu: Option<Tensor<1>>,
     weight: Tensor<4>,
     bias: Tensor<1>,
-    /// The same convolution as im2col + faer GEMM, used on burn's CPU device.
+    /// The same convolution as im2col + faer GEMM (opt-in on burn's CPU device).
     host: Option<HostConv>,
+    use_host: bool,
 }
 
 impl ConvBlock {
@@ -68,6 +69,7 @@ impl ConvBlock {
             weight: upload(w.values.clone(), [c_out, c_in, KERNEL, KERNEL], device),
             bias: upload(b.values.clone(), [c_out], device),
             host,
+            use_host: false,
         })
     }
 
@@ -76,7 +78,7 @@ impl ConvBlock {
             Some(alpha) => prelu(instance_norm(x), alpha.clone()),
             None => x,
         };
-        if let Some(host) = &self.host {
+        if let Some(host) = self.host.as_ref().filter(|_| self.use_host) {
             let [b, c, h, w] = x.dims();
             let device = x.device();
             let values = download(x)?;
@@ -153,10 +155,12 @@ impl Unet {
         Ok(Self { down, up })
     }
 
-    /// Use burn's convolution on every device (drops the CPU im2col + faer path; for benchmarks).
-    pub fn without_host_conv(mut self) -> Self {
+    /// Run the convolutions as im2col + faer GEMM on the host (CPU device only; a no-op
+    /// elsewhere). Off by default: measured slower than burn-flex's convolution on this
+    /// machine (see the crate's bench example).
+    pub fn with_host_conv(mut self) -> Self {
         for b in self.down.iter_mut().chain(self.up.iter_mut()) {
-            b.host = None;
+            b.use_host = b.host.is_some();
         }
         self
     }

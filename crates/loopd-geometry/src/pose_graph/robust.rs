@@ -97,7 +97,12 @@ fn robust_cost(edges: &[Edge], chi2: &[f64], kernel: Option<RobustKernel>, activ
         .sum()
 }
 
-fn weights_for(edges: &[Edge], chi2: &[f64], kernel: Option<RobustKernel>, active: &[bool]) -> Vec<f64> {
+fn weights_for(
+    edges: &[Edge],
+    chi2: &[f64],
+    kernel: Option<RobustKernel>,
+    active: &[bool],
+) -> Vec<f64> {
     edges
         .iter()
         .zip(chi2)
@@ -119,18 +124,34 @@ struct Run<'a> {
 impl Run<'_> {
     fn lm(&mut self, x: &[Sim3], w: &[f64]) -> Result<Vec<Sim3>, GeometryError> {
         let p = self.params;
-        let (x, it) = solver::solve(x, self.edges, w, p.max_iterations, p.initial_lambda, p.relative_tolerance)?;
+        let (x, it) = solver::solve(
+            x,
+            self.edges,
+            w,
+            p.max_iterations,
+            p.initial_lambda,
+            p.relative_tolerance,
+        )?;
         self.iterations += it;
         Ok(x)
     }
 
     /// Re-weight at a fixed kernel until the weights change by less than 1e-3 (≤ 10 rounds).
-    fn irls(&mut self, mut x: Vec<Sim3>, k: Option<RobustKernel>, active: &[bool]) -> Result<Vec<Sim3>, GeometryError> {
+    fn irls(
+        &mut self,
+        mut x: Vec<Sim3>,
+        k: Option<RobustKernel>,
+        active: &[bool],
+    ) -> Result<Vec<Sim3>, GeometryError> {
         let mut w = weights_for(self.edges, &solver::chi2_all(&x, self.edges), k, active);
         for _ in 0..10 {
             x = self.lm(&x, &w)?;
             let w_new = weights_for(self.edges, &solver::chi2_all(&x, self.edges), k, active);
-            let change = w.iter().zip(&w_new).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let change = w
+                .iter()
+                .zip(&w_new)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             w = w_new;
             if k.is_none() || change < 1e-3 {
                 break;
@@ -148,7 +169,11 @@ pub(super) fn optimize_robust(
     let mut active = vec![true; edges.len()];
     let chi2_0 = solver::chi2_all(poses, edges);
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
-    let mut run = Run { edges, params, iterations: 0 };
+    let mut run = Run {
+        edges,
+        params,
+        iterations: 0,
+    };
     let mut x = poses.to_vec();
     if let Some(k) = params.kernel {
         let c_final = k.scale();

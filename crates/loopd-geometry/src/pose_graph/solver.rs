@@ -148,7 +148,11 @@ fn solve_damped(
         for c in 0..7 {
             for r in c..7 {
                 let v = d[(r, c)];
-                vals.push(if r == c { v * (1.0 + lambda) + 1e-12 } else { v });
+                vals.push(if r == c {
+                    v * (1.0 + lambda) + 1e-12
+                } else {
+                    v
+                });
             }
         }
     }
