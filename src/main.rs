@@ -40,7 +40,7 @@ enum EvalCommand {
     #[command(flatten)]
     Trajectory(loopd_eval::cli::EvalCommand),
     /// Place-recognition recall@k on an image database with ground truth (Gardens Point format).
-    Vpr(loopd_place::cli::EvalVprArgs),
+    Vpr(Box<loopd_place::cli::EvalVprArgs>),
 }
 
 fn init_logging(format: LogFormat, filter: &str) {
@@ -85,7 +85,7 @@ fn main() -> anyhow::Result<()> {
         Command::Eval(EvalCommand::Trajectory(cmd)) => loopd_eval::cli::run(cmd),
         Command::Eval(EvalCommand::Vpr(args)) => {
             init_logging(LogFormat::Text, "warn");
-            loopd_place::cli::run_eval_vpr(args)
+            loopd_place::cli::run_eval_vpr(*args)
         }
         Command::Features(args) => {
             init_logging(LogFormat::Text, "warn");

@@ -58,7 +58,7 @@ fn main() {
     // Stage 1: decode + undistort, kept out of the odometry timing.
     let (t0, c0) = (Instant::now(), cpu_seconds());
     let mut prepared = Vec::with_capacity(n);
-    for f in runner.dataset.frames[..n].to_vec() {
+    for f in runner.dataset.frames[..n].iter().cloned() {
         let gray = runner.dataset.load_gray(&f).expect("frame");
         prepared.push((
             f.index,

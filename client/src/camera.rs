@@ -134,8 +134,9 @@ impl Camera {
             None => {
                 for y in 0..self.height {
                     let src = &raw[(y + self.crop.1) * self.in_width + self.crop.0..];
-                    for x in 0..self.width {
-                        out.data[y * self.width + x] = src[x] as f32;
+                    let row = &mut out.data[y * self.width..(y + 1) * self.width];
+                    for (o, &v) in row.iter_mut().zip(src) {
+                        *o = v as f32;
                     }
                 }
             }
@@ -266,6 +267,10 @@ mod tests {
         assert_eq!((cam.intrinsics.cx, cam.intrinsics.cy), (606.0, 181.0));
         let img = image::GrayImage::from_fn(1241, 376, |x, y| image::Luma([((x + y) % 251) as u8]));
         let (out, _) = cam.prepare(&img).unwrap();
-        assert_eq!(out.get(0, 0), ((4 + 4) % 251) as f32);
+        assert_eq!(
+            out.get(0, 0),
+            8.0,
+            "pixel (0, 0) is input pixel (4, 4) = 4 + 4"
+        );
     }
 }

@@ -128,7 +128,7 @@ fn euroc_layout_is_detected_and_parsed() {
         let ds = open(&root, None).unwrap();
         assert_eq!(ds.kind, DatasetKind::Euroc);
         assert_eq!(ds.frames.len(), 3);
-        assert!((ds.frames[1].timestamp_s - 1403636579.813555584).abs() < 1e-6);
+        assert!((ds.frames[1].timestamp_s - 1_403_636_579.813_555_5).abs() < 1e-6);
         assert_eq!(ds.camera.fx, 458.654);
         assert_eq!(
             ds.camera.distortion,

@@ -127,30 +127,27 @@ pub async fn run(
                     None => input_open = false,
                     Some(kf) => {
                         pending.insert(kf.keyframe_id, kf.clone());
-                        if let Some(tx) = &req_tx {
-                            if tx.send(pb::StreamKeyframesRequest { item: Some(Item::Keyframe(kf)) }).await.is_err() {
-                                break "the request stream closed".to_string();
-                            }
+                        if let Some(tx) = &req_tx
+                            && tx.send(pb::StreamKeyframesRequest { item: Some(Item::Keyframe(kf)) }).await.is_err()
+                        {
+                            break "the request stream closed".to_string();
                         }
                     }
                 },
                 msg = responses.message() => match msg {
                     Ok(Some(r)) => match r.event {
-                        Some(Event::Ack(a)) if !a.pose_update => {
-                            if pending.remove(&a.keyframe_id).is_some() {
-                                stats.acknowledged += 1;
-                                stats.duplicates += u64::from(a.duplicate);
-                                let _ = events.send(LinkEvent::Acked { keyframe_id: a.keyframe_id, duplicate: a.duplicate }).await;
-                            }
+                        Some(Event::Ack(a)) if !a.pose_update && pending.remove(&a.keyframe_id).is_some() => {
+                            stats.acknowledged += 1;
+                            stats.duplicates += u64::from(a.duplicate);
+                            let _ = events.send(LinkEvent::Acked { keyframe_id: a.keyframe_id, duplicate: a.duplicate }).await;
                         }
                         Some(Event::Ack(_)) => {}
-                        Some(Event::Rejected(r)) => {
-                            // UNAVAILABLE means the server is going down: keep it and resend later.
-                            if r.code != tonic::Code::Unavailable as i32 && pending.remove(&r.keyframe_id).is_some() {
-                                stats.rejected += 1;
-                                let _ = events.send(LinkEvent::Rejected { keyframe_id: r.keyframe_id, code: r.code, message: r.message }).await;
-                            }
+                        // UNAVAILABLE means the server is going down: keep it and resend later.
+                        Some(Event::Rejected(r)) if r.code != tonic::Code::Unavailable as i32 && pending.remove(&r.keyframe_id).is_some() => {
+                            stats.rejected += 1;
+                            let _ = events.send(LinkEvent::Rejected { keyframe_id: r.keyframe_id, code: r.code, message: r.message }).await;
                         }
+                        Some(Event::Rejected(_)) => {}
                         Some(Event::LoopClosed(l)) => { let _ = events.send(LinkEvent::LoopClosed(l)).await; }
                         Some(Event::TrajectoryUpdate(t)) => {
                             if let Some(t) = t.trajectory { let _ = events.send(LinkEvent::TrajectoryUpdate(t)).await; }

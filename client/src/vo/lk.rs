@@ -156,8 +156,8 @@ impl Template {
                 }
                 mean /= (n * n) as f32;
                 let (mut bx, mut by, mut ss) = (0.0f32, 0.0f32, 0.0f32);
-                for k in 0..n * n {
-                    let res = e[k] - mean - tl.val[k];
+                for (k, ek) in e.iter().enumerate() {
+                    let res = ek - mean - tl.val[k];
                     ss += res * res;
                     bx += tl.gx[k] * res;
                     by += tl.gy[k] * res;

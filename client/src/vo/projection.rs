@@ -90,7 +90,7 @@ mod tests {
         let r = ray(&k, 300.0, 200.0);
         let d = 0.7;
         let f = |tt: &SE3, ts: &SE3, d: f64| project(&k, &transform(&(tt * &ts.inverse()), &r, d));
-        let an = reproject(&k, &(&tt * &ts.inverse()), &r, d);
+        let an = reproject(&k, &(tt * ts.inverse()), &r, d);
         let h = 1e-6;
         for i in 0..6 {
             let mut e = Vector6::zeros();

@@ -1,7 +1,7 @@
 //! Timestamp association exactly as evo's `sync.associate_trajectories` (nearest time).
 //!
-//! Start from the trajectory with fewer poses (the second if lengths are equal… evo: the second
-//! is "longer" only if strictly longer, so with equal lengths the *second* is the short one). For
+//! Start from the trajectory with fewer poses (the estimate counts as longer only if strictly
+//! longer, so with equal lengths the estimate is the short one, as in evo). For
 //! each of its stamps, find the nearest stamp of the other trajectory: by binary search
 //! (`searchsorted(side="right")`, preferring the upper neighbour only if strictly closer) when
 //! the other's stamps are sorted, else by `argmin` (first minimum). Keep the pair if `|Δt| ≤

@@ -210,7 +210,7 @@ pub fn pose_pairs(
             (0..traj.len()).step_by(delta as usize).collect()
         }
         DeltaUnit::Meters => {
-            if !(delta > 0.0) {
+            if delta.is_nan() || delta <= 0.0 {
                 return Err(EvalError::InvalidArgument(format!(
                     "metre delta must be > 0, got {delta}"
                 )));

@@ -171,10 +171,10 @@ fn fr1_xyz_orb_kf_mono_sim3_alignment_matches_evo() {
         [0.99928379, -0.03727492, 0.00651844],
         [-0.02053764, -0.67892677, -0.73391869],
     ];
-    for i in 0..3 {
-        for j in 0..3 {
+    for (i, row) in want_r.iter().enumerate() {
+        for (j, want) in row.iter().enumerate() {
             let got = res.alignment[i][j] / res.alignment_scale;
-            assert!((got - want_r[i][j]).abs() < 1e-7, "R[{i}][{j}] {got}");
+            assert!((got - want).abs() < 1e-7, "R[{i}][{j}] {got}");
         }
     }
 }

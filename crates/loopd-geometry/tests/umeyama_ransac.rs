@@ -93,12 +93,11 @@ fn umeyama_rejects_degenerate_input() {
     ));
 }
 
+/// `(truth, source, target, is_inlier)`.
+type Problem = (Sim3, Vec<Vector3<f64>>, Vec<Vector3<f64>>, Vec<bool>);
+
 /// Correspondences with a fraction of outliers (random points of the same cloud), 1 mm noise.
-fn problem(
-    seed: u64,
-    n: usize,
-    outlier_ratio: f64,
-) -> (Sim3, Vec<Vector3<f64>>, Vec<Vector3<f64>>, Vec<bool>) {
+fn problem(seed: u64, n: usize, outlier_ratio: f64) -> Problem {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let truth = Sim3::exp(&Vector7::from_column_slice(&[
         0.3, -0.2, 0.5, 0.05, 0.2, -0.1, 0.4,

@@ -402,11 +402,10 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
     if args.backend.backend == BackendKind::Bovw {
         // Bag-of-words vectors are sparse and scored by DBoW2's L1 score, so they are evaluated
         // by loopd-bovw's inverted-file database rather than the dense VLAD path.
-        let vocab = args
-            .backend
-            .vocab
-            .clone()
-            .context("--backend bovw needs --vocab FILE (from `loopd vocab build --kind bovw`)")?;
+        let vocab =
+            args.backend.vocab.clone().context(
+                "--backend bovw needs --vocab FILE (from `loopd vocab build --kind bovw`)",
+            )?;
         for q in &args.query {
             loopd_bovw::cli::run_eval_vpr(&loopd_bovw::cli::EvalVprArgs {
                 db: args.db.clone(),
