@@ -13,6 +13,8 @@ struct Cli {
 enum Command {
     /// Stream a dataset's frames with poses from a trajectory file to a loopd server.
     Stream(loopd_client::commands::stream::StreamArgs),
+    /// Run odometry on a dataset, stream its keyframes to a loopd server and apply its corrections.
+    Run(loopd_client::commands::run::RunArgs),
     /// Run odometry alone on a dataset and write its trajectory (TUM format).
     Vo(loopd_client::vo::cli::VoArgs),
 }
@@ -27,6 +29,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Stream(args) => loopd_client::commands::stream::run(args),
+        Command::Run(args) => loopd_client::commands::run::run(args),
         Command::Vo(args) => loopd_client::vo::cli::run(args),
     }
 }

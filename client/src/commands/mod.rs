@@ -1,3 +1,4 @@
 //! The subcommands of `loopd-client` that talk to a server.
 
+pub mod run;
 pub mod stream;

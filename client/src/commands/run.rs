@@ -1,0 +1,276 @@
+//! `loopd-client run`: DPVO-style odometry on a dataset, streaming each keyframe (with its sparse
+//! patch depths) to a loopd server once it leaves the optimisation window, and applying every
+//! trajectory correction the server sends back to the odometry state while it keeps tracking.
+
+use std::path::PathBuf;
+use std::sync::mpsc as std_mpsc;
+use std::time::Duration;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use loopd_geometry::SE3;
+use loopd_proto::v1 as pb;
+use tokio::sync::mpsc;
+
+use crate::dataset;
+use crate::link::stream::{LinkConfig, LinkEvent};
+use crate::link::{self, LinkError};
+use crate::vo::VoConfig;
+use crate::vo::correction::KeyframeCorrection;
+use crate::vo::runner::{KeyframeOut, VoRunner};
+
+/// Arguments of `loopd-client run`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// gRPC address of the loopd server.
+    #[arg(long, default_value = "http://127.0.0.1:50051", env = "LOOPD_SERVER")]
+    pub server: String,
+    /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Calibration file overriding the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Seed of the odometry's patch selection.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Session name (default: the dataset folder's name).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Map to join.
+    #[arg(long)]
+    pub map: Option<String>,
+    /// Keyframes in flight before waiting for acknowledgements.
+    #[arg(long, default_value_t = 16)]
+    pub max_in_flight: usize,
+    /// Give up when the server stays unreachable this many seconds.
+    #[arg(long, default_value_t = 60)]
+    pub reconnect_secs: u64,
+    /// Write the trajectory of every frame (after corrections) here, TUM format.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn keyframe_message(
+    session_id: &str,
+    k: &KeyframeOut,
+    width: u32,
+    height: u32,
+) -> anyhow::Result<pb::Keyframe> {
+    let image = std::fs::read(&k.image_path)
+        .with_context(|| format!("reading frame {}", k.image_path.display()))?;
+    let q = k.world_from_camera.rotation.quaternion();
+    let t = k.world_from_camera.translation.vector;
+    // Only points the server accepts: inside the image, positive finite inverse depth.
+    let points = k
+        .patches_uvd
+        .iter()
+        .filter(|p| {
+            p.iter().all(|v| v.is_finite())
+                && p[2] > 0.0
+                && p[0] >= -0.5
+                && p[1] >= -0.5
+                && p[0] <= width as f64 - 0.5
+                && p[1] <= height as f64 - 0.5
+        })
+        .map(|p| pb::DepthPoint {
+            u: p[0] as f32,
+            v: p[1] as f32,
+            inverse_depth: p[2] as f32,
+        })
+        .collect();
+    Ok(pb::Keyframe {
+        session_id: session_id.to_string(),
+        keyframe_id: k.frame_index as u64,
+        timestamp: k.timestamp_s,
+        image,
+        world_from_camera: Some(pb::Pose {
+            tx: t.x,
+            ty: t.y,
+            tz: t.z,
+            qx: q.i,
+            qy: q.j,
+            qz: q.k,
+            qw: q.w,
+        }),
+        depth: Some(pb::keyframe::Depth::SparseDepth(pb::SparseDepth { points })),
+    })
+}
+
+/// Server poses of a trajectory revision as odometry corrections.
+fn corrections(t: &pb::Trajectory) -> Vec<KeyframeCorrection> {
+    t.poses
+        .iter()
+        .filter_map(|p| {
+            let w = p.world_from_camera.as_ref()?;
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                w.qw, w.qx, w.qy, w.qz,
+            ));
+            Some(KeyframeCorrection {
+                frame_id: p.keyframe_id as usize,
+                world_from_camera: SE3::from_parts(q, nalgebra::Vector3::new(w.tx, w.ty, w.tz)),
+                scale: if p.scale > 0.0 { p.scale } else { 1.0 },
+            })
+        })
+        .collect()
+}
+
+/// Runs the command.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    runtime.block_on(run_async(args))
+}
+
+async fn run_async(args: RunArgs) -> anyhow::Result<()> {
+    let ds = dataset::open(&args.dataset, args.calib.as_deref())?;
+    let endpoint = link::endpoint(&args.server)?;
+    let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
+    let c = &ds.camera;
+    let (width, height) = (c.width, c.height);
+    let name = args.name.clone().unwrap_or_else(|| {
+        ds.root
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "loopd-client".into())
+    });
+    let session = client
+        .create_session(pb::CreateSessionRequest {
+            name,
+            intrinsics: Some(pb::CameraIntrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+                distortion: c.distortion.clone(),
+                width,
+                height,
+            }),
+            map: args.map.clone().unwrap_or_default(),
+        })
+        .await
+        .map_err(|status| LinkError::Refused {
+            call: "CreateSession",
+            status,
+        })?
+        .into_inner();
+    eprintln!("session {} (map {})", session.id, session.map);
+
+    let frames = ds.frames.len() as u64;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(frames)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames ({per_sec}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+
+    let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight.max(1));
+    let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
+    let (corr_tx, corr_rx) = std_mpsc::channel::<Vec<KeyframeCorrection>>();
+    let config = LinkConfig {
+        session_id: session.id.clone(),
+        max_in_flight: args.max_in_flight.max(1),
+        reconnect_deadline: Duration::from_secs(args.reconnect_secs),
+    };
+    let link_task = tokio::spawn(link::stream::run(endpoint, config, kf_rx, ev_tx));
+
+    // The odometry runs on its own thread; keyframes go out through the link, corrections come in.
+    let sid = session.id.clone();
+    let vo_bar = bar.clone();
+    let seed = args.seed;
+    let vo = std::thread::spawn(
+        move || -> anyhow::Result<Vec<(f64, nalgebra::Isometry3<f64>)>> {
+            let mut runner = VoRunner::new(
+                ds,
+                VoConfig {
+                    seed,
+                    ..VoConfig::default()
+                },
+            )?;
+            let send = |runner: &mut VoRunner| -> anyhow::Result<()> {
+                for k in runner.take_stable_keyframes() {
+                    if kf_tx
+                        .blocking_send(keyframe_message(&sid, &k, width, height)?)
+                        .is_err()
+                    {
+                        anyhow::bail!("the link to the server closed");
+                    }
+                }
+                Ok(())
+            };
+            while runner.step()?.is_some() {
+                while let Ok(c) = corr_rx.try_recv() {
+                    runner.apply_corrections(&c);
+                }
+                send(&mut runner)?;
+                vo_bar.inc(1);
+            }
+            let trajectory = runner.finish();
+            send(&mut runner)?;
+            Ok(trajectory)
+        },
+    );
+
+    while let Some(ev) = ev_rx.recv().await {
+        match ev {
+            LinkEvent::Acked { .. } => {}
+            LinkEvent::Rejected {
+                keyframe_id,
+                code,
+                message,
+            } => bar.println(format!(
+                "keyframe {keyframe_id} rejected (code {code}): {message}"
+            )),
+            LinkEvent::LoopClosed(l) => bar.println(format!(
+                "loop closed: keyframe {} ↔ {}/{} ({} inliers)",
+                l.query_keyframe_id, l.match_session_id, l.match_keyframe_id, l.inliers
+            )),
+            LinkEvent::TrajectoryUpdate(t) => {
+                bar.println(format!(
+                    "trajectory revision {}: applying {} corrected poses",
+                    t.revision,
+                    t.poses.len()
+                ));
+                let _ = corr_tx.send(corrections(&t));
+            }
+            LinkEvent::Reconnecting {
+                reason,
+                unacknowledged,
+            } => bar.println(format!(
+                "link dropped ({reason}); reconnecting, {unacknowledged} keyframes to resend"
+            )),
+        }
+    }
+    let trajectory = vo
+        .join()
+        .map_err(|_| anyhow::anyhow!("the odometry thread panicked"))??;
+    let stats = link_task.await??;
+    bar.finish_and_clear();
+    eprintln!(
+        "{} frames tracked; {} keyframes acknowledged, {} rejected, {} reconnects",
+        trajectory.len(),
+        stats.acknowledged,
+        stats.rejected,
+        stats.reconnects
+    );
+    if let Some(out) = &args.out {
+        dataset::write_tum_trajectory(out, &trajectory)
+            .with_context(|| format!("writing {}", out.display()))?;
+        eprintln!(
+            "trajectory of {} frames written to {}",
+            trajectory.len(),
+            out.display()
+        );
+    }
+    Ok(())
+}
