@@ -49,10 +49,15 @@ pub enum StartError {
     },
 }
 
-async fn bind(what: &'static str, addr: SocketAddr) -> Result<TcpListener, StartError> {
-    TcpListener::bind(addr)
-        .await
-        .map_err(|source| StartError::Bind { what, addr, source })
+/// Binds `addr` and returns the listener with the address it actually got (port 0 picks one).
+async fn bind(
+    what: &'static str,
+    addr: SocketAddr,
+) -> Result<(TcpListener, SocketAddr), StartError> {
+    let err = |source| StartError::Bind { what, addr, source };
+    let listener = TcpListener::bind(addr).await.map_err(err)?;
+    let bound = listener.local_addr().map_err(err)?;
+    Ok((listener, bound))
 }
 
 /// Opens the store and starts both servers; returns once they listen.
@@ -67,22 +72,8 @@ pub async fn start(config: &Config) -> Result<RunningServer, StartError> {
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let max = config.server.max_message_bytes;
 
-    let grpc_listener = bind("grpc", config.server.grpc_addr).await?;
-    let http_listener = bind("http", config.server.http_addr).await?;
-    let grpc_addr = grpc_listener
-        .local_addr()
-        .map_err(|source| StartError::Bind {
-            what: "grpc",
-            addr: config.server.grpc_addr,
-            source,
-        })?;
-    let http_addr = http_listener
-        .local_addr()
-        .map_err(|source| StartError::Bind {
-            what: "http",
-            addr: config.server.http_addr,
-            source,
-        })?;
+    let (grpc_listener, grpc_addr) = bind("grpc", config.server.grpc_addr).await?;
+    let (http_listener, http_addr) = bind("http", config.server.http_addr).await?;
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
     health_reporter

@@ -13,8 +13,8 @@ use loopd_proto::v1 as pb;
 use tokio::sync::mpsc;
 
 use crate::dataset;
+use crate::link;
 use crate::link::stream::{LinkConfig, LinkEvent};
-use crate::link::{self, LinkError};
 use crate::vo::VoConfig;
 use crate::vo::correction::KeyframeCorrection;
 use crate::vo::runner::{KeyframeOut, VoRunner};
@@ -139,27 +139,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_else(|| "loopd-client".into())
     });
-    let session = client
-        .create_session(pb::CreateSessionRequest {
-            name,
-            intrinsics: Some(pb::CameraIntrinsics {
-                fx: c.fx,
-                fy: c.fy,
-                cx: c.cx,
-                cy: c.cy,
-                distortion: c.distortion.clone(),
-                width,
-                height,
-            }),
-            map: args.map.clone().unwrap_or_default(),
-        })
-        .await
-        .map_err(|status| LinkError::Refused {
-            call: "CreateSession",
-            status,
-        })?
-        .into_inner();
-    eprintln!("session {} (map {})", session.id, session.map);
+    let session = super::create_session(&mut client, c, name, args.map.clone()).await?;
 
     let frames = ds.frames.len() as u64;
     let bar = if args.quiet {

@@ -156,30 +156,14 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
             id.clone()
         }
         None => {
-            let c = &ds.camera;
-            let req = pb::CreateSessionRequest {
-                name: session_name(&args),
-                intrinsics: Some(pb::CameraIntrinsics {
-                    fx: c.fx,
-                    fy: c.fy,
-                    cx: c.cx,
-                    cy: c.cy,
-                    distortion: c.distortion.clone(),
-                    width: c.width,
-                    height: c.height,
-                }),
-                map: args.map.clone().unwrap_or_default(),
-            };
-            let s = client
-                .create_session(req)
-                .await
-                .map_err(|status| LinkError::Refused {
-                    call: "CreateSession",
-                    status,
-                })?
-                .into_inner();
-            eprintln!("session {} (map {})", s.id, s.map);
-            s.id
+            super::create_session(
+                &mut client,
+                &ds.camera,
+                session_name(&args),
+                args.map.clone(),
+            )
+            .await?
+            .id
         }
     };
 
