@@ -66,6 +66,7 @@ async fn one_stream(
                         qw: 1.0,
                     }),
                     depth: None,
+                    applied_revision: 0,
                 })),
             }
         })

@@ -17,6 +17,76 @@ pub struct Config {
     pub server: ServerConfig,
     /// Logging.
     pub log: LogConfig,
+    /// The loop-closure pipeline.
+    pub pipeline: PipelineConfig,
+}
+
+/// `[pipeline]`: loop detection, verification and optimisation (see deploy/loopd.toml).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// `anyloc`, `disk-vlad`, `bovw`, `none` or `auto`.
+    pub backend: String,
+    /// Vocabulary file (empty: the backend's default path).
+    pub vocabulary: String,
+    /// DINOv2 weights for anyloc.
+    pub dinov2_weights: String,
+    /// AnyLoc resize rule.
+    pub anyloc_resize: String,
+    /// DISK/LightGlue weights folder (empty: default).
+    pub models_dir: String,
+    /// `cpu` or `wgpu`.
+    pub device: String,
+    /// Candidates per query.
+    pub top_k: usize,
+    /// Temporal exclusion, keyframes.
+    pub temporal_exclusion: usize,
+    /// Newer keyframes needed before a keyframe is queried.
+    pub query_delay: usize,
+    /// Consecutive passing queries before an attempt.
+    pub consecutive_hits: usize,
+    /// Suppression radius around accepted loops, keyframes.
+    pub suppression_radius: f64,
+    /// Maximum spread of a streak's matches (0: off).
+    pub consistency_window: usize,
+    /// Undescribed keyframes per session before ingestion waits.
+    pub max_backlog: usize,
+    /// ORB features for bovw.
+    pub bovw_features: usize,
+    /// `[pipeline.threshold]`.
+    pub threshold: ThresholdConfig,
+    /// `[pipeline.verification]`.
+    pub verification: crate::pipeline::verify::VerifyParams,
+    /// `[pipeline.optimisation]`.
+    pub optimisation: OptimisationConfig,
+}
+
+/// `[pipeline.threshold]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdConfig {
+    /// `adaptive` or `fixed`.
+    pub mode: crate::pipeline::threshold::ThresholdMode,
+    /// Scores of the bootstrap median and of the running window.
+    pub bootstrap: usize,
+    /// The fixed threshold.
+    pub fixed: f64,
+}
+
+/// `[pipeline.optimisation]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OptimisationConfig {
+    /// Odometry σ: translation (× median step), rotation (rad), log-scale.
+    pub odometry_sigma: [f64; 3],
+    /// Loop σ, same units.
+    pub loop_sigma: [f64; 3],
+    /// Cauchy scale on loop edges.
+    pub cauchy_scale: f64,
+    /// χ² rejection gate (≤ 0: off).
+    pub rejection_chi2: f64,
+    /// LM iterations.
+    pub max_iterations: usize,
 }
 
 /// `[server]`.
@@ -100,6 +170,21 @@ pub struct Overrides {
     /// Log filter directive.
     #[arg(long, env = "LOOPD_LOG")]
     pub log: Option<String>,
+    /// Loop-detection backend: anyloc, disk-vlad, bovw, none, auto.
+    #[arg(long, env = "LOOPD_PIPELINE_BACKEND")]
+    pub backend: Option<String>,
+    /// Vocabulary file of the backend.
+    #[arg(long, env = "LOOPD_VOCABULARY")]
+    pub vocabulary: Option<String>,
+    /// DINOv2 weights (anyloc).
+    #[arg(long, env = "LOOPD_DINOV2_WEIGHTS")]
+    pub dinov2_weights: Option<String>,
+    /// Threshold mode: adaptive or fixed.
+    #[arg(long, env = "LOOPD_THRESHOLD_MODE")]
+    pub threshold_mode: Option<String>,
+    /// Fixed threshold value.
+    #[arg(long, env = "LOOPD_THRESHOLD")]
+    pub threshold: Option<f64>,
 }
 
 fn merge(base: &mut toml::Table, over: toml::Table) {
@@ -176,6 +261,30 @@ impl Config {
         }
         if let Some(v) = &o.log {
             c.log.filter = v.clone();
+        }
+        if let Some(v) = &o.backend {
+            c.pipeline.backend = v.clone();
+        }
+        if let Some(v) = &o.vocabulary {
+            c.pipeline.vocabulary = v.clone();
+        }
+        if let Some(v) = &o.dinov2_weights {
+            c.pipeline.dinov2_weights = v.clone();
+        }
+        if let Some(v) = &o.threshold_mode {
+            c.pipeline.threshold.mode = match v.as_str() {
+                "adaptive" => crate::pipeline::threshold::ThresholdMode::Adaptive,
+                "fixed" => crate::pipeline::threshold::ThresholdMode::Fixed,
+                other => {
+                    return Err(ConfigError::Parse {
+                        origin: "--threshold-mode".into(),
+                        message: format!("`{other}` is not `adaptive` or `fixed`"),
+                    });
+                }
+            };
+        }
+        if let Some(v) = o.threshold {
+            c.pipeline.threshold.fixed = v;
         }
         Ok(c)
     }

@@ -177,6 +177,8 @@ pub struct KeyframeInput {
     pub world_from_camera: Pose,
     /// Optional depth.
     pub depth: Depth,
+    /// Trajectory revision the client had applied when it computed the pose (0: none).
+    pub applied_revision: u64,
 }
 
 /// What is stored about a keyframe, without its image.
@@ -295,4 +297,91 @@ pub enum Event {
     LoopClosed(LoopRecord),
     /// A new trajectory revision.
     TrajectoryUpdated(Trajectory),
+}
+
+/// A place query (relocalisation) against a map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaceQuery {
+    /// The map.
+    pub map: String,
+    /// Encoded JPEG or PNG.
+    pub image: Vec<u8>,
+    /// Intrinsics of the image (needed for verification).
+    pub intrinsics: Option<Intrinsics>,
+    /// Hits to return.
+    pub top_k: usize,
+    /// Verify the hits geometrically.
+    pub verify: bool,
+    /// Sparse inverse depths of the query image (for verification).
+    pub depth: Vec<DepthPoint>,
+}
+
+/// One keyframe found by a place query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlaceHit {
+    /// Its session.
+    pub session_id: String,
+    /// The keyframe.
+    pub keyframe_id: u64,
+    /// Descriptor similarity.
+    pub score: f64,
+    /// Geometric verification ran and accepted it.
+    pub verified: bool,
+    /// keyframe_from_query when verified.
+    pub keyframe_from_query: Option<Sim3Pose>,
+    /// RANSAC inliers.
+    pub inliers: u32,
+    /// Why verification refused it.
+    pub reason: String,
+}
+
+/// Progress of the pipeline on one session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PipelineStatus {
+    /// The session.
+    pub session_id: String,
+    /// Keyframes stored.
+    pub keyframes: u64,
+    /// Described.
+    pub described: u64,
+    /// Queried.
+    pub queried: u64,
+    /// Verifications run.
+    pub verifications: u64,
+    /// Loops accepted.
+    pub loops_accepted: u64,
+    /// Latest revision.
+    pub revision: u64,
+    /// Nothing queued or running.
+    pub idle: bool,
+    /// Backend in use.
+    pub backend: String,
+}
+
+/// One session of a map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapSession {
+    /// Session id.
+    pub session_id: String,
+    /// Name.
+    pub name: String,
+    /// Aligned by an inter-session loop (or the reference itself).
+    pub aligned: bool,
+    /// map_from_session.
+    pub map_from_session: Option<Sim3Pose>,
+    /// The session whose frame is the map frame of its component.
+    pub reference_session_id: String,
+    /// Keyframes stored.
+    pub keyframes: u64,
+}
+
+/// A map with its sessions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapInfo {
+    /// Name.
+    pub map: String,
+    /// Sessions, oldest first.
+    pub sessions: Vec<MapSession>,
+    /// Accepted loops between different sessions.
+    pub inter_session_loops: u64,
 }

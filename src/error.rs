@@ -37,6 +37,9 @@ pub enum Error {
     /// A request exceeded a configured limit (message size, queue length).
     #[error("resource exhausted: {0}")]
     ResourceExhausted(String),
+    /// The request needs something the server is not set up for (a backend, weights).
+    #[error("failed precondition: {0}")]
+    FailedPrecondition(String),
     /// The server is shutting down and takes no new work.
     #[error("unavailable: {0}")]
     Unavailable(String),
@@ -64,6 +67,7 @@ impl Error {
             Error::NotFound { .. } => "not_found",
             Error::AlreadyExists { .. } => "already_exists",
             Error::ResourceExhausted(_) => "resource_exhausted",
+            Error::FailedPrecondition(_) => "failed_precondition",
             Error::Unavailable(_) => "unavailable",
             Error::Storage(_) => "storage",
             Error::Internal(_) => "internal",

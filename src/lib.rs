@@ -12,6 +12,7 @@ pub mod domain;
 pub mod error;
 pub mod events;
 pub mod metrics;
+pub mod pipeline;
 pub mod server;
 pub mod service;
 pub mod store;

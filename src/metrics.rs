@@ -23,6 +23,20 @@ pub struct RequestLabel {
     pub method: String,
 }
 
+/// Label of a pipeline stage.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct StageLabel {
+    /// `describe`, `disk`, `retrieve`, `lift`, `lightglue`, `verify`, `optimise`.
+    pub stage: String,
+}
+
+/// Label of a loop outcome.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct StatusLabel {
+    /// `accepted` or `rejected`.
+    pub status: String,
+}
+
 /// Every metric loopd exports.
 pub struct Metrics {
     registry: Registry,
@@ -38,6 +52,16 @@ pub struct Metrics {
     pub streams_active: Gauge,
     /// Request latency, seconds.
     pub request_seconds: Family<RequestLabel, Histogram>,
+    /// Pipeline stage latency, seconds.
+    pub stage_seconds: Family<StageLabel, Histogram>,
+    /// Keyframes described by the pipeline.
+    pub keyframes_described: Counter,
+    /// Keyframes queried for loops.
+    pub keyframes_queried: Counter,
+    /// Verified loop candidates, by outcome.
+    pub loops: Family<StatusLabel, Counter>,
+    /// Pose-graph optimisations committed.
+    pub optimisations: Counter,
 }
 
 impl Default for Metrics {
@@ -88,6 +112,38 @@ impl Metrics {
             "Request latency in seconds",
             request_seconds.clone(),
         );
+        let stage_seconds = Family::<StageLabel, Histogram>::new_with_constructor(|| {
+            Histogram::new(exponential_buckets(0.0001, 2.0, 20))
+        });
+        let keyframes_described = Counter::default();
+        let keyframes_queried = Counter::default();
+        let loops = Family::<StatusLabel, Counter>::default();
+        let optimisations = Counter::default();
+        registry.register(
+            "pipeline_stage_duration_seconds",
+            "Loop-closure pipeline stage latency in seconds",
+            stage_seconds.clone(),
+        );
+        registry.register(
+            "keyframes_described",
+            "Keyframes described (place descriptor and DISK features)",
+            keyframes_described.clone(),
+        );
+        registry.register(
+            "keyframes_queried",
+            "Keyframes queried for loop candidates",
+            keyframes_queried.clone(),
+        );
+        registry.register(
+            "loops",
+            "Verified loop candidates by outcome",
+            loops.clone(),
+        );
+        registry.register(
+            "optimisations",
+            "Pose-graph optimisations committed",
+            optimisations.clone(),
+        );
         Metrics {
             registry,
             keyframes_received,
@@ -96,7 +152,30 @@ impl Metrics {
             keyframes_rejected,
             streams_active,
             request_seconds,
+            stage_seconds,
+            keyframes_described,
+            keyframes_queried,
+            loops,
+            optimisations,
         }
+    }
+
+    /// Records one pipeline stage's latency.
+    pub fn observe_stage(&self, stage: &str, seconds: f64) {
+        self.stage_seconds
+            .get_or_create(&StageLabel {
+                stage: stage.to_string(),
+            })
+            .observe(seconds);
+    }
+
+    /// Counts a verified loop candidate.
+    pub fn count_loop(&self, status: &str) {
+        self.loops
+            .get_or_create(&StatusLabel {
+                status: status.to_string(),
+            })
+            .inc();
     }
 
     /// Counts a rejected keyframe.

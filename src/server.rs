@@ -35,6 +35,9 @@ pub enum StartError {
     /// The store could not be opened.
     #[error("cannot open the store: {0}")]
     Store(#[from] crate::error::Error),
+    /// The loop-closure pipeline could not start (missing weights, vocabulary, bad backend).
+    #[error("cannot start the loop-closure pipeline: {0}")]
+    Pipeline(String),
     /// A listen address could not be bound.
     #[error(
         "cannot listen on {addr} ({what}): {source}; is another loopd running? choose another address with --{what}-addr"
@@ -68,7 +71,13 @@ pub async fn start(config: &Config) -> Result<RunningServer, StartError> {
     })
     .await
     .map_err(|e| crate::error::Error::Internal(e.to_string()))??;
-    let service = Arc::new(Service::new(store));
+    let pipeline_config = config.pipeline.clone();
+    let service =
+        tokio::task::spawn_blocking(move || Service::with_pipeline(store, pipeline_config))
+            .await
+            .map_err(|e| StartError::Pipeline(format!("pipeline start panicked: {e}")))?
+            .map_err(|e| StartError::Pipeline(e.to_string()))?;
+    let service = Arc::new(service);
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let max = config.server.max_message_bytes;
 
@@ -144,6 +153,7 @@ impl RunningServer {
                 "shutdown grace period elapsed; stopping anyway"
             );
         }
+        self.service.stop_pipeline().await;
         tracing::info!("loopd stopped");
     }
 }

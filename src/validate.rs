@@ -50,7 +50,7 @@ pub fn new_session(req: &NewSession) -> Result<()> {
     intrinsics("intrinsics", &req.intrinsics)
 }
 
-fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
+pub fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
     for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
         if !(v.is_finite() && v > 0.0) {
             return Err(Error::invalid(

@@ -14,13 +14,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use tokio::sync::broadcast;
 
+use crate::config::PipelineConfig;
 use crate::domain::{
-    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, NewSession, Pose,
-    Session, Trajectory,
+    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, MapInfo,
+    MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose, Session, Trajectory,
 };
 use crate::error::{Error, Result};
 use crate::events::EventHub;
 use crate::metrics::Metrics;
+use crate::pipeline::{Pipeline, SelectionState};
 use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
 use crate::validate;
 
@@ -32,8 +34,9 @@ pub const MAX_PAGE: u32 = 10_000;
 /// The loopd service.
 pub struct Service {
     store: Arc<Store>,
-    events: EventHub,
-    metrics: Metrics,
+    events: Arc<EventHub>,
+    metrics: Arc<Metrics>,
+    pipeline: Arc<Pipeline>,
     /// Intrinsics of known sessions, so a keyframe is validated without a query.
     intrinsics: RwLock<HashMap<String, Intrinsics>>,
     shutting_down: AtomicBool,
@@ -46,15 +49,41 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'sta
 }
 
 impl Service {
-    /// A service over an opened store.
+    /// A service over an opened store, without loop detection (keyframes are only stored).
     pub fn new(store: Store) -> Self {
-        Service {
-            store: Arc::new(store),
-            events: EventHub::default(),
-            metrics: Metrics::new(),
+        let mut config = crate::config::Config::defaults()
+            .expect("the built-in configuration parses")
+            .pipeline;
+        config.backend = "none".into();
+        Self::with_pipeline(store, config).expect("a pipeline with backend none cannot fail")
+    }
+
+    /// A service over an opened store with the loop-closure pipeline of `config` (models are
+    /// loaded now; missing weights or vocabularies are reported here).
+    pub fn with_pipeline(store: Store, config: PipelineConfig) -> Result<Self> {
+        let store = Arc::new(store);
+        let events = Arc::new(EventHub::default());
+        let metrics = Arc::new(Metrics::new());
+        let pipeline = Pipeline::start(store.clone(), events.clone(), metrics.clone(), config)?;
+        Ok(Service {
+            store,
+            events,
+            metrics,
+            pipeline,
             intrinsics: RwLock::new(HashMap::new()),
             shutting_down: AtomicBool::new(false),
-        }
+        })
+    }
+
+    /// The loop-closure pipeline.
+    pub fn pipeline(&self) -> &Arc<Pipeline> {
+        &self.pipeline
+    }
+
+    /// Stops the pipeline threads (after their current committed step).
+    pub async fn stop_pipeline(&self) {
+        let p = self.pipeline.clone();
+        let _ = tokio::task::spawn_blocking(move || p.stop()).await;
     }
 
     /// The metrics.
@@ -145,6 +174,7 @@ impl Service {
             .unwrap_or_else(|p| p.into_inner())
             .remove(id);
         self.events.remove(id);
+        self.pipeline.forget_session(id);
         tracing::info!(session = %id, keyframes = n, "session deleted");
         Ok(n)
     }
@@ -183,7 +213,9 @@ impl Service {
     async fn add_keyframe_inner(&self, kf: KeyframeInput) -> Result<Ack> {
         self.check_open()?;
         let intrinsics = self.session_intrinsics(&kf.session_id).await?;
+        self.pipeline.wait_for_room(&kf.session_id).await;
         let store = self.store.clone();
+        let pipeline = self.pipeline.clone();
         blocking(move || {
             let image_format = validate::keyframe(&kf, &intrinsics)?;
             let stored = StoredKeyframe {
@@ -195,6 +227,7 @@ impl Service {
                 image_format,
                 image: kf.image,
                 depth: kf.depth,
+                applied_revision: kf.applied_revision,
                 received_at: unix_now(),
             };
             let outcome = store.insert_keyframe(&stored).map_err(|e| match e {
@@ -206,10 +239,13 @@ impl Service {
                 e => e,
             })?;
             match outcome {
-                InsertOutcome::Inserted => Ok(Ack {
-                    keyframe_id: stored.keyframe_id,
-                    duplicate: false,
-                }),
+                InsertOutcome::Inserted => {
+                    pipeline.keyframe_stored(&stored.session_id);
+                    Ok(Ack {
+                        keyframe_id: stored.keyframe_id,
+                        duplicate: false,
+                    })
+                }
                 InsertOutcome::Duplicate => Ok(Ack {
                     keyframe_id: stored.keyframe_id,
                     duplicate: true,
@@ -251,7 +287,7 @@ impl Service {
         self.session_intrinsics(session_id).await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
-        blocking(move || store.trajectory(&sid)).await
+        blocking(move || crate::pipeline::trajectory(&store, &sid)).await
     }
 
     /// A page of keyframes in id order, after `after` (from the first with `None`).
@@ -301,6 +337,124 @@ impl Service {
     pub async fn subscribe(&self, session_id: &str) -> Result<broadcast::Receiver<Event>> {
         self.session_intrinsics(session_id).await?;
         Ok(self.events.subscribe(session_id))
+    }
+
+    /// The loop-threshold state of a session and the backend whose similarities it holds.
+    pub async fn threshold(&self, session_id: &str) -> Result<(SelectionState, String)> {
+        self.session_intrinsics(session_id).await?;
+        let p = self.pipeline.clone();
+        let sid = session_id.to_string();
+        let backend = p.backend().to_string();
+        blocking(move || p.selection_state(&sid))
+            .await
+            .map(|s| (s, backend))
+    }
+
+    /// Pipeline progress of a session.
+    pub async fn pipeline_status(&self, session_id: &str) -> Result<PipelineStatus> {
+        let session = self.get_session(session_id).await?;
+        let p = self.pipeline.clone();
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        blocking(move || {
+            let c = store.pipeline_counts(&sid, &p.model_id())?;
+            Ok(PipelineStatus {
+                session_id: sid.clone(),
+                keyframes: c.keyframes,
+                described: c.described,
+                queried: c.queried,
+                verifications: c.verifications,
+                loops_accepted: c.accepted,
+                revision: c.revision,
+                idle: p.idle(&sid, &session.map),
+                backend: p.backend().to_string(),
+            })
+        })
+        .await
+    }
+
+    /// A map: its sessions and their alignment.
+    pub async fn map(&self, map: &str) -> Result<MapInfo> {
+        let store = self.store.clone();
+        let name = map.to_string();
+        blocking(move || {
+            let sessions = store.sessions(Some(&name))?;
+            if sessions.is_empty() {
+                return Err(Error::NotFound {
+                    kind: "map",
+                    id: name,
+                });
+            }
+            let aligns: HashMap<String, crate::store::Alignment> = store
+                .alignments(&name)?
+                .into_iter()
+                .map(|a| (a.session_id.clone(), a))
+                .collect();
+            let loops = store.map_loops(&name, &["accepted", "downweighted"])?;
+            let inter = loops
+                .iter()
+                .filter(|l| l.session_id != l.match_session_id)
+                .count() as u64;
+            let references: std::collections::HashSet<&str> = aligns
+                .values()
+                .map(|a| a.reference_session_id.as_str())
+                .collect();
+            let out = sessions
+                .iter()
+                .map(|s| {
+                    let a = aligns.get(&s.id);
+                    let is_ref = references.contains(s.id.as_str());
+                    MapSession {
+                        session_id: s.id.clone(),
+                        name: s.name.clone(),
+                        aligned: a.is_some() || is_ref,
+                        map_from_session: a.map(|a| a.map_from_session).or_else(|| {
+                            is_ref.then_some(crate::domain::Sim3Pose {
+                                pose: Pose::from_array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
+                                scale: 1.0,
+                            })
+                        }),
+                        reference_session_id: a
+                            .map(|a| a.reference_session_id.clone())
+                            .unwrap_or_else(|| s.id.clone()),
+                        keyframes: s.keyframe_count,
+                    }
+                })
+                .collect();
+            Ok(MapInfo {
+                map: name,
+                sessions: out,
+                inter_session_loops: inter,
+            })
+        })
+        .await
+    }
+
+    /// Relocalisation: the keyframes of a map most similar to an image.
+    pub async fn query_place(&self, req: PlaceQuery) -> Result<Vec<PlaceHit>> {
+        if req.image.is_empty() {
+            return Err(Error::invalid(
+                "image",
+                "is empty; send an encoded JPEG or PNG",
+            ));
+        }
+        if let Some(k) = &req.intrinsics {
+            validate::intrinsics("intrinsics", k)?;
+        }
+        for (i, p) in req.depth.iter().enumerate() {
+            if !(p.u.is_finite()
+                && p.v.is_finite()
+                && p.inverse_depth.is_finite()
+                && p.inverse_depth > 0.0)
+            {
+                return Err(Error::invalid(
+                    format!("depth[{i}]"),
+                    "u, v must be finite and the inverse depth finite and > 0",
+                ));
+            }
+        }
+        let p = self.pipeline.clone();
+        blocking(move || p.query_place(&req)).await
     }
 
     /// Sends an event to every stream attached to the session.

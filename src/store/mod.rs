@@ -5,6 +5,7 @@
 //! mutex (SQLite has a single writer anyway); reads use a small pool of their own connections so
 //! they never wait for a write.
 
+mod pipeline;
 mod rows;
 mod schema;
 
@@ -18,6 +19,10 @@ use crate::domain::{
 };
 use crate::error::{Error, Result};
 
+pub use pipeline::{
+    Alignment, KeyframeFeatures, NewLoop, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe,
+    StoredDescriptor,
+};
 pub use rows::StoredKeyframe;
 
 /// File name of the database inside the data directory.
@@ -98,12 +103,12 @@ impl Store {
         Ok(conn)
     }
 
-    fn write<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
+    pub(crate) fn write<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
         let mut conn = lock(&self.writer);
         f(&mut conn)
     }
 
-    fn read<T>(&self, f: impl FnOnce(&Connection) -> Result<T>) -> Result<T> {
+    pub(crate) fn read<T>(&self, f: impl FnOnce(&Connection) -> Result<T>) -> Result<T> {
         let conn = lock(&self.readers).pop();
         let conn = match conn {
             Some(c) => c,
@@ -160,10 +165,17 @@ impl Store {
                 [id],
                 |r| r.get(0),
             )?;
+            // Sessions aligned to this one lose their alignment (their component is rebuilt).
+            tx.execute(
+                "DELETE FROM session_alignments WHERE session_id = ?1 OR reference_session_id = ?1",
+                [id],
+            )?;
             for table in [
                 "optimised_poses",
                 "descriptors",
                 "local_features",
+                "place_queries",
+                "pipeline_state",
                 "client_poses",
             ] {
                 tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
@@ -171,6 +183,7 @@ impl Store {
             for table in ["trajectory_revisions", "loops", "keyframes"] {
                 tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
             }
+            tx.execute("DELETE FROM loops WHERE match_session_id = ?1", [id])?;
             tx.execute("DELETE FROM sessions WHERE id = ?1", [id])?;
             tx.commit()?;
             Ok(Some(n))
@@ -258,31 +271,15 @@ impl Store {
         reason: &str,
         poses: &[KeyframePose],
     ) -> Result<u64> {
-        self.write(|c| {
-            let tx = c.transaction()?;
-            let last: Option<i64> = tx.query_row(
-                "SELECT MAX(revision) FROM trajectory_revisions WHERE session_id = ?1",
-                [session_id],
-                |r| r.get(0),
-            )?;
-            let revision = last.unwrap_or(0) + 1;
-            tx.execute(
-                "INSERT INTO trajectory_revisions(session_id, revision, created_at, reason) VALUES (?1, ?2, ?3, ?4)",
-                params![session_id, revision, unix_now(), reason],
-            )?;
-            {
-                let mut stmt = tx.prepare(
-                    "INSERT INTO optimised_poses(session_id, revision, keyframe_id, tx, ty, tz, qx, qy, qz, qw, scale)
-                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-                )?;
-                for p in poses {
-                    let [x, y, z, qx, qy, qz, qw] = p.world_from_camera.to_array();
-                    stmt.execute(params![session_id, revision, p.keyframe_id as i64, x, y, z, qx, qy, qz, qw, p.scale])?;
-                }
-            }
-            tx.commit()?;
-            Ok(revision as u64)
-        })
+        let revs = self.commit_optimisation(
+            &[(session_id.to_string(), poses.to_vec())],
+            reason,
+            &[],
+            &[],
+        )?;
+        revs.first()
+            .copied()
+            .ok_or_else(|| Error::Internal("no revision written".into()))
     }
 
     /// Loops of a session, oldest first.

@@ -25,13 +25,15 @@ pub struct StoredKeyframe {
     pub image: Vec<u8>,
     /// Depth as sent.
     pub depth: Depth,
+    /// Trajectory revision the client had applied to the pose (0: none).
+    pub applied_revision: u64,
     /// SHA-256 of the content (see `service::content_hash`).
     pub content_hash: Vec<u8>,
     /// Storage time, seconds since the Unix epoch.
     pub received_at: f64,
 }
 
-fn pose_at(r: &Row<'_>, first: usize) -> rusqlite::Result<Pose> {
+pub(super) fn pose_at(r: &Row<'_>, first: usize) -> rusqlite::Result<Pose> {
     let mut v = [0.0; 7];
     for (i, x) in v.iter_mut().enumerate() {
         *x = r.get(first + i)?;
@@ -159,8 +161,8 @@ pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> Result<()> 
         ],
     )?;
     tx.execute(
-        "INSERT INTO client_poses(session_id, keyframe_id, tx, ty, tz, qx, qy, qz, qw, updated_at)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+        "INSERT INTO client_poses(session_id, keyframe_id, tx, ty, tz, qx, qy, qz, qw, updated_at, applied_revision)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
         params![
             kf.session_id,
             kf.keyframe_id as i64,
@@ -171,7 +173,8 @@ pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> Result<()> 
             qy,
             qz,
             qw,
-            kf.received_at
+            kf.received_at,
+            kf.applied_revision as i64
         ],
     )?;
     Ok(())

@@ -110,6 +110,42 @@ const MIGRATIONS: &[&str] = &[
     );
     CREATE INDEX loops_by_session ON loops(session_id);
     "#,
+    // 2: the loop-closure pipeline: the revision a client had applied to each pose, one row per
+    // place query, the per-session selection state, and session alignments within a map.
+    r#"
+    ALTER TABLE client_poses ADD COLUMN applied_revision INTEGER NOT NULL DEFAULT 0;
+    CREATE INDEX loops_by_match_session ON loops(match_session_id);
+    -- One row per queried keyframe: its best valid candidate, the threshold and the decision.
+    CREATE TABLE place_queries (
+        session_id  TEXT NOT NULL,
+        keyframe_id INTEGER NOT NULL,
+        model_id    TEXT NOT NULL,
+        match_session_id  TEXT,
+        match_keyframe_id INTEGER,
+        score       REAL,
+        threshold   REAL,
+        decision    TEXT NOT NULL,
+        created_at  REAL NOT NULL,
+        PRIMARY KEY (session_id, keyframe_id),
+        FOREIGN KEY (session_id, keyframe_id) REFERENCES keyframes(session_id, keyframe_id) ON DELETE CASCADE
+    ) WITHOUT ROWID;
+    -- Candidate-selection state (threshold, streak) of a session, as JSON.
+    CREATE TABLE pipeline_state (
+        session_id  TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
+        model_id    TEXT NOT NULL,
+        state       TEXT NOT NULL,
+        updated_at  REAL NOT NULL
+    );
+    -- map_from_session of sessions aligned by an inter-session loop.
+    CREATE TABLE session_alignments (
+        session_id  TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
+        reference_session_id TEXT NOT NULL,
+        tx REAL NOT NULL, ty REAL NOT NULL, tz REAL NOT NULL,
+        qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
+        scale REAL NOT NULL,
+        updated_at REAL NOT NULL
+    );
+    "#,
 ];
 
 /// Brings the database to the newest schema version.

@@ -68,6 +68,12 @@ pub fn tum_frames(n: usize) -> Vec<Frame> {
         .collect()
 }
 
+/// Every `step`-th frame of TUM fr1_rpy (at most `n`), with its nearest ground-truth pose.
+pub fn tum_frames_every(step: usize, n: usize) -> Vec<Frame> {
+    let all = tum_frames(usize::MAX);
+    all.into_iter().step_by(step.max(1)).take(n).collect()
+}
+
 /// TUM fr1 intrinsics (640×480, with distortion).
 pub fn tum_intrinsics() -> pb::CameraIntrinsics {
     pb::CameraIntrinsics {
@@ -90,6 +96,7 @@ pub fn keyframe(session: &str, f: &Frame) -> pb::Keyframe {
         image: f.jpeg.clone(),
         world_from_camera: Some(f.pose),
         depth: None,
+        applied_revision: 0,
     }
 }
 
@@ -100,6 +107,8 @@ pub fn config(dir: &Path) -> Config {
     c.server.http_addr = "127.0.0.1:0".parse().unwrap();
     c.server.data_dir = dir.to_path_buf();
     c.server.shutdown_timeout_secs = 5;
+    // Storage tests do not run loop detection (the pipeline tests configure it themselves).
+    c.pipeline.backend = "none".into();
     c
 }
 
@@ -200,6 +209,16 @@ pub struct ServerProcess {
 /// Starts the `loopd` binary on `dir` (gRPC on `grpc_port`, 0 for any) and waits for its
 /// "listening" line.
 pub fn spawn_server(dir: &Path, grpc_port: u16) -> ServerProcess {
+    spawn_server_with(dir, grpc_port, &["--backend", "none"], &[])
+}
+
+/// [`spawn_server`] with extra arguments and environment variables.
+pub fn spawn_server_with(
+    dir: &Path,
+    grpc_port: u16,
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> ServerProcess {
     use std::io::BufRead;
     let mut child = Command::new(env!("CARGO_BIN_EXE_loopd"))
         .args([
@@ -208,10 +227,12 @@ pub fn spawn_server(dir: &Path, grpc_port: u16) -> ServerProcess {
             &format!("127.0.0.1:{grpc_port}"),
             "--http-addr",
             "127.0.0.1:0",
-            "--data-dir",
         ])
+        .args(args)
+        .arg("--data-dir")
         .arg(dir)
         .env("LOOPD_LOG", "warn")
+        .envs(env.iter().copied())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()

@@ -6,5 +6,6 @@ mod common;
 mod crash;
 mod http_api;
 mod persistence;
+mod pipeline;
 
 mod readme_examples;

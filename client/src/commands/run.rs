@@ -59,6 +59,7 @@ fn keyframe_message(
     k: &KeyframeOut,
     width: u32,
     height: u32,
+    applied_revision: u64,
 ) -> anyhow::Result<pb::Keyframe> {
     let image = std::fs::read(&k.image_path)
         .with_context(|| format!("reading frame {}", k.image_path.display()))?;
@@ -97,11 +98,19 @@ fn keyframe_message(
             qw: q.w,
         }),
         depth: Some(pb::keyframe::Depth::SparseDepth(pb::SparseDepth { points })),
+        applied_revision,
     })
 }
 
 /// Server poses of a trajectory revision as odometry corrections.
-fn corrections(t: &pb::Trajectory) -> Vec<KeyframeCorrection> {
+///
+/// The server's scale of a keyframe is absolute (relative to the units the keyframe was first
+/// sent in); the odometry has already applied the scale of earlier revisions, so the scale handed
+/// to it is the ratio to the last one applied (`applied`, updated here).
+fn corrections(
+    t: &pb::Trajectory,
+    applied: &mut std::collections::HashMap<u64, f64>,
+) -> Vec<KeyframeCorrection> {
     t.poses
         .iter()
         .filter_map(|p| {
@@ -112,7 +121,11 @@ fn corrections(t: &pb::Trajectory) -> Vec<KeyframeCorrection> {
             Some(KeyframeCorrection {
                 frame_id: p.keyframe_id as usize,
                 world_from_camera: SE3::from_parts(q, nalgebra::Vector3::new(w.tx, w.ty, w.tz)),
-                scale: if p.scale > 0.0 { p.scale } else { 1.0 },
+                scale: {
+                    let s = if p.scale > 0.0 { p.scale } else { 1.0 };
+                    let before = applied.insert(p.keyframe_id, s).unwrap_or(1.0);
+                    s / before
+                },
             })
         })
         .collect()
@@ -156,7 +169,8 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
 
     let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight.max(1));
     let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
-    let (corr_tx, corr_rx) = std_mpsc::channel::<Vec<KeyframeCorrection>>();
+    let (corr_tx, corr_rx) = std_mpsc::channel::<(u64, Vec<KeyframeCorrection>)>();
+    let mut applied_scales = std::collections::HashMap::new();
     let config = LinkConfig {
         session_id: session.id.clone(),
         max_in_flight: args.max_in_flight.max(1),
@@ -177,10 +191,12 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                     ..VoConfig::default()
                 },
             )?;
-            let send = |runner: &mut VoRunner| -> anyhow::Result<()> {
+            // The trajectory revision whose corrections the odometry has applied.
+            let mut applied_revision = 0u64;
+            let send = |runner: &mut VoRunner, applied_revision: u64| -> anyhow::Result<()> {
                 for k in runner.take_stable_keyframes() {
                     if kf_tx
-                        .blocking_send(keyframe_message(&sid, &k, width, height)?)
+                        .blocking_send(keyframe_message(&sid, &k, width, height, applied_revision)?)
                         .is_err()
                     {
                         anyhow::bail!("the link to the server closed");
@@ -189,14 +205,15 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                 Ok(())
             };
             while runner.step()?.is_some() {
-                while let Ok(c) = corr_rx.try_recv() {
+                while let Ok((revision, c)) = corr_rx.try_recv() {
                     runner.apply_corrections(&c);
+                    applied_revision = revision;
                 }
-                send(&mut runner)?;
+                send(&mut runner, applied_revision)?;
                 vo_bar.inc(1);
             }
             let trajectory = runner.finish();
-            send(&mut runner)?;
+            send(&mut runner, applied_revision)?;
             Ok(trajectory)
         },
     );
@@ -221,7 +238,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                     t.revision,
                     t.poses.len()
                 ));
-                let _ = corr_tx.send(corrections(&t));
+                let _ = corr_tx.send((t.revision, corrections(&t, &mut applied_scales)));
             }
             LinkEvent::Reconnecting {
                 reason,

@@ -1,5 +1,9 @@
 //! `loopd-client stream`: send a dataset's frames with poses from a TUM trajectory file as
 //! keyframes, print what the server sends back, and write the server's final trajectory.
+//!
+//! With `--drift-seed` the poses sent are corrupted by a seeded synthetic drift ([`DriftModel`],
+//! applied to the poses in the order they are sent), so that the server's loop closure can be
+//! measured on ground truth with a known odometry error; `--write-drifted` saves what was sent.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -11,6 +15,7 @@ use nalgebra::Isometry3;
 use tokio::sync::mpsc;
 
 use crate::dataset::{self, Dataset};
+use crate::drift::DriftModel;
 use crate::link::stream::{LinkConfig, LinkEvent, LinkStats};
 use crate::link::{self, LinkError};
 
@@ -59,6 +64,37 @@ pub struct StreamArgs {
     /// No progress bar (for logs and scripts).
     #[arg(long)]
     pub quiet: bool,
+    /// Corrupt the poses sent with a synthetic drift seeded with this (see `loopd_client::drift`).
+    #[arg(long)]
+    pub drift_seed: Option<u64>,
+    /// Drift: rotation error per radian of rotation travelled, degrees per radian.
+    #[arg(long, default_value_t = 2.0, requires = "drift_seed")]
+    pub drift_rot_deg_per_rad: f64,
+    /// Drift: rotation error per metre travelled, degrees per metre.
+    #[arg(long, default_value_t = 1.0, requires = "drift_seed")]
+    pub drift_rot_deg_per_m: f64,
+    /// Drift: translation error as a fraction of the distance travelled.
+    #[arg(long, default_value_t = 0.03, requires = "drift_seed")]
+    pub drift_trans: f64,
+    /// Drift: log-scale drift per metre travelled, 1/m.
+    #[arg(long, default_value_t = 0.05, requires = "drift_seed")]
+    pub drift_scale_per_m: f64,
+    /// Write the poses as sent (drifted with `--drift-seed`) here, TUM format, frame timestamps.
+    #[arg(long)]
+    pub write_drifted: Option<PathBuf>,
+}
+
+impl StreamArgs {
+    /// The drift model the flags ask for, `None` without `--drift-seed`.
+    pub fn drift_model(&self) -> Option<DriftModel> {
+        self.drift_seed.map(|seed| DriftModel {
+            seed,
+            rot_deg_per_m: self.drift_rot_deg_per_m,
+            rot_deg_per_rad: self.drift_rot_deg_per_rad,
+            trans_frac: self.drift_trans,
+            scale_per_m: self.drift_scale_per_m,
+        })
+    }
 }
 
 /// The pose of the trajectory sample nearest to `t` within `max_dt`.
@@ -194,6 +230,18 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
             args.max_pose_dt
         );
     }
+    if let Some(model) = args.drift_model() {
+        let truth: Vec<Isometry3<f64>> = selected.iter().map(|(_, p)| *p).collect();
+        for ((_, p), d) in selected.iter_mut().zip(model.apply(&truth)) {
+            *p = d;
+        }
+    }
+    if let Some(path) = &args.write_drifted {
+        let sent: Vec<(f64, Isometry3<f64>)> =
+            selected.iter().map(|(f, p)| (f.timestamp_s, *p)).collect();
+        dataset::write_tum_trajectory(path, &sent)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
 
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -234,6 +282,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 image,
                 world_from_camera: Some(pose_to_wire(&pose)),
                 depth: None,
+                applied_revision: 0,
             };
             if kf_tx.send(kf).await.is_err() {
                 break;
@@ -320,6 +369,50 @@ mod tests {
         assert!(pose_at(&poses, 2.5, 0.01).is_none());
         assert!(pose_at(&poses, 0.0, 0.01).is_none());
         assert!(pose_at(&poses, 9.0, 0.01).is_none());
+    }
+
+    #[derive(clap::Parser)]
+    struct Top {
+        #[command(flatten)]
+        args: StreamArgs,
+    }
+
+    fn parse(extra: &[&str]) -> Result<StreamArgs, clap::Error> {
+        use clap::Parser;
+        let base = ["stream", "--dataset", "d", "--poses", "p.txt"];
+        Top::try_parse_from(base.iter().chain(extra)).map(|t| t.args)
+    }
+
+    #[test]
+    fn drift_flags_parse_into_the_model() {
+        assert_eq!(parse(&[]).unwrap().drift_model(), None);
+        let m = parse(&["--drift-seed", "9"]).unwrap().drift_model();
+        assert_eq!(
+            m,
+            Some(DriftModel::with_seed(9)),
+            "flag defaults = model defaults"
+        );
+        let a = parse(&[
+            "--drift-seed=3",
+            "--drift-rot-deg-per-rad=0.5",
+            "--drift-rot-deg-per-m=0.25",
+            "--drift-trans=0.01",
+            "--drift-scale-per-m=0.02",
+            "--write-drifted=out.txt",
+        ])
+        .unwrap();
+        let want = DriftModel {
+            seed: 3,
+            rot_deg_per_m: 0.25,
+            rot_deg_per_rad: 0.5,
+            trans_frac: 0.01,
+            scale_per_m: 0.02,
+        };
+        assert_eq!(a.drift_model(), Some(want));
+        assert_eq!(a.write_drifted.as_deref(), Some(Path::new("out.txt")));
+        // Drift rates without a seed would silently do nothing: refused.
+        assert!(parse(&["--drift-trans", "0.1"]).is_err());
+        assert!(parse(&["--drift-seed", "x"]).is_err());
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! `loopd eval ate|rpe|plot`: the command-line front end (wired into the `loopd` binary).
+//! `loopd eval ate|rpe|plot|loops`: the command-line front end (wired into the `loopd` binary).
 
 use std::path::{Path, PathBuf};
 
@@ -71,6 +71,37 @@ pub struct PlotArgs {
     pub output: PathBuf,
 }
 
+/// `loopd eval loops` arguments: judge the server's loops against ground truth (see
+/// [`crate::loops`]).
+#[derive(Clone, Debug, Args)]
+pub struct LoopsArgs {
+    /// Ground-truth trajectory, TUM (`world_from_camera`, metres).
+    #[arg(long = "ref")]
+    pub reference: PathBuf,
+    /// The server's trajectory JSON (`GET /v1/sessions/{id}/trajectory`), for keyframe
+    /// timestamps; repeat for the matched sessions of multi-session loops.
+    #[arg(long, required = true)]
+    pub trajectory: Vec<PathBuf>,
+    /// The server's loops JSON (`GET /v1/sessions/{id}/loops`).
+    #[arg(long)]
+    pub loops: PathBuf,
+    /// Metres per estimate unit (for monocular runs, the Sim(3) alignment scale of the ATE).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
+    /// Maximum timestamp difference between a keyframe and its ground-truth pose (s).
+    #[arg(long, default_value_t = 0.02)]
+    pub t_max_diff: f64,
+    /// Largest translation error of a true loop (m).
+    #[arg(long, default_value_t = 0.10)]
+    pub max_trans: f64,
+    /// Largest rotation error of a true loop (degrees).
+    #[arg(long, default_value_t = 10.0)]
+    pub max_rot_deg: f64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// `loopd eval <cmd>`.
 #[derive(Clone, Debug, Subcommand)]
 pub enum EvalCommand {
@@ -80,6 +111,8 @@ pub enum EvalCommand {
     Rpe(RpeArgs),
     /// Plot the trajectories (top view and x/y/z over time).
     Plot(PlotArgs),
+    /// Judge loop closures against ground truth: true and false loops.
+    Loops(LoopsArgs),
 }
 
 /// Reads and associates a reference/estimate pair.
@@ -159,5 +192,29 @@ pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
             tracing::info!(output = %a.output.display(), "wrote plot");
             Ok(())
         }
+        EvalCommand::Loops(a) => run_loops(&a),
     }
+}
+
+fn run_loops(a: &LoopsArgs) -> anyhow::Result<()> {
+    if !(a.scale.is_finite() && a.scale > 0.0) {
+        anyhow::bail!("--scale must be positive and finite, got {}", a.scale);
+    }
+    let gt =
+        read_tum(&a.reference).with_context(|| format!("reading {}", a.reference.display()))?;
+    let stamps = crate::loops::read_stamps(&a.trajectory)?;
+    let loops = crate::loops::read_loops(&a.loops)?;
+    let thr = crate::loops::LoopThresholds {
+        scale: a.scale,
+        t_max_diff: a.t_max_diff,
+        max_trans_m: a.max_trans,
+        max_rot_deg: a.max_rot_deg,
+    };
+    let rep = crate::loops::judge_loops(&gt, &stamps, &loops.loops, &thr);
+    if a.json {
+        println!("{}", serde_json::to_string(&rep)?);
+    } else {
+        print!("{}", crate::loops::format_table(&rep));
+    }
+    Ok(())
 }

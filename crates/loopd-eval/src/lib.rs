@@ -7,11 +7,13 @@
 pub mod associate;
 pub mod cli;
 pub mod error;
+pub mod loops;
 pub mod metrics;
 pub mod plot;
 pub mod trajectory;
 
 pub use associate::associate;
 pub use error::EvalError;
+pub use loops::{LoopReport, LoopThresholds, Verdict, judge_loops};
 pub use metrics::{Alignment, DeltaUnit, MetricResult, Stats, ape_translation, rpe_translation};
 pub use trajectory::{Trajectory, read_euroc_csv, read_kitti, read_tum};

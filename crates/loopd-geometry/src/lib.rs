@@ -23,6 +23,7 @@ pub mod ransac;
 pub mod sim3_w;
 pub mod so3;
 pub mod synthetic;
+pub mod triangulate;
 pub mod umeyama;
 
 mod se3;
@@ -36,4 +37,8 @@ pub use pose_graph::{
 pub use ransac::{InlierTest, RansacParams, RansacResult, ransac_sim3};
 pub use se3::SE3;
 pub use sim3::{Matrix7, Sim3, Vector7};
+pub use triangulate::{
+    HostedTrack, Pinhole, TriangulatedPoint, TriangulationParams, TriangulationReject,
+    triangulate_hosted, triangulate_many,
+};
 pub use umeyama::umeyama;

@@ -226,4 +226,109 @@ impl LieGroup<7> for Sim3 {
     fn act_jacobian(&self, p: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
         Sim3::act_jacobian(self, p)
     }
+    /// `J_r(ξ)⁻¹` by [`right_jacobian_inverse_series`] where it is exact to rounding, else by
+    /// inverting the quadrature [`LieGroup::right_jacobian`].
+    fn right_jacobian_inverse(xi: &Vector7) -> Option<Matrix7> {
+        right_jacobian_inverse_series(xi).or_else(|| Self::right_jacobian(xi).try_inverse())
+    }
+    /// `J_l(ξ)⁻¹ = J_r(−ξ)⁻¹`.
+    fn left_jacobian_inverse(xi: &Vector7) -> Option<Matrix7> {
+        Self::right_jacobian_inverse(&(-xi))
+    }
+}
+
+/// The Sim(3) `ad(ξ)` in `[ρ, ω, σ]` order, `d/du Ad(Exp(u·ξ))` at `u = 0`:
+/// `[[ω^ + σI, ρ^, −ρ], [0, ω^, 0], [0, 0, 0]]`.
+pub(crate) fn ad(xi: &Vector7) -> Matrix7 {
+    let rho = xi.fixed_rows::<3>(0).into_owned();
+    let omega = xi.fixed_rows::<3>(3).into_owned();
+    let wx = so3::hat(&omega);
+    let mut m = Matrix7::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(wx + Matrix3::identity() * xi[6]));
+    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&so3::hat(&rho));
+    m.fixed_view_mut::<3, 1>(0, 6).copy_from(&(-rho));
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&wx);
+    m
+}
+
+/// Spectral radius `√(θ² + σ²)` of `ad(ξ)` up to which [`right_jacobian_inverse_series`] is used.
+pub(crate) const JACOBIAN_SERIES_RADIUS: f64 = 0.3;
+
+/// Closed-form `J_r(ξ)⁻¹ = ψ(−ad ξ)`, `ψ(x) = x/(eˣ − 1) = Σ Bₙxⁿ/n!` (Bernoulli numbers):
+/// `J_r⁻¹ = I + ½·ad + ad²/12 − ad⁴/720 + ad⁶/30240 − ad⁸/1209600 + ad¹⁰/47900160`, with
+/// `ad = ad(ξ)` (see [`ad`]); `Log(X·Exp(δ)) ≈ Log(X) + J_r⁻¹(Log X)·δ`.
+///
+/// The eigenvalues of `ad(ξ)` are `0, 0, ±iθ, σ, σ ± iθ` (θ = ‖ω‖), so the series converges for
+/// `√(θ² + σ²) < 2π` and its first omitted term is `≈ 2·(√(θ² + σ²)/2π)¹²` relative, below
+/// 1e-15 for a radius up to [`JACOBIAN_SERIES_RADIUS`]. The translation `ρ` enters only the
+/// nilpotent part and does not limit accuracy. Returns `None` above that radius (callers fall
+/// back to quadrature); this is the regime of pose-graph residuals (odometry and loop edges near
+/// the solution), so almost every edge takes this path.
+pub(crate) fn right_jacobian_inverse_series(xi: &Vector7) -> Option<Matrix7> {
+    let theta2 = xi.fixed_rows::<3>(3).norm_squared();
+    if theta2 + xi[6] * xi[6] > JACOBIAN_SERIES_RADIUS * JACOBIAN_SERIES_RADIUS {
+        return None;
+    }
+    let a = ad(xi);
+    let a2 = a * a;
+    // Horner in ad²: ad²·(1/12 + ad²·(−1/720 + ad²·(1/30240 + ad²·(−1/1209600 + ad²/47900160)))).
+    let mut p = a2 * (1.0 / 47_900_160.0) + Matrix7::identity() * (-1.0 / 1_209_600.0);
+    p = a2 * p + Matrix7::identity() * (1.0 / 30_240.0);
+    p = a2 * p + Matrix7::identity() * (-1.0 / 720.0);
+    p = a2 * p + Matrix7::identity() * (1.0 / 12.0);
+    Some(Matrix7::identity() + a * 0.5 + a2 * p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn xi(rho: [f64; 3], omega: [f64; 3], sigma: f64) -> Vector7 {
+        Vector7::from_column_slice(&[rho[0], rho[1], rho[2], omega[0], omega[1], omega[2], sigma])
+    }
+
+    /// `ad` is the derivative of the closed-form adjoint: central differences of `Ad(Exp(uξ))`.
+    #[test]
+    fn ad_is_the_derivative_of_the_adjoint() {
+        let x = xi([0.7, -1.2, 2.0], [0.3, -0.1, 0.2], -0.4);
+        let h = 1e-6;
+        let num = (Sim3::exp(&(x * h)).adjoint() - Sim3::exp(&(x * -h)).adjoint()) / (2.0 * h);
+        assert!((num - ad(&x)).norm() < 1e-8, "{}", (num - ad(&x)).norm());
+    }
+
+    /// The series agrees with the inverse of the quadrature `J_r` (an independent evaluation)
+    /// to rounding, up to the switch radius, with large translations and both signs of σ.
+    #[test]
+    fn series_matches_inverse_of_quadrature_jacobian() {
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        for &(t, sigma, rho_scale) in &[
+            (0.0, 0.0, 1.0),
+            (1e-6, 1e-9, 1.0),
+            (1e-3, -1e-3, 1e3),
+            (0.1, 0.05, 10.0),
+            (0.2, -0.2, 1.0),
+            (0.29, 0.05, 1e2),
+            (0.0, 0.299, 1e4),
+            (0.212, 0.212, 50.0),
+        ] {
+            let w = axis * t;
+            let x = xi(
+                [0.4 * rho_scale, -0.2 * rho_scale, 0.9 * rho_scale],
+                [w.x, w.y, w.z],
+                sigma,
+            );
+            let series = right_jacobian_inverse_series(&x).expect("inside the radius");
+            let quad = <Sim3 as LieGroup<7>>::right_jacobian(&x)
+                .try_inverse()
+                .expect("invertible");
+            let err = (series - quad).norm() / quad.norm();
+            assert!(
+                err < 1e-13,
+                "θ={t} σ={sigma} |ρ|~{rho_scale}: rel err {err:e}"
+            );
+        }
+        let outside = xi([0.0; 3], [0.25, 0.0, 0.0], 0.2);
+        assert!(right_jacobian_inverse_series(&outside).is_none());
+    }
 }

@@ -3,7 +3,8 @@
 //!
 //! Every analytic Jacobian is compared with central finite differences of the group operations
 //! themselves (an independent reference), on the hard cases: identity, a rotation of 1e-6 rad, a
-//! rotation of π − 1e-6, large translations, and (Sim(3)) scales 1e-3 and 1e3.
+//! rotation of π − 1e-6, large translations, and (Sim(3)) scales 1e-3 and 1e3, and both sides of
+//! the switch between the series and the quadrature evaluation of the Sim(3) `J_r⁻¹`.
 
 use loopd_geometry::{LieGroup, SE3, Sim3, relative_residual};
 use nalgebra::{SMatrix, SVector, Vector3};
@@ -49,6 +50,14 @@ fn hard_cases<const D: usize>() -> Vec<SVector<f64, D>> {
             v.push(tangent([0.5, 0.3, -0.4], rot(PI - 1e-6), s.ln()));
             v.push(tangent([2e3, -1e3, 4e2], rot(1.3), s.ln()));
         }
+        // Sim(3) J_r⁻¹ is a Bernoulli series of ad(ξ) for √(θ² + σ²) ≤ 0.3 and a quadrature
+        // inverse above: both sides of the switch, large translations, both signs of σ.
+        v.push(tangent([0.5, 0.3, -0.4], rot(0.2), 0.2));
+        v.push(tangent([2e3, -1e3, 4e2], rot(0.25), -0.15));
+        v.push(tangent([-40.0, 25.0, 3.0], rot(0.3 - 1e-9), 0.0));
+        v.push(tangent([-40.0, 25.0, 3.0], rot(0.3 + 1e-9), 0.0));
+        v.push(tangent([1.0, -2.0, 0.5], rot(0.0), 0.3 - 1e-9));
+        v.push(tangent([1.0, -2.0, 0.5], rot(0.0), -0.3 - 1e-9));
     }
     v
 }

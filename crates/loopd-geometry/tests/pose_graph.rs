@@ -2,6 +2,7 @@
 
 use loopd_geometry::pose_graph::optimize;
 use loopd_geometry::synthetic::{Scenario, generate, max_difference, position_error};
+use loopd_geometry::{LieGroup, Sim3, Vector7, relative_residual};
 use loopd_geometry::{LoopStatus, PoseGraphParams};
 
 #[test]
@@ -91,4 +92,63 @@ fn false_loops_are_rejected_and_kernel_is_needed() {
         d_plain > 0.01,
         "without the kernel the false loops must break the bound, got {d_plain}"
     );
+}
+
+/// The edge Jacobians the solver uses, against central finite differences of the residual
+/// itself, on every edge of a drifted graph with false loops: odometry residuals (series
+/// `J_r⁻¹`), drifted loops and false loops with residual rotations up to π (quadrature branch).
+#[test]
+fn edge_jacobians_match_finite_differences_on_a_drifted_graph() {
+    let p = generate(&Scenario {
+        nodes: 400,
+        laps: 2,
+        loop_every: 10,
+        false_loops: 5,
+        seed: 3,
+        ..Scenario::default()
+    });
+    let h = 1e-6;
+    let fd = |f: &dyn Fn(&Vector7) -> Vector7| {
+        let mut j = loopd_geometry::Matrix7::zeros();
+        for k in 0..7 {
+            let mut d = Vector7::zeros();
+            d[k] = h;
+            j.set_column(k, &((f(&d) - f(&(-d))) / (2.0 * h)));
+        }
+        j
+    };
+    let (mut series, mut quadrature) = (0, 0);
+    for e in &p.edges {
+        let (t_i, t_j) = (p.initial[e.i], p.initial[e.j]);
+        let rr = relative_residual(&t_i, &t_j, &e.i_from_j).expect("residual");
+        let r = rr.residual;
+        if (r.fixed_rows::<3>(3).norm_squared() + r[6] * r[6]).sqrt() <= 0.3 {
+            series += 1;
+        } else {
+            quadrature += 1;
+        }
+        // Stay clear of the θ = π cut of the logarithm, where the residual jumps.
+        if r.fixed_rows::<3>(3).norm() > std::f64::consts::PI - 1e-3 {
+            continue;
+        }
+        let res = |a: &Sim3, b: &Sim3| relative_residual(a, b, &e.i_from_j).expect("r").residual;
+        let num_i = fd(&|d| res(&t_i.compose(&Sim3::exp(d)), &t_j));
+        let num_j = fd(&|d| res(&t_i, &t_j.compose(&<Sim3 as LieGroup<7>>::exp(d))));
+        let scale = 1.0 + rr.d_i.norm();
+        assert!(
+            (rr.d_i - num_i).norm() < 1e-6 * scale,
+            "edge {}-{} d_i: {:e}",
+            e.i,
+            e.j,
+            (rr.d_i - num_i).norm()
+        );
+        assert!(
+            (rr.d_j - num_j).norm() < 1e-6 * (1.0 + rr.d_j.norm()),
+            "edge {}-{} d_j",
+            e.i,
+            e.j
+        );
+    }
+    println!("{series} edges on the series branch, {quadrature} on the quadrature branch");
+    assert!(series > 300 && quadrature > 0, "{series} / {quadrature}");
 }

@@ -109,6 +109,7 @@ pub fn keyframe(k: pb::Keyframe) -> Result<KeyframeInput> {
         timestamp: k.timestamp,
         image: k.image,
         depth,
+        applied_revision: k.applied_revision,
     })
 }
 
@@ -187,5 +188,126 @@ pub fn loop_closed_out(l: &domain::LoopRecord) -> pb::LoopClosed {
         match_from_query: l.match_from_query.as_ref().map(sim3_out),
         inliers: l.inliers,
         similarity: l.similarity,
+    }
+}
+
+/// Threshold state to wire.
+pub fn threshold_out(
+    session_id: &str,
+    s: &crate::pipeline::SelectionState,
+    backend: &str,
+) -> pb::ThresholdState {
+    let t = &s.threshold;
+    pb::ThresholdState {
+        session_id: session_id.to_string(),
+        mode: match t.mode {
+            crate::pipeline::threshold::ThresholdMode::Adaptive => "adaptive".into(),
+            crate::pipeline::threshold::ThresholdMode::Fixed => "fixed".into(),
+        },
+        ready: t.value.is_some(),
+        value: t.value.unwrap_or(0.0),
+        bootstrap_count: t.bootstrap_count as u32,
+        collected: t.collected.clone(),
+        recent: t.recent.clone(),
+        history: t
+            .history
+            .iter()
+            .map(|c| pb::ThresholdChange {
+                keyframe_id: c.keyframe_id,
+                value: c.value,
+                reason: c.reason.clone(),
+            })
+            .collect(),
+        backend: backend.to_string(),
+    }
+}
+
+/// Pipeline status to wire.
+pub fn pipeline_status_out(s: &domain::PipelineStatus) -> pb::PipelineStatus {
+    pb::PipelineStatus {
+        session_id: s.session_id.clone(),
+        keyframes: s.keyframes,
+        described: s.described,
+        queried: s.queried,
+        verifications: s.verifications,
+        loops_accepted: s.loops_accepted,
+        revision: s.revision,
+        idle: s.idle,
+        backend: s.backend.clone(),
+    }
+}
+
+/// Map to wire.
+pub fn map_out(m: &domain::MapInfo) -> pb::Map {
+    pb::Map {
+        map: m.map.clone(),
+        sessions: m
+            .sessions
+            .iter()
+            .map(|s| pb::MapSession {
+                session_id: s.session_id.clone(),
+                name: s.name.clone(),
+                aligned: s.aligned,
+                map_from_session: s.map_from_session.as_ref().map(sim3_out),
+                reference_session_id: s.reference_session_id.clone(),
+                keyframes: s.keyframes,
+            })
+            .collect(),
+        inter_session_loops: m.inter_session_loops,
+    }
+}
+
+/// Place query from wire.
+pub fn place_query(q: pb::QueryPlaceRequest) -> Result<domain::PlaceQuery> {
+    if q.depth_u.len() != q.depth_v.len() || q.depth_u.len() != q.depth_inverse_depth.len() {
+        return Err(Error::invalid(
+            "depth_u/depth_v/depth_inverse_depth",
+            format!(
+                "must have the same length, got {}, {} and {}",
+                q.depth_u.len(),
+                q.depth_v.len(),
+                q.depth_inverse_depth.len()
+            ),
+        ));
+    }
+    let intrinsics = match q.intrinsics {
+        Some(k) => Some(intrinsics(Some(k))?),
+        None => None,
+    };
+    Ok(domain::PlaceQuery {
+        map: q.map,
+        image: q.image,
+        intrinsics,
+        top_k: q.top_k as usize,
+        verify: q.verify,
+        depth: q
+            .depth_u
+            .iter()
+            .zip(&q.depth_v)
+            .zip(&q.depth_inverse_depth)
+            .map(|((u, v), d)| DepthPoint {
+                u: *u,
+                v: *v,
+                inverse_depth: *d,
+            })
+            .collect(),
+    })
+}
+
+/// Place hits to wire.
+pub fn place_hits_out(hits: &[domain::PlaceHit]) -> pb::QueryPlaceResponse {
+    pb::QueryPlaceResponse {
+        hits: hits
+            .iter()
+            .map(|h| pb::PlaceHit {
+                session_id: h.session_id.clone(),
+                keyframe_id: h.keyframe_id,
+                score: h.score,
+                verified: h.verified,
+                keyframe_from_query: h.keyframe_from_query.as_ref().map(sim3_out),
+                inliers: h.inliers,
+                reason: h.reason.clone(),
+            })
+            .collect(),
     }
 }

@@ -207,4 +207,57 @@ impl LoopClosure for GrpcApi {
             });
         self.timed("ListLoops", t, r)
     }
+
+    async fn get_threshold(
+        &self,
+        req: Request<pb::GetThresholdRequest>,
+    ) -> Result<Response<pb::ThresholdState>, Status> {
+        let t = Instant::now();
+        let sid = req.into_inner().session_id;
+        let r = self
+            .service
+            .threshold(&sid)
+            .await
+            .map(|(s, b)| convert::threshold_out(&sid, &s, &b));
+        self.timed("GetThreshold", t, r)
+    }
+
+    async fn get_pipeline_status(
+        &self,
+        req: Request<pb::GetPipelineStatusRequest>,
+    ) -> Result<Response<pb::PipelineStatus>, Status> {
+        let t = Instant::now();
+        let r = self
+            .service
+            .pipeline_status(&req.into_inner().session_id)
+            .await
+            .map(|s| convert::pipeline_status_out(&s));
+        self.timed("GetPipelineStatus", t, r)
+    }
+
+    async fn get_map(&self, req: Request<pb::GetMapRequest>) -> Result<Response<pb::Map>, Status> {
+        let t = Instant::now();
+        let r = self
+            .service
+            .map(&req.into_inner().map)
+            .await
+            .map(|m| convert::map_out(&m));
+        self.timed("GetMap", t, r)
+    }
+
+    async fn query_place(
+        &self,
+        req: Request<pb::QueryPlaceRequest>,
+    ) -> Result<Response<pb::QueryPlaceResponse>, Status> {
+        let t = Instant::now();
+        let r = match convert::place_query(req.into_inner()) {
+            Ok(q) => self
+                .service
+                .query_place(q)
+                .await
+                .map(|h| convert::place_hits_out(&h)),
+            Err(e) => Err(e),
+        };
+        self.timed("QueryPlace", t, r)
+    }
 }

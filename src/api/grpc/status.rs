@@ -11,6 +11,7 @@ pub fn code(e: &Error) -> Code {
         Error::NotFound { .. } => Code::NotFound,
         Error::AlreadyExists { .. } => Code::AlreadyExists,
         Error::ResourceExhausted(_) => Code::ResourceExhausted,
+        Error::FailedPrecondition(_) => Code::FailedPrecondition,
         Error::Unavailable(_) => Code::Unavailable,
         Error::Storage(_) => Code::Internal,
         Error::Internal(_) => Code::Internal,

@@ -40,6 +40,10 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/sessions/{id}/keyframes/{kf}/image"),
     ("get", "/v1/sessions/{id}/trajectory"),
     ("get", "/v1/sessions/{id}/loops"),
+    ("get", "/v1/sessions/{id}/threshold"),
+    ("get", "/v1/sessions/{id}/pipeline"),
+    ("get", "/v1/maps/{id}"),
+    ("post", "/v1/query"),
 ];
 
 type AppState = Arc<Service>;
@@ -63,6 +67,10 @@ pub fn router(service: Arc<Service>, max_body_bytes: usize) -> Router {
         )
         .route("/v1/sessions/{id}/trajectory", get(trajectory))
         .route("/v1/sessions/{id}/loops", get(loops))
+        .route("/v1/sessions/{id}/threshold", get(threshold))
+        .route("/v1/sessions/{id}/pipeline", get(pipeline_status))
+        .route("/v1/maps/{id}", get(map))
+        .route("/v1/query", axum::routing::post(query_place))
         .layer(middleware::from_fn_with_state(service.clone(), observe))
         .layer(DefaultBodyLimit::max(max_body_bytes))
         .with_state(service)
@@ -183,6 +191,9 @@ struct AddKeyframeBody {
     world_from_camera: Pose,
     #[serde(default)]
     sparse_depth: Option<Vec<DepthPoint>>,
+    /// Trajectory revision the client had applied to the pose (0: none).
+    #[serde(default)]
+    applied_revision: u64,
 }
 
 async fn add_keyframe(
@@ -201,6 +212,7 @@ async fn add_keyframe(
         image,
         world_from_camera: b.world_from_camera,
         depth: b.sparse_depth.map(Depth::Sparse).unwrap_or(Depth::None),
+        applied_revision: b.applied_revision,
     };
     let ack = s.add_keyframe(kf).await?;
     let status = if ack.duplicate {
@@ -259,4 +271,63 @@ async fn trajectory(
 async fn loops(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
     let loops = s.loops(&id).await?;
     Ok(Json(serde_json::json!({ "session_id": id, "loops": loops })).into_response())
+}
+
+async fn threshold(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    let (state, backend) = s.threshold(&id).await?;
+    let t = &state.threshold;
+    Ok(Json(serde_json::json!({
+        "session_id": id,
+        "backend": backend,
+        "mode": t.mode,
+        "ready": t.value.is_some(),
+        "value": t.value,
+        "bootstrap_count": t.bootstrap_count,
+        "collected": t.collected,
+        "recent": t.recent,
+        "history": t.history,
+    }))
+    .into_response())
+}
+
+async fn pipeline_status(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    Ok(Json(s.pipeline_status(&id).await?).into_response())
+}
+
+async fn map(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    Ok(Json(s.map(&id).await?).into_response())
+}
+
+#[derive(Deserialize)]
+struct QueryPlaceBody {
+    map: String,
+    image_base64: String,
+    intrinsics: Option<Intrinsics>,
+    #[serde(default)]
+    top_k: usize,
+    #[serde(default)]
+    verify: bool,
+    #[serde(default)]
+    sparse_depth: Vec<DepthPoint>,
+}
+
+async fn query_place(
+    State(s): State<AppState>,
+    body: Result<Json<QueryPlaceBody>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let image = base64::engine::general_purpose::STANDARD
+        .decode(b.image_base64.as_bytes())
+        .map_err(|e| Error::invalid("image_base64", format!("is not valid base64: {e}")))?;
+    let hits = s
+        .query_place(crate::domain::PlaceQuery {
+            map: b.map,
+            image,
+            intrinsics: b.intrinsics,
+            top_k: b.top_k,
+            verify: b.verify,
+            depth: b.sparse_depth,
+        })
+        .await?;
+    Ok(Json(serde_json::json!({ "hits": hits })).into_response())
 }

@@ -14,6 +14,7 @@ pub fn status_code(e: &Error) -> StatusCode {
         Error::NotFound { .. } => StatusCode::NOT_FOUND,
         Error::AlreadyExists { .. } => StatusCode::CONFLICT,
         Error::ResourceExhausted(_) => StatusCode::PAYLOAD_TOO_LARGE,
+        Error::FailedPrecondition(_) => StatusCode::CONFLICT,
         Error::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
         Error::Storage(_) => StatusCode::INTERNAL_SERVER_ERROR,
         Error::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,

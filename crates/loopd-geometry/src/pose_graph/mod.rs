@@ -6,7 +6,11 @@
 //! `Σ_odometry rᵀΩr + Σ_loops ρ(rᵀΩr)` with a robust kernel ρ on loop edges only.
 //!
 //! The solver is Levenberg–Marquardt on right perturbations `T ← T·Exp(δ)` with a sparse
-//! Cholesky factorisation (faer) of the normal equations; node 0 is held fixed (gauge). Loop
+//! Cholesky factorisation (faer) of the normal equations; node 0 is held fixed (gauge). Edge
+//! Jacobians are closed-form (`∂r/∂δ_j = J_r⁻¹(r)`, `∂r/∂δ_i = −J_r⁻¹(r)·Ad(T_j⁻¹·T_i)`, with the
+//! Sim(3) `J_r⁻¹` as a Bernoulli series of `ad(r)` for small residuals); the block pattern, a
+//! fill-reducing node ordering and the symbolic factorisation are computed once per call and
+//! reused by every LM iteration of every annealing stage. Loop
 //! edges are kept with their measured Sim(3) on every run (unlike DPV-SLAM, which resets old
 //! loops to the current estimate).
 //!
@@ -120,6 +124,34 @@ pub fn optimize(
     robust::optimize_robust(poses, edges, params)
 }
 
+/// The optimiser as it was before the closed-form Jacobians and the shortened annealing: `J_r⁻¹`
+/// by inverting the quadrature `J_r` and a full LM solve at every annealing scale. Same poses as
+/// [`optimize`] to ~1e-6 m (7e-8 m at 1k nodes, 1.4e-6 m at 10k in `benches/pgo.rs`), 6–8×
+/// slower; kept as the reference that tests and `benches/pgo.rs --reference` compare with.
+///
+/// # Errors
+/// As [`optimize`].
+#[doc(hidden)]
+pub fn optimize_reference(
+    poses: &[Sim3],
+    edges: &[Edge],
+    params: &PoseGraphParams,
+) -> Result<PoseGraphResult, GeometryError> {
+    validate(poses, edges)?;
+    robust::optimize_robust_with(
+        poses,
+        edges,
+        params,
+        jr_inverse_quadrature,
+        &robust::REFERENCE_SCHEDULE,
+    )
+}
+
+/// The reference evaluation of `J_r⁻¹`: inverse of the 16-point quadrature `J_r`.
+fn jr_inverse_quadrature(r: &crate::sim3::Vector7) -> Option<Matrix7> {
+    <Sim3 as crate::lie::LieGroup<7>>::right_jacobian(r).try_inverse()
+}
+
 fn validate(poses: &[Sim3], edges: &[Edge]) -> Result<(), GeometryError> {
     for p in poses {
         if !(p.scale.is_finite() && p.scale > 0.0) {
@@ -152,4 +184,78 @@ fn validate(poses: &[Sim3], edges: &[Edge]) -> Result<(), GeometryError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::robust::{REFERENCE_SCHEDULE, SCHEDULE, optimize_robust_with};
+    use super::*;
+    use crate::lie::LieGroup;
+    use crate::synthetic::{Scenario, generate, max_difference};
+
+    fn problem() -> crate::synthetic::Problem {
+        generate(&Scenario {
+            nodes: 600,
+            laps: 2,
+            loop_every: 10,
+            false_loops: 6,
+            seed: 11,
+            ..Scenario::default()
+        })
+    }
+
+    /// Closed-form Jacobians give the same optimum as the quadrature ones, on a drifted graph
+    /// with false loops (same schedule).
+    #[test]
+    fn closed_form_jacobians_reproduce_quadrature_solution() {
+        let p = problem();
+        let params = PoseGraphParams::default();
+        let reference = optimize_robust_with(
+            &p.initial,
+            &p.edges,
+            &params,
+            jr_inverse_quadrature,
+            &REFERENCE_SCHEDULE,
+        )
+        .expect("reference");
+        let fast = optimize_robust_with(
+            &p.initial,
+            &p.edges,
+            &params,
+            <Sim3 as LieGroup<7>>::right_jacobian_inverse,
+            &REFERENCE_SCHEDULE,
+        )
+        .expect("closed form");
+        let d = max_difference(&fast.poses, &reference.poses);
+        let ds = fast
+            .poses
+            .iter()
+            .zip(&reference.poses)
+            .map(|(a, b)| (a.scale / b.scale).ln().abs())
+            .fold(0.0, f64::max);
+        println!("closed form vs quadrature: max |Δt| {d:e} m, max |Δσ| {ds:e}");
+        assert!(d < 1e-6 && ds < 1e-6, "Δt {d:e}, Δσ {ds:e}");
+        let statuses = |r: &PoseGraphResult| r.loops.iter().map(|l| l.status).collect::<Vec<_>>();
+        assert_eq!(statuses(&fast), statuses(&reference));
+    }
+
+    /// `optimize` (closed form, shortened annealing) lands on the reference optimum with the
+    /// same loop decisions and far fewer LM iterations.
+    #[test]
+    fn optimize_reproduces_reference_solution() {
+        let p = problem();
+        let params = PoseGraphParams::default();
+        let reference = optimize_reference(&p.initial, &p.edges, &params).expect("reference");
+        let fast = optimize(&p.initial, &p.edges, &params).expect("fast");
+        let d = max_difference(&fast.poses, &reference.poses);
+        println!(
+            "{SCHEDULE:?}: max |Δt| {d:e} m; iterations {} vs {}",
+            fast.iterations, reference.iterations
+        );
+        assert!(d < 1e-6, "Δt {d:e}");
+        let statuses = |r: &PoseGraphResult| r.loops.iter().map(|l| l.status).collect::<Vec<_>>();
+        assert_eq!(statuses(&fast), statuses(&reference));
+        assert!(2 * fast.iterations < reference.iterations);
+        assert!((fast.final_cost - reference.final_cost).abs() <= 1e-6 * reference.final_cost);
+    }
 }

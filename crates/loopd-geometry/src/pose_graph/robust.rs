@@ -7,12 +7,17 @@
 //! Solving is iteratively re-weighted least squares: weights from the current χ², then an LM
 //! solve with those weights. The kernel scale starts at `max(c, √(max initial loop χ²))` (every
 //! loop weight ≥ ½, a nearly convex problem) and halves each round down to `c`, then re-weights at
-//! `c` until the weights settle. After that, loops with `χ² > gate` are rejected (weight 0) and the
+//! `c` until the weights settle. The rounds above `c` only carry the estimate from one scale's
+//! basin into the next, so each is a short LM solve ([`SCHEDULE`]: ≤ 10 iterations); only the
+//! final re-weighting runs to convergence. This gives the same poses as fully converged rounds
+//! (to ~1e-6 m, within the final re-weighting's own tolerance) in about a third of the iterations. After that, loops with `χ² > gate` are rejected (weight 0) and the
 //! re-weighting at `c` runs once more without them. A loop whose final weight is below ½ is
 //! reported as down-weighted.
 
-use super::{Edge, EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult, solver};
+use super::solver::{self, JrInverse, LmSettings, Pattern};
+use super::{Edge, EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult};
 use crate::error::GeometryError;
+use crate::lie::LieGroup;
 use crate::sim3::Sim3;
 
 /// Robust kernel on loop-edge χ².
@@ -115,23 +120,52 @@ fn weights_for(
         .collect()
 }
 
+/// Annealing schedule of the kernel scale (graduated non-convexity).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Schedule {
+    /// Factor applied to the kernel scale after each stage (`0.5`: halving).
+    pub(super) factor: f64,
+    /// Cap on the LM iterations of a stage above the final scale (the stages only carry the
+    /// estimate into the basin of the next one; the final re-weighting at the kernel's own scale
+    /// runs to [`PoseGraphParams::max_iterations`] and the tolerance).
+    pub(super) stage_iterations: usize,
+}
+
+/// The schedule `optimize` uses: the same scales as [`REFERENCE_SCHEDULE`], at most 10 LM
+/// iterations at each scale above the final one. Measured on drifted graphs with false loops
+/// (`pose_graph::tests`, `benches/pgo.rs --reference`): the same poses as the reference to
+/// 7e-8 m (1k nodes) and 1.4e-6 m (10k nodes, 385 m of drift), the same loop decisions, with 3×
+/// fewer iterations.
+pub(super) const SCHEDULE: Schedule = Schedule {
+    factor: 0.5,
+    stage_iterations: 10,
+};
+
+/// The schedule before the speed-up: halve the scale, full LM solve at every stage.
+pub(super) const REFERENCE_SCHEDULE: Schedule = Schedule {
+    factor: 0.5,
+    stage_iterations: usize::MAX,
+};
+
 struct Run<'a> {
     edges: &'a [Edge],
-    params: &'a PoseGraphParams,
+    /// Pattern and symbolic factorisation, shared by every solve.
+    pattern: Pattern,
+    lm: LmSettings,
     iterations: usize,
 }
 
 impl Run<'_> {
     fn lm(&mut self, x: &[Sim3], w: &[f64]) -> Result<Vec<Sim3>, GeometryError> {
-        let p = self.params;
-        let (x, it) = solver::solve(
-            x,
-            self.edges,
-            w,
-            p.max_iterations,
-            p.initial_lambda,
-            p.relative_tolerance,
-        )?;
+        self.lm_capped(x, w, usize::MAX)
+    }
+
+    fn lm_capped(&mut self, x: &[Sim3], w: &[f64], cap: usize) -> Result<Vec<Sim3>, GeometryError> {
+        let lm = LmSettings {
+            max_iterations: self.lm.max_iterations.min(cap),
+            ..self.lm
+        };
+        let (x, it) = solver::solve(&mut self.pattern, x, self.edges, w, &lm)?;
         self.iterations += it;
         Ok(x)
     }
@@ -166,12 +200,36 @@ pub(super) fn optimize_robust(
     edges: &[Edge],
     params: &PoseGraphParams,
 ) -> Result<PoseGraphResult, GeometryError> {
+    optimize_robust_with(
+        poses,
+        edges,
+        params,
+        <Sim3 as LieGroup<7>>::right_jacobian_inverse,
+        &SCHEDULE,
+    )
+}
+
+/// [`optimize_robust`] with a given evaluation of `J_r⁻¹` and annealing schedule (tests compare
+/// the closed form with the quadrature reference, and schedules with each other).
+pub(super) fn optimize_robust_with(
+    poses: &[Sim3],
+    edges: &[Edge],
+    params: &PoseGraphParams,
+    jr_inverse: JrInverse,
+    schedule: &Schedule,
+) -> Result<PoseGraphResult, GeometryError> {
     let mut active = vec![true; edges.len()];
     let chi2_0 = solver::chi2_all(poses, edges);
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
     let mut run = Run {
         edges,
-        params,
+        pattern: Pattern::new(poses.len(), edges)?,
+        lm: LmSettings {
+            max_iterations: params.max_iterations,
+            initial_lambda: params.initial_lambda,
+            relative_tolerance: params.relative_tolerance,
+            jr_inverse,
+        },
         iterations: 0,
     };
     let mut x = poses.to_vec();
@@ -187,8 +245,8 @@ pub(super) fn optimize_robust(
         while c > c_final {
             let chi2 = solver::chi2_all(&x, edges);
             let w = weights_for(edges, &chi2, Some(k.with_scale(c)), &active);
-            x = run.lm(&x, &w)?;
-            c = (c * 0.5).max(c_final);
+            x = run.lm_capped(&x, &w, schedule.stage_iterations)?;
+            c = (c * schedule.factor).max(c_final);
         }
     }
     x = run.irls(x, params.kernel, &active)?;

@@ -3,20 +3,32 @@
 //! For fixed edge weights `w_e` it minimises `Σ_e w_e·r_eᵀΩ_e r_e` over right perturbations of
 //! nodes 1..n (node 0 fixed). The normal equations `H·δ = −g` with
 //! `H = Σ w·JᵀΩJ`, `g = Σ w·JᵀΩr` are assembled block-wise into the lower triangle of a sparse
-//! matrix whose pattern (and symbolic factorisation) is computed once; Marquardt damping
-//! `H_kk ← (1 + λ)·H_kk` is applied to the diagonal.
+//! matrix; Marquardt damping `H_kk ← (1 + λ)·H_kk` is applied to the diagonal.
+//!
+//! The block-sparse pattern, where every edge's blocks land in the value array, and the symbolic
+//! Cholesky factorisation (AMD ordering, supernodal) are computed once per graph ([`Pattern`])
+//! and reused by every LM iteration of every annealing stage: an edge whose weight is 0 keeps its
+//! (zero) block, so the pattern never changes.
+//!
+//! Edge Jacobians for `r = Log(z⁻¹·T_i⁻¹·T_j)`, `T ← T·Exp(δ)`:
+//! `∂r/∂δ_j = J_r⁻¹(r)`, `∂r/∂δ_i = −J_r⁻¹(r)·Ad((T_i⁻¹T_j)⁻¹)`, with `J_r⁻¹` from
+//! [`JrInverse`] (closed form in production, see `Sim3::right_jacobian_inverse`).
 
-use faer::Side;
-use faer::linalg::solvers::Solve;
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::prelude::*;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use nalgebra::SVector;
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::linalg::{SupernodalThreshold, amd};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+use faer::{Conj, Par, Side};
 
 use super::Edge;
 use crate::error::GeometryError;
-use crate::lie::relative_residual;
 use crate::sim3::{Matrix7, Sim3, Vector7};
+
+/// Evaluates `J_r(r)⁻¹` of a residual; `None` where it is singular.
+pub(crate) type JrInverse = fn(&Vector7) -> Option<Matrix7>;
 
 /// Residual `Log(z⁻¹·T_i⁻¹·T_j)` without Jacobians.
 pub(crate) fn residual(poses: &[Sim3], e: &Edge) -> Vector7 {
@@ -41,50 +53,179 @@ fn weighted_cost(chi2: &[f64], weights: &[f64]) -> f64 {
     chi2.iter().zip(weights).map(|(c, w)| c * w).sum()
 }
 
-/// Sparsity pattern of the lower triangle, and where each block's values go.
-struct Pattern {
+/// Lower-triangle CSC pattern of `H` (7×7 blocks over the free nodes 1..n, renumbered by a
+/// fill-reducing ordering), where each edge's off-diagonal block goes, and the symbolic
+/// Cholesky factorisation.
+///
+/// The free nodes are put in approximate-minimum-degree order of the node graph once, so the
+/// matrix is assembled already permuted and the numeric factorisation needs no permutation pass.
+/// Column `7b + c` (block column `b` in that order) holds first the diagonal block's rows
+/// `7b + c .. 7b + 7`, then, for every block `h > b` joined to `b` by an edge (ascending), the 7
+/// rows `7h .. 7h + 7`.
+pub(crate) struct Pattern {
     symbolic: SymbolicSparseColMat<usize>,
-    argsort: Argsort<usize>,
-    llt_symbolic: SymbolicLlt<usize>,
+    llt: SymbolicCholesky<usize>,
     n_free: usize,
+    /// Block position of free node `b` (node `b + 1`) in the ordered matrix.
+    pos: Vec<usize>,
+    /// Per edge: `(lo, k, i_is_hi)` — its off-diagonal block is the `k`-th below block `lo`'s
+    /// diagonal, and node `i` is the block row (`hi`) when `i_is_hi`.
+    edge_block: Vec<Option<(usize, usize, bool)>>,
+    /// Scratch for the numeric factorisation and the solves.
+    stack: MemBuffer,
+    /// Values of `L`.
+    l_values: Vec<f64>,
 }
+
+/// Approximate-minimum-degree order of the free nodes: `pos[b]` is the new index of node `b + 1`.
+fn block_order(n_free: usize, edges: &[Edge]) -> Result<Vec<usize>, GeometryError> {
+    let mut adj: Vec<Vec<usize>> = vec![Vec::new(); n_free];
+    for e in edges {
+        if let Some((hi, lo)) = off_block(e) {
+            adj[lo].push(hi);
+        }
+    }
+    let mut col_ptr = Vec::with_capacity(n_free + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0);
+    for (b, a) in adj.iter_mut().enumerate() {
+        a.sort_unstable();
+        a.dedup();
+        row_idx.push(b);
+        row_idx.extend_from_slice(a);
+        col_ptr.push(row_idx.len());
+    }
+    let nnz = row_idx.len();
+    let graph = SymbolicSparseColMat::new_checked(n_free, n_free, col_ptr, None, row_idx);
+    let (mut fwd, mut inv) = (vec![0usize; n_free], vec![0usize; n_free]);
+    let mut mem = MemBuffer::try_new(amd::order_maybe_unsorted_scratch::<usize>(n_free, nnz))
+        .map_err(|e| GeometryError::Solver(format!("ordering workspace: {e:?}")))?;
+    amd::order_maybe_unsorted(
+        &mut fwd,
+        &mut inv,
+        graph.rb(),
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )
+    .map_err(|e| GeometryError::Solver(format!("ordering: {e:?}")))?;
+    Ok(inv)
+}
+
+impl Pattern {
+    pub(crate) fn new(n_nodes: usize, edges: &[Edge]) -> Result<Self, GeometryError> {
+        let n_free = n_nodes.saturating_sub(1);
+        let dim = 7 * n_free;
+        let pos = block_order(n_free, edges)?;
+        // Ordered block indices (hi, lo) of an edge's off-diagonal block, and whether i is hi.
+        let ordered = |e: &Edge| {
+            off_block(e).map(|_| {
+                let (a, b) = (pos[e.i - 1], pos[e.j - 1]);
+                if a > b { (a, b, true) } else { (b, a, false) }
+            })
+        };
+        let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_free];
+        for e in edges {
+            if let Some((hi, lo, _)) = ordered(e) {
+                below[lo].push(hi);
+            }
+        }
+        for b in &mut below {
+            b.sort_unstable();
+            b.dedup();
+        }
+        let edge_block = edges
+            .iter()
+            .map(|e| {
+                ordered(e).map(|(hi, lo, i_is_hi)| {
+                    // `hi` is in `below[lo]` by construction.
+                    (lo, below[lo].partition_point(|&h| h < hi), i_is_hi)
+                })
+            })
+            .collect();
+        let nnz = n_free * DIAG_NNZ + 49 * below.iter().map(Vec::len).sum::<usize>();
+        let mut col_ptr = Vec::with_capacity(dim + 1);
+        let mut row_idx = Vec::with_capacity(nnz);
+        col_ptr.push(0);
+        for (b, hs) in below.iter().enumerate() {
+            for c in 0..7 {
+                row_idx.extend(7 * b + c..7 * b + 7);
+                for &h in hs {
+                    row_idx.extend(7 * h..7 * h + 7);
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let symbolic = SymbolicSparseColMat::new_checked(dim, dim, col_ptr, None, row_idx);
+        // faer's symbolic factorisation without reordering reads the upper triangle whatever the
+        // side, so it gets the transposed pattern.
+        let mut above: Vec<Vec<usize>> = vec![Vec::new(); n_free];
+        for (lo, hs) in below.iter().enumerate() {
+            for &h in hs {
+                above[h].push(lo); // ascending in lo
+            }
+        }
+        let mut up_ptr = Vec::with_capacity(dim + 1);
+        let mut up_idx = Vec::with_capacity(nnz);
+        up_ptr.push(0);
+        for (b, ls) in above.iter().enumerate() {
+            for c in 0..7 {
+                for &l in ls {
+                    up_idx.extend(7 * l..7 * l + 7);
+                }
+                up_idx.extend(7 * b..=7 * b + c);
+                up_ptr.push(up_idx.len());
+            }
+        }
+        let upper = SymbolicSparseColMat::new_checked(dim, dim, up_ptr, None, up_idx);
+        // 7×7 blocks make dense supernodes: the supernodal factorisation is several times faster
+        // than faer's automatic (simplicial) choice on pose graphs.
+        let params = CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+            ..Default::default()
+        };
+        let llt = factorize_symbolic_cholesky(
+            upper.rb(),
+            Side::Upper,
+            SymmetricOrdering::Identity,
+            params,
+        )
+        .map_err(|e| GeometryError::Solver(format!("symbolic Cholesky: {e:?}")))?;
+        let par = PAR;
+        let req = llt
+            .factorize_numeric_llt_scratch::<f64>(par, Default::default())
+            .or(llt.solve_in_place_scratch::<f64>(1, par));
+        let stack = MemBuffer::try_new(req)
+            .map_err(|e| GeometryError::Solver(format!("workspace: {e:?}")))?;
+        let l_values = vec![0.0; llt.len_val()];
+        Ok(Self {
+            symbolic,
+            llt,
+            n_free,
+            pos,
+            edge_block,
+            stack,
+            l_values,
+        })
+    }
+
+    /// Position in the value array of entry `(r, c)` of the diagonal block at ordered block
+    /// index `b` (`r ≥ c`).
+    fn diag_pos(&self, b: usize, r: usize, c: usize) -> usize {
+        self.symbolic.col_ptr()[7 * b + c] + (r - c)
+    }
+
+    /// Position of entry `(r, c)` of the `k`-th off-diagonal block below block `lo`.
+    fn off_pos(&self, lo: usize, k: usize, r: usize, c: usize) -> usize {
+        self.symbolic.col_ptr()[7 * lo + c] + (7 - c) + 7 * k + r
+    }
+}
+
+/// Sequential factorisation: faster than faer's thread pool on these small supernodes (measured
+/// on 3k-node graphs), and the result does not depend on the thread count.
+const PAR: Par = Par::Seq;
 
 /// Number of lower-triangle entries of one 7×7 diagonal block.
 const DIAG_NNZ: usize = 28;
-
-impl Pattern {
-    fn new(n_nodes: usize, edges: &[Edge]) -> Result<Self, GeometryError> {
-        let n_free = n_nodes - 1;
-        let dim = 7 * n_free;
-        let mut idx = Vec::with_capacity(n_free * DIAG_NNZ + edges.len() * 49);
-        for b in 0..n_free {
-            for c in 0..7 {
-                for r in c..7 {
-                    idx.push(Pair::new(7 * b + r, 7 * b + c));
-                }
-            }
-        }
-        for e in edges {
-            if let Some((hi, lo)) = off_block(e) {
-                for c in 0..7 {
-                    for r in 0..7 {
-                        idx.push(Pair::new(7 * hi + r, 7 * lo + c));
-                    }
-                }
-            }
-        }
-        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
-            .map_err(|e| GeometryError::Solver(format!("sparsity pattern: {e:?}")))?;
-        let llt_symbolic = SymbolicLlt::try_new(symbolic.rb(), Side::Lower)
-            .map_err(|e| GeometryError::Solver(format!("symbolic Cholesky: {e:?}")))?;
-        Ok(Self {
-            symbolic,
-            argsort,
-            llt_symbolic,
-            n_free,
-        })
-    }
-}
 
 /// Free-node block indices `(hi, lo)` of an edge's off-diagonal block, if both nodes are free.
 fn off_block(e: &Edge) -> Option<(usize, usize)> {
@@ -95,110 +236,147 @@ fn off_block(e: &Edge) -> Option<(usize, usize)> {
     Some(if a > b { (a, b) } else { (b, a) })
 }
 
-/// Linear system at the current poses: diagonal blocks, per-edge off-diagonal blocks, gradient.
+/// Linear system at the current poses, in the ordered block numbering: lower-triangle values of
+/// `H` (undamped) and `g`.
 struct System {
-    diag: Vec<Matrix7>,
-    off: Vec<Matrix7>,
-    grad: Vec<Vector7>,
+    h: Vec<f64>,
+    grad: Vec<f64>,
 }
 
-fn linearize(poses: &[Sim3], edges: &[Edge], weights: &[f64]) -> Result<System, GeometryError> {
-    let n_free = poses.len() - 1;
+fn add_diag(pat: &Pattern, h: &mut [f64], b: usize, blk: &Matrix7) {
+    for c in 0..7 {
+        let p0 = pat.diag_pos(b, c, c);
+        for r in c..7 {
+            h[p0 + r - c] += blk[(r, c)];
+        }
+    }
+}
+
+fn linearize(
+    pat: &Pattern,
+    poses: &[Sim3],
+    edges: &[Edge],
+    weights: &[f64],
+    jr_inverse: JrInverse,
+) -> Result<System, GeometryError> {
     let mut sys = System {
-        diag: vec![Matrix7::zeros(); n_free],
-        off: vec![Matrix7::zeros(); edges.len()],
-        grad: vec![Vector7::zeros(); n_free],
+        h: vec![0.0; pat.symbolic.compute_nnz()],
+        grad: vec![0.0; 7 * pat.n_free],
     };
     for (k, (e, &w)) in edges.iter().zip(weights).enumerate() {
         if w == 0.0 {
             continue;
         }
-        let rr = relative_residual(&poses[e.i], &poses[e.j], &e.i_from_j)
+        let i_from_j = poses[e.i].inverse().compose(&poses[e.j]);
+        let r = e.i_from_j.inverse().compose(&i_from_j).log();
+        let d_j = jr_inverse(&r)
             .ok_or_else(|| GeometryError::Solver(format!("edge {k}: singular Jacobian")))?;
+        let d_i = -(d_j * i_from_j.inverse().adjoint());
         let om = e.information * w;
-        let (ji_t_om, jj_t_om) = (rr.d_i.transpose() * om, rr.d_j.transpose() * om);
+        let (ji_t_om, jj_t_om) = (d_i.transpose() * om, d_j.transpose() * om);
         if e.i > 0 {
-            sys.diag[e.i - 1] += ji_t_om * rr.d_i;
-            sys.grad[e.i - 1] += ji_t_om * rr.residual;
+            let b = pat.pos[e.i - 1];
+            add_diag(pat, &mut sys.h, b, &(ji_t_om * d_i));
+            let g = ji_t_om * r;
+            for (s, v) in sys.grad[7 * b..7 * b + 7].iter_mut().zip(g.iter()) {
+                *s += v;
+            }
         }
         if e.j > 0 {
-            sys.diag[e.j - 1] += jj_t_om * rr.d_j;
-            sys.grad[e.j - 1] += jj_t_om * rr.residual;
+            let b = pat.pos[e.j - 1];
+            add_diag(pat, &mut sys.h, b, &(jj_t_om * d_j));
+            let g = jj_t_om * r;
+            for (s, v) in sys.grad[7 * b..7 * b + 7].iter_mut().zip(g.iter()) {
+                *s += v;
+            }
         }
-        if let Some((hi, _)) = off_block(e) {
+        if let Some((lo, slot, i_is_hi)) = pat.edge_block[k] {
             // Block (hi, lo) = J_hiᵀ Ω J_lo.
-            sys.off[k] = if hi == e.i - 1 {
-                ji_t_om * rr.d_j
+            let blk = if i_is_hi {
+                ji_t_om * d_j
             } else {
-                jj_t_om * rr.d_i
+                jj_t_om * d_i
             };
+            for c in 0..7 {
+                let p0 = pat.off_pos(lo, slot, 0, c);
+                for r in 0..7 {
+                    sys.h[p0 + r] += blk[(r, c)];
+                }
+            }
         }
     }
     Ok(sys)
 }
 
 fn solve_damped(
-    pat: &Pattern,
+    pat: &mut Pattern,
     sys: &System,
-    edges: &[Edge],
+    vals: &mut Vec<f64>,
     lambda: f64,
 ) -> Result<Vec<Vector7>, GeometryError> {
-    let mut vals = Vec::with_capacity(pat.n_free * DIAG_NNZ + edges.len() * 49);
-    for d in &sys.diag {
+    vals.clone_from(&sys.h);
+    for b in 0..pat.n_free {
         for c in 0..7 {
-            for r in c..7 {
-                let v = d[(r, c)];
-                vals.push(if r == c {
-                    v * (1.0 + lambda) + 1e-12
-                } else {
-                    v
-                });
-            }
+            let p = pat.diag_pos(b, c, c);
+            vals[p] = vals[p] * (1.0 + lambda) + 1e-12;
         }
     }
-    for (e, blk) in edges.iter().zip(&sys.off) {
-        if off_block(e).is_some() {
-            for c in 0..7 {
-                for r in 0..7 {
-                    vals.push(blk[(r, c)]);
-                }
-            }
-        }
-    }
-    let mat = SparseColMat::new_from_argsort(pat.symbolic.clone(), &pat.argsort, &vals)
-        .map_err(|e| GeometryError::Solver(format!("assembly: {e:?}")))?;
-    let llt = Llt::try_new_with_symbolic(pat.llt_symbolic.clone(), mat.rb(), Side::Lower)
+    let par = PAR;
+    let mat = SparseColMatRef::new(pat.symbolic.rb(), vals);
+    let stack = MemStack::new(&mut pat.stack);
+    let llt = pat
+        .llt
+        .factorize_numeric_llt::<f64>(
+            &mut pat.l_values,
+            mat,
+            Side::Lower,
+            Default::default(),
+            par,
+            stack,
+            Default::default(),
+        )
         .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))?;
-    let mut rhs = Mat::<f64>::from_fn(7 * pat.n_free, 1, |i, _| -sys.grad[i / 7][i % 7]);
-    llt.solve_in_place(rhs.as_mut());
-    Ok((0..pat.n_free)
-        .map(|b| SVector::<f64, 7>::from_fn(|r, _| rhs[(7 * b + r, 0)]))
+    let mut rhs = Mat::<f64>::from_fn(7 * pat.n_free, 1, |i, _| -sys.grad[i]);
+    llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), par, MemStack::new(&mut pat.stack));
+    Ok(pat
+        .pos
+        .iter()
+        .map(|&b| Vector7::from_fn(|r, _| rhs[(7 * b + r, 0)]))
         .collect())
 }
 
+/// LM settings of one solve.
+#[derive(Clone, Copy)]
+pub(crate) struct LmSettings {
+    pub(crate) max_iterations: usize,
+    pub(crate) initial_lambda: f64,
+    pub(crate) relative_tolerance: f64,
+    pub(crate) jr_inverse: JrInverse,
+}
+
 /// Runs LM with fixed weights from `poses`; returns the new poses and the iterations used.
+/// `pat` must have been built for these nodes and edges.
 pub(crate) fn solve(
+    pat: &mut Pattern,
     poses: &[Sim3],
     edges: &[Edge],
     weights: &[f64],
-    max_iterations: usize,
-    initial_lambda: f64,
-    relative_tolerance: f64,
+    lm: &LmSettings,
 ) -> Result<(Vec<Sim3>, usize), GeometryError> {
     let mut x = poses.to_vec();
     if x.len() < 2 {
         return Ok((x, 0));
     }
-    let pat = Pattern::new(x.len(), edges)?;
+    let mut vals = Vec::new();
     let mut cost = weighted_cost(&chi2_all(&x, edges), weights);
-    let mut lambda = initial_lambda;
+    let mut lambda = lm.initial_lambda;
     let mut it = 0;
-    while it < max_iterations {
+    while it < lm.max_iterations {
         it += 1;
-        let sys = linearize(&x, edges, weights)?;
+        let sys = linearize(pat, &x, edges, weights, lm.jr_inverse)?;
         let mut accepted = false;
         for _ in 0..20 {
-            let delta = solve_damped(&pat, &sys, edges, lambda)?;
+            let delta = solve_damped(pat, &sys, &mut vals, lambda)?;
             let mut cand = x.clone();
             for (k, d) in delta.iter().enumerate() {
                 cand[k + 1] = x[k + 1].compose(&Sim3::exp(d));
@@ -210,7 +388,7 @@ pub(crate) fn solve(
                 cost = new_cost;
                 lambda = (lambda / 3.0).max(1e-12);
                 accepted = true;
-                if rel < relative_tolerance {
+                if rel < lm.relative_tolerance {
                     return Ok((x, it));
                 }
                 break;

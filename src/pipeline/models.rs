@@ -1,0 +1,230 @@
+//! Loading the networks and vocabularies the pipeline needs, with errors that say what to do.
+
+use std::path::{Path, PathBuf};
+
+use loopd_features::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir};
+use loopd_place::cli::{BackendArgs, BackendKind};
+
+use super::place::{PlaceModel, bovw_model};
+use crate::config::PipelineConfig;
+use crate::error::{Error, Result};
+
+/// Everything the workers run.
+pub struct Models {
+    /// Global descriptor for retrieval.
+    pub place: PlaceModel,
+    /// DISK for verification.
+    pub disk: Disk,
+    /// Its settings (DPV-SLAM: 2048 keypoints, window 15, threshold 40).
+    pub disk_config: DiskConfig,
+    /// LightGlue.
+    pub glue: LightGlue,
+    /// Its settings.
+    pub glue_config: LightGlueConfig,
+    /// Id of the cached local features (DISK weights and settings).
+    pub local_model_id: String,
+}
+
+fn home_cache(file: &str) -> PathBuf {
+    std::env::var_os("HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."))
+        .join(".cache/loopd/vocab")
+        .join(file)
+}
+
+fn opt_path(s: &str) -> Option<PathBuf> {
+    (!s.is_empty()).then(|| PathBuf::from(s))
+}
+
+/// The vocabulary file of a backend: the configured one, else the default path.
+pub fn vocabulary_path(config: &PipelineConfig, backend: &str) -> PathBuf {
+    opt_path(&config.vocabulary).unwrap_or_else(|| {
+        home_cache(match backend {
+            "anyloc" => "anyloc.safetensors",
+            "disk-vlad" => "disk-vlad.safetensors",
+            _ => "bovw.bin",
+        })
+    })
+}
+
+/// Resolves `auto` to the first backend whose files exist, or `none`.
+pub fn resolve_backend(config: &PipelineConfig) -> String {
+    if config.backend != "auto" {
+        return config.backend.clone();
+    }
+    let models = ModelsDir::resolve(opt_path(&config.models_dir).as_deref());
+    let disk_ok = models
+        .path()
+        .join(loopd_features::weights::DISK_DEPTH.file_name)
+        .is_file();
+    let dinov2 = opt_path(&config.dinov2_weights);
+    if dinov2.as_ref().is_some_and(|p| p.is_file()) && vocabulary_path(config, "anyloc").is_file() {
+        return "anyloc".into();
+    }
+    if disk_ok && vocabulary_path(config, "disk-vlad").is_file() {
+        return "disk-vlad".into();
+    }
+    if disk_ok && vocabulary_path(config, "bovw").is_file() {
+        return "bovw".into();
+    }
+    "none".into()
+}
+
+fn need(path: &Path, what: &str, how: &str) -> Result<()> {
+    if path.is_file() {
+        Ok(())
+    } else {
+        Err(Error::FailedPrecondition(format!(
+            "{what} not found at {}: {how}",
+            path.display()
+        )))
+    }
+}
+
+/// Loads the models of `backend` (not `none`/`auto`).
+pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
+    let models_dir = opt_path(&config.models_dir);
+    let dir = ModelsDir::resolve(models_dir.as_deref());
+    let fetch = "run tools/fetch-models.sh (or set [pipeline] models_dir / LOOPD_MODELS_DIR)";
+    need(
+        &dir.path()
+            .join(loopd_features::weights::DISK_DEPTH.file_name),
+        "DISK weights",
+        fetch,
+    )?;
+    need(
+        &dir.path()
+            .join(loopd_features::weights::LIGHTGLUE_DISK.file_name),
+        "LightGlue weights",
+        fetch,
+    )?;
+    let device = loopd_place::device::device_from_name(&config.device)
+        .map_err(|e| Error::FailedPrecondition(format!("[pipeline] device: {e}")))?;
+    let vocab = vocabulary_path(config, backend);
+    let place: PlaceModel = match backend {
+        "bovw" => {
+            need(
+                &vocab,
+                "bovw vocabulary",
+                "build one with `loopd vocab build --kind bovw --images DIR --out FILE` and set [pipeline] vocabulary",
+            )?;
+            bovw_model(&vocab, config.bovw_features)?
+        }
+        "disk-vlad" => {
+            need(
+                &vocab,
+                "disk-vlad vocabulary",
+                "build one with `loopd vocab build --backend disk-vlad --images DIR --out FILE` and set [pipeline] vocabulary",
+            )?;
+            let v = loopd_place::vocab::Vocabulary::load(&vocab, None).map_err(|e| {
+                Error::FailedPrecondition(format!("disk-vlad vocabulary {}: {e}", vocab.display()))
+            })?;
+            let vlad = loopd_place::vlad::Vlad::new(&v.centres).map_err(|e| {
+                Error::FailedPrecondition(format!("disk-vlad vocabulary {}: {e}", vocab.display()))
+            })?;
+            if vlad.dim() != loopd_features::disk::DESCRIPTOR_DIM {
+                return Err(Error::FailedPrecondition(format!(
+                    "disk-vlad vocabulary {} has {}-D centres; DISK descriptors are {}-D",
+                    vocab.display(),
+                    vlad.dim(),
+                    loopd_features::disk::DESCRIPTOR_DIM
+                )));
+            }
+            let sha = loopd_place::descriptor::sha256_files(&[vocab.as_path()])
+                .map_err(|e| Error::FailedPrecondition(e.to_string()))?;
+            PlaceModel::DiskVlad {
+                vlad: Box::new(vlad),
+                // Completed below once DISK is loaded (its weights and settings are part of it).
+                id: sha,
+            }
+        }
+        "anyloc" => {
+            need(
+                &vocab,
+                "anyloc vocabulary",
+                "build one with `loopd vocab build --backend anyloc --images DIR --out FILE`, or use an AnyLoc \
+                 c_centers.pt, and set [pipeline] vocabulary",
+            )?;
+            let Some(dinov2) = opt_path(&config.dinov2_weights) else {
+                return Err(Error::FailedPrecondition(
+                    "anyloc needs DINOv2 weights: set [pipeline] dinov2_weights or LOOPD_DINOV2_WEIGHTS \
+                     (download https://dl.fbaipublicfiles.com/dinov2/dinov2_vitg14/dinov2_vitg14_pretrain.pth)"
+                        .into(),
+                ));
+            };
+            need(
+                &dinov2,
+                "DINOv2 weights",
+                "download https://dl.fbaipublicfiles.com/dinov2/dinov2_vitg14/dinov2_vitg14_pretrain.pth",
+            )?;
+            let args = BackendArgs {
+                backend: BackendKind::Anyloc,
+                dinov2: Some(dinov2),
+                dinov2_heads: None,
+                vocab: Some(vocab.clone()),
+                layer: None,
+                facet: "value".into(),
+                resize: config.anyloc_resize.clone(),
+                interpolation: "official".into(),
+                models_dir: models_dir.clone(),
+                disk_keypoints: 2048,
+                disk_max_side: 640,
+                device: config.device.clone(),
+            };
+            PlaceModel::Dense(
+                args.build()
+                    .map_err(|e| Error::FailedPrecondition(format!("anyloc: {e:#}")))?,
+            )
+        }
+        other => {
+            return Err(Error::FailedPrecondition(format!(
+                "unknown [pipeline] backend `{other}`: use anyloc, disk-vlad, bovw, none or auto"
+            )));
+        }
+    };
+    let disk = Disk::from_models_dir(&dir, &device)
+        .map_err(|e| Error::FailedPrecondition(format!("DISK: {e}")))?;
+    let glue = LightGlue::from_models_dir(&dir, &device)
+        .map_err(|e| Error::FailedPrecondition(format!("LightGlue: {e}")))?;
+    let v = &config.verification;
+    let disk_config = DiskConfig {
+        max_keypoints: Some(v.disk_keypoints),
+        nms_window: v.disk_nms_window,
+        score_threshold: v.disk_score_threshold,
+    };
+    // Features are stored in undistorted full-resolution pixels ("-u"), from images scaled to
+    // `disk_max_side` ("-sN") when set.
+    let local_model_id = if v.disk_max_side > 0 {
+        format!(
+            "{}-s{}-u",
+            disk.model_id(&disk_config).short(),
+            v.disk_max_side
+        )
+    } else {
+        format!("{}-u", disk.model_id(&disk_config).short())
+    };
+    let place = match place {
+        PlaceModel::DiskVlad { vlad, id } => PlaceModel::DiskVlad {
+            id: format!(
+                "disk-vlad:{}:k{}:vocab{}",
+                local_model_id,
+                vlad.clusters(),
+                &id[..16]
+            ),
+            vlad,
+        },
+        other => other,
+    };
+    Ok(Models {
+        place,
+        disk,
+        disk_config,
+        glue,
+        glue_config: LightGlueConfig::default(),
+        local_model_id,
+    })
+}
+
+/// Device handle type re-exported for callers that build models themselves.
+pub type NetDevice = Device;

@@ -1,0 +1,368 @@
+//! The optimiser thread: after an accepted loop, the Sim(3) pose graph of the map's connected
+//! sessions is solved and stored as new trajectory revisions, then streamed to clients.
+//!
+//! Graph of one connected component (sessions linked by accepted inter-session loops):
+//! * nodes: every keyframe of every session, in the map frame (`map_from_session · T_k`); the
+//!   component's reference session is its oldest, whose world frame is the map frame; its first
+//!   keyframe is the gauge;
+//! * odometry edges between consecutive keyframes of a session, measured by the latest client
+//!   poses ([`super::graph::odometry_relatives`]), information `diag(1/σ²)` with the
+//!   translation σ relative to the session's median keyframe step (monocular units are
+//!   arbitrary);
+//! * loop edges `match ← query` with the measured Sim(3), every one kept as measured, with a
+//!   Cauchy kernel and a χ² gate (`loopd_geometry::pose_graph`).
+//!
+//! A session joins the component through the first accepted loop to an aligned session:
+//! `map_from_B = map_from_A · T_A(j) · (j_from_i) · T_B(i)⁻¹`.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use loopd_geometry::pose_graph::{self, Edge, EdgeKind, LoopStatus, PoseGraphParams, RobustKernel};
+use loopd_geometry::{Matrix7, Sim3};
+
+use super::{Shared, convert, lock, session_graph_inputs, trajectory};
+use crate::domain::{Event, KeyframePose, LoopRecord, Session};
+use crate::error::{Error, Result};
+use crate::store::Alignment;
+
+/// The optimiser loop.
+pub(crate) fn run(sh: &Shared) {
+    loop {
+        let map = {
+            let mut q = lock(&sh.queues);
+            loop {
+                if sh.stopping() {
+                    return;
+                }
+                if let Some(m) = q.maps.pop_front() {
+                    q.maps_queued.remove(&m);
+                    q.optimising.insert(m.clone());
+                    break m;
+                }
+                q = sh
+                    .wake_optimiser
+                    .wait_timeout(q, std::time::Duration::from_secs(1))
+                    .map(|r| r.0)
+                    .unwrap_or_else(|p| p.into_inner().0);
+            }
+        };
+        let t = Instant::now();
+        match optimise_map(sh, &map) {
+            Ok(n) => {
+                sh.observe("optimise", t.elapsed().as_secs_f64());
+                tracing::info!(map = %map, sessions = n, seconds = t.elapsed().as_secs_f64(), "pose graph optimised");
+            }
+            Err(e) => tracing::error!(map = %map, error = %e, "pose graph optimisation failed"),
+        }
+        lock(&sh.queues).optimising.remove(&map);
+    }
+}
+
+fn information(sigma: [f64; 3], step: f64) -> Matrix7 {
+    let st = (sigma[0] * step).max(1e-9);
+    let mut m = Matrix7::zeros();
+    for i in 0..3 {
+        m[(i, i)] = 1.0 / (st * st);
+        m[(i + 3, i + 3)] = 1.0 / (sigma[1] * sigma[1]).max(1e-18);
+    }
+    m[(6, 6)] = 1.0 / (sigma[2] * sigma[2]).max(1e-18);
+    m
+}
+
+fn find(parent: &mut HashMap<String, String>, x: &str) -> String {
+    let mut r = x.to_string();
+    while let Some(p) = parent.get(&r) {
+        if *p == r {
+            break;
+        }
+        r = p.clone();
+    }
+    r
+}
+
+struct SessionGraph {
+    session: Session,
+    ids: Vec<u64>,
+    timestamps: Vec<f64>,
+    rel: Vec<Sim3>,
+    poses: Vec<Sim3>,
+    median_step: f64,
+}
+
+/// Optimises every component of the map that holds a loop; returns the sessions updated.
+fn optimise_map(sh: &Shared, map: &str) -> Result<usize> {
+    let sessions = sh.store.sessions(Some(map))?;
+    let loops = sh
+        .store
+        .map_loops(map, &["accepted", "downweighted", "outlier"])?;
+    if loops.is_empty() {
+        return Ok(0);
+    }
+    // Components by union-find over loops.
+    let mut parent: HashMap<String, String> = sessions
+        .iter()
+        .map(|s| (s.id.clone(), s.id.clone()))
+        .collect();
+    for l in &loops {
+        let (a, b) = (
+            find(&mut parent, &l.session_id),
+            find(&mut parent, &l.match_session_id),
+        );
+        if a != b {
+            parent.insert(a, b);
+        }
+    }
+    let mut components: HashMap<String, Vec<Session>> = HashMap::new();
+    for s in &sessions {
+        let root = find(&mut parent, &s.id);
+        components.entry(root).or_default().push(s.clone());
+    }
+    let alignments: HashMap<String, Alignment> = sh
+        .store
+        .alignments(map)?
+        .into_iter()
+        .map(|a| (a.session_id.clone(), a))
+        .collect();
+    let mut updated = 0;
+    for (_, mut comp) in components {
+        comp.sort_by(|a, b| a.created_at.total_cmp(&b.created_at).then(a.id.cmp(&b.id)));
+        let ids: Vec<&str> = comp.iter().map(|s| s.id.as_str()).collect();
+        let comp_loops: Vec<&LoopRecord> = loops
+            .iter()
+            .filter(|l| ids.contains(&l.session_id.as_str()))
+            .collect();
+        if comp_loops.is_empty() {
+            continue;
+        }
+        updated += optimise_component(sh, comp, &comp_loops, &alignments)?;
+    }
+    Ok(updated)
+}
+
+fn optimise_component(
+    sh: &Shared,
+    comp: Vec<Session>,
+    loops: &[&LoopRecord],
+    alignments: &HashMap<String, Alignment>,
+) -> Result<usize> {
+    let reference = comp[0].id.clone();
+    let mut graphs: Vec<SessionGraph> = Vec::new();
+    for s in comp {
+        let (kfs, rel, _, latest) = session_graph_inputs(&sh.store, &s.id)?;
+        if kfs.is_empty() {
+            continue;
+        }
+        let optimised: Vec<Option<Sim3>> = kfs
+            .iter()
+            .map(|k| latest.get(&k.keyframe_id).copied())
+            .collect();
+        let poses = super::graph::chain(&kfs, &rel, &optimised);
+        let mut steps: Vec<f64> = rel.iter().map(|r| r.translation.norm()).collect();
+        steps.sort_by(f64::total_cmp);
+        let median_step = steps.get(steps.len() / 2).copied().unwrap_or(1.0).max(1e-6);
+        graphs.push(SessionGraph {
+            ids: kfs.iter().map(|k| k.keyframe_id).collect(),
+            timestamps: kfs.iter().map(|k| k.timestamp).collect(),
+            session: s,
+            rel,
+            poses,
+            median_step,
+        });
+    }
+    if graphs.is_empty() {
+        return Ok(0);
+    }
+    let index_of: HashMap<String, usize> = graphs
+        .iter()
+        .enumerate()
+        .map(|(i, g)| (g.session.id.clone(), i))
+        .collect();
+    let node_of = |g: usize, id: u64| -> Option<usize> { graphs[g].ids.binary_search(&id).ok() };
+    // map_from_session for every session reachable from the reference through loops.
+    let mut map_from: HashMap<String, Sim3> = HashMap::new();
+    let mut new_alignments: Vec<Alignment> = Vec::new();
+    map_from.insert(reference.clone(), Sim3::identity());
+    for (sid, a) in alignments {
+        if a.reference_session_id == reference && index_of.contains_key(sid) {
+            map_from.insert(sid.clone(), convert::sim3(&a.map_from_session));
+        }
+    }
+    let mut changed = true;
+    while changed {
+        changed = false;
+        for l in loops {
+            let (q, m) = (&l.session_id, &l.match_session_id);
+            let Some(meas) = l.match_from_query.as_ref().map(convert::sim3) else {
+                continue;
+            };
+            let (Some(&gq), Some(&gm)) = (index_of.get(q), index_of.get(m)) else {
+                continue;
+            };
+            let (Some(nq), Some(nm)) = (
+                node_of(gq, l.query_keyframe_id),
+                node_of(gm, l.match_keyframe_id),
+            ) else {
+                continue;
+            };
+            // map_from_cam_query = map_from_M · T_M(j) · j_from_i.
+            if map_from.contains_key(m) && !map_from.contains_key(q) {
+                let cam = map_from[m].compose(&graphs[gm].poses[nm]).compose(&meas);
+                let a = cam.compose(&graphs[gq].poses[nq].inverse());
+                map_from.insert(q.clone(), a);
+                new_alignments.push(Alignment {
+                    session_id: q.clone(),
+                    reference_session_id: reference.clone(),
+                    map_from_session: convert::sim3_pose(&a),
+                });
+                changed = true;
+            } else if map_from.contains_key(q) && !map_from.contains_key(m) {
+                let cam = map_from[q]
+                    .compose(&graphs[gq].poses[nq])
+                    .compose(&meas.inverse());
+                let a = cam.compose(&graphs[gm].poses[nm].inverse());
+                map_from.insert(m.clone(), a);
+                new_alignments.push(Alignment {
+                    session_id: m.clone(),
+                    reference_session_id: reference.clone(),
+                    map_from_session: convert::sim3_pose(&a),
+                });
+                changed = true;
+            }
+        }
+    }
+    // Nodes: aligned sessions only, reference first.
+    let mut order: Vec<usize> = (0..graphs.len())
+        .filter(|&g| map_from.contains_key(&graphs[g].session.id))
+        .collect();
+    order.sort_by_key(|&g| (graphs[g].session.id != reference, g));
+    let mut offset: HashMap<usize, usize> = HashMap::new();
+    let mut nodes: Vec<Sim3> = Vec::new();
+    for &g in &order {
+        offset.insert(g, nodes.len());
+        let a = map_from[&graphs[g].session.id];
+        nodes.extend(graphs[g].poses.iter().map(|p| a.compose(p)));
+    }
+    let cfg = &sh.config.optimisation;
+    let mut edges: Vec<Edge> = Vec::new();
+    for &g in &order {
+        let info = information(cfg.odometry_sigma, graphs[g].median_step);
+        for (k, z) in graphs[g].rel.iter().enumerate() {
+            edges.push(Edge {
+                i: offset[&g] + k,
+                j: offset[&g] + k + 1,
+                i_from_j: *z,
+                information: info,
+                kind: EdgeKind::Odometry,
+            });
+        }
+    }
+    let mut loop_ids: Vec<u64> = Vec::new();
+    for l in loops {
+        let Some(meas) = l.match_from_query.as_ref().map(convert::sim3) else {
+            continue;
+        };
+        let (Some(&gq), Some(&gm)) = (
+            index_of.get(&l.session_id),
+            index_of.get(&l.match_session_id),
+        ) else {
+            continue;
+        };
+        let (Some(oq), Some(om)) = (offset.get(&gq), offset.get(&gm)) else {
+            continue;
+        };
+        let (Some(nq), Some(nm)) = (
+            node_of(gq, l.query_keyframe_id),
+            node_of(gm, l.match_keyframe_id),
+        ) else {
+            continue;
+        };
+        let step = 0.5 * (graphs[gq].median_step + graphs[gm].median_step);
+        edges.push(Edge {
+            i: om + nm,
+            j: oq + nq,
+            i_from_j: meas,
+            information: information(cfg.loop_sigma, step),
+            kind: EdgeKind::Loop,
+        });
+        loop_ids.push(l.id);
+    }
+    if loop_ids.is_empty() {
+        return Ok(0);
+    }
+    let params = PoseGraphParams {
+        max_iterations: cfg.max_iterations,
+        kernel: Some(RobustKernel::Cauchy {
+            scale: cfg.cauchy_scale,
+        }),
+        rejection_chi2: (cfg.rejection_chi2 > 0.0).then_some(cfg.rejection_chi2),
+        ..PoseGraphParams::default()
+    };
+    let result = pose_graph::optimize(&nodes, &edges, &params)
+        .map_err(|e| Error::Internal(format!("pose graph: {e}")))?;
+    let statuses: Vec<(u64, String, String)> = result
+        .loops
+        .iter()
+        .zip(&loop_ids)
+        .map(|(r, id)| {
+            let (status, reason) = match r.status {
+                LoopStatus::Accepted => ("accepted", String::new()),
+                LoopStatus::DownWeighted => (
+                    "downweighted",
+                    format!(
+                        "pose graph: χ² {:.2}, robust weight {:.3}",
+                        r.chi2, r.weight
+                    ),
+                ),
+                LoopStatus::Rejected => (
+                    "outlier",
+                    format!(
+                        "pose graph: χ² {:.2} above the gate {:.2} after convergence",
+                        r.chi2, cfg.rejection_chi2
+                    ),
+                ),
+            };
+            (*id, status.to_string(), reason)
+        })
+        .collect();
+    let mut revisions = Vec::new();
+    for &g in &order {
+        let a_inv = map_from[&graphs[g].session.id].inverse();
+        let poses: Vec<KeyframePose> = (0..graphs[g].ids.len())
+            .map(|k| {
+                let p = a_inv.compose(&result.poses[offset[&g] + k]);
+                KeyframePose {
+                    keyframe_id: graphs[g].ids[k],
+                    timestamp: graphs[g].timestamps[k],
+                    world_from_camera: convert::pose(&p.to_se3()),
+                    scale: p.scale,
+                }
+            })
+            .collect();
+        revisions.push((graphs[g].session.id.clone(), poses));
+    }
+    let reason = format!(
+        "pose graph: {} nodes, {} loops, {} iterations, cost {:.3e} → {:.3e}",
+        nodes.len(),
+        loop_ids.len(),
+        result.iterations,
+        result.initial_cost,
+        result.final_cost
+    );
+    // Fault injection for the crash tests: hold the result this long before committing, so a
+    // kill lands inside an optimisation. Unset in production.
+    if let Some(ms) = std::env::var("LOOPD_FAULT_OPTIMISE_DELAY_MS")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+    }
+    sh.store
+        .commit_optimisation(&revisions, &reason, &statuses, &new_alignments)?;
+    sh.metrics.optimisations.inc();
+    for (sid, _) in &revisions {
+        let t = trajectory(&sh.store, sid)?;
+        sh.events.publish(sid, Event::TrajectoryUpdated(t));
+    }
+    Ok(revisions.len())
+}

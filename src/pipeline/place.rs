@@ -1,0 +1,387 @@
+//! Place recognition for the pipeline: one interface over the dense global descriptors of
+//! `loopd-place` (AnyLoc, disk-vlad; cosine similarity, exact search in `loopd-index`) and the
+//! sparse bag of words of `loopd-bovw` (DBoW2's L1 score over an inverted file).
+//!
+//! Every stored descriptor carries the model id (a fingerprint of backend, weights, vocabulary
+//! and settings); descriptors of another model are ignored when an index is built, so changing
+//! the backend never mixes incomparable scores.
+
+use std::collections::HashMap;
+
+use loopd_bovw::{BowDatabase, BowVector, GrayImage, OrbExtractor, OrbParams, Vocabulary};
+use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter, SettingsId};
+use loopd_place::GlobalDescriptor;
+
+use crate::error::{Error, Result};
+
+/// A place descriptor.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlaceDescriptor {
+    /// Unit-length dense vector (cosine similarity).
+    Dense(Vec<f32>),
+    /// Bag-of-words vector (DBoW2 L1 score).
+    Bow(BowVector),
+}
+
+impl PlaceDescriptor {
+    /// Little-endian bytes: `f32` values, or `(u32 word, f64 weight)` pairs.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        match self {
+            PlaceDescriptor::Dense(v) => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            PlaceDescriptor::Bow(b) => {
+                b.0.iter()
+                    .flat_map(|(w, x)| {
+                        let mut o = w.to_le_bytes().to_vec();
+                        o.extend_from_slice(&x.to_le_bytes());
+                        o
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// Parses [`Self::to_bytes`] for the given dtype (`f32` or `bow`).
+    pub fn from_bytes(dtype: &str, bytes: &[u8]) -> Result<Self> {
+        match dtype {
+            "f32" if bytes.len().is_multiple_of(4) => Ok(PlaceDescriptor::Dense(
+                bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+            )),
+            "bow" if bytes.len().is_multiple_of(12) => Ok(PlaceDescriptor::Bow(BowVector(
+                bytes
+                    .chunks_exact(12)
+                    .map(|c| {
+                        let w = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+                        let mut f = [0u8; 8];
+                        f.copy_from_slice(&c[4..]);
+                        (w, f64::from_le_bytes(f))
+                    })
+                    .collect(),
+            ))),
+            _ => Err(Error::Storage(format!(
+                "stored descriptor of dtype `{dtype}` has a malformed length {}",
+                bytes.len()
+            ))),
+        }
+    }
+
+    /// `f32` or `bow`.
+    pub fn dtype(&self) -> &'static str {
+        match self {
+            PlaceDescriptor::Dense(_) => "f32",
+            PlaceDescriptor::Bow(_) => "bow",
+        }
+    }
+
+    /// Dense dimension or number of words.
+    pub fn dim(&self) -> usize {
+        match self {
+            PlaceDescriptor::Dense(v) => v.len(),
+            PlaceDescriptor::Bow(b) => b.len(),
+        }
+    }
+}
+
+/// A descriptor model: what turns an image into a [`PlaceDescriptor`].
+pub enum PlaceModel {
+    /// AnyLoc (a full network of its own).
+    Dense(Box<dyn GlobalDescriptor>),
+    /// disk-vlad over the keyframe's verification DISK features (one DISK run per keyframe
+    /// serves both retrieval and verification): hard cosine VLAD, intra-normalised, L2.
+    DiskVlad {
+        /// The VLAD aggregator (vocabulary centres).
+        vlad: Box<loopd_place::vlad::Vlad>,
+        /// Model id: DISK weights and settings, vocabulary hash.
+        id: String,
+    },
+    /// ORB + vocabulary tree (DPV-SLAM's DBoW2 baseline).
+    Bovw {
+        /// ORB as `cv::ORB::create()`.
+        orb: OrbExtractor,
+        /// The vocabulary.
+        vocabulary: Box<Vocabulary>,
+    },
+}
+
+impl PlaceModel {
+    /// The backend family: `anyloc`, `disk-vlad` or `bovw`.
+    pub fn backend(&self) -> String {
+        match self {
+            PlaceModel::Dense(d) => d.model_id().backend.clone(),
+            PlaceModel::DiskVlad { .. } => "disk-vlad".into(),
+            PlaceModel::Bovw { .. } => "bovw".into(),
+        }
+    }
+
+    /// A stable id of model, weights, vocabulary and settings.
+    pub fn model_id(&self) -> String {
+        match self {
+            PlaceModel::Dense(d) => format!(
+                "{}:{}",
+                d.model_id().backend,
+                &d.model_id().fingerprint()[..16]
+            ),
+            PlaceModel::DiskVlad { id, .. } => id.clone(),
+            PlaceModel::Bovw { vocabulary, orb } => {
+                let p = orb.params();
+                format!("bovw:{}:orb{}", vocabulary.model_id(), p.n_features)
+            }
+        }
+    }
+
+    /// Describes an image whose DISK features (the verification ones) are `features`.
+    pub fn describe(
+        &self,
+        image: &image::DynamicImage,
+        features: &loopd_features::FeatureSet,
+    ) -> Result<PlaceDescriptor> {
+        match self {
+            PlaceModel::DiskVlad { vlad, .. } => {
+                if features.is_empty() {
+                    return Err(Error::invalid("image", "DISK found no keypoint in it"));
+                }
+                vlad.aggregate(&features.descriptors)
+                    .map(PlaceDescriptor::Dense)
+                    .map_err(|e| Error::Internal(format!("VLAD: {e}")))
+            }
+            PlaceModel::Dense(d) => d
+                .describe(image)
+                .map(PlaceDescriptor::Dense)
+                .map_err(|e| Error::Internal(format!("place descriptor: {e}"))),
+            PlaceModel::Bovw { orb, vocabulary } => {
+                let gray = GrayImage::from_dynamic(image);
+                let f = orb.detect_and_compute(&gray);
+                Ok(PlaceDescriptor::Bow(vocabulary.transform(&f.descriptors)))
+            }
+        }
+    }
+
+    /// An empty index for this model's descriptors.
+    pub fn new_index(&self) -> PlaceIndex {
+        match self {
+            PlaceModel::DiskVlad { vlad, .. } => {
+                let settings = DescriptorSettings::raw(self.model_id(), vlad.output_dim());
+                let id = settings.id();
+                PlaceIndex::Dense {
+                    index: Box::new(FlatIndex::new(settings, Precision::F32)),
+                    settings: id,
+                    entries: Vec::new(),
+                }
+            }
+            PlaceModel::Dense(d) => {
+                let settings = DescriptorSettings::raw(self.model_id(), d.model_id().dim);
+                let id = settings.id();
+                PlaceIndex::Dense {
+                    index: Box::new(FlatIndex::new(settings, Precision::F32)),
+                    settings: id,
+                    entries: Vec::new(),
+                }
+            }
+            PlaceModel::Bovw { .. } => PlaceIndex::Bow {
+                db: BowDatabase::new(),
+                entries: Vec::new(),
+            },
+        }
+    }
+}
+
+/// Builds the bovw model from a vocabulary file.
+pub fn bovw_model(vocabulary: &std::path::Path, features: usize) -> Result<PlaceModel> {
+    let vocabulary = Vocabulary::load(vocabulary).map_err(|e| {
+        Error::FailedPrecondition(format!(
+            "cannot load the bovw vocabulary {}: {e}; build one with `loopd vocab build --kind bovw --images DIR --out FILE`",
+            vocabulary.display()
+        ))
+    })?;
+    let orb = OrbExtractor::new(OrbParams {
+        n_features: features,
+        ..OrbParams::default()
+    })
+    .map_err(|e| Error::Internal(format!("ORB: {e}")))?;
+    Ok(PlaceModel::Bovw {
+        orb,
+        vocabulary: Box::new(vocabulary),
+    })
+}
+
+/// Where an indexed descriptor comes from.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct PlaceKey {
+    /// Session id.
+    pub session_id: String,
+    /// Keyframe id.
+    pub keyframe_id: u64,
+    /// Ordinal of the keyframe in its session.
+    pub ordinal: usize,
+}
+
+/// A retrieved keyframe with its similarity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaceMatch {
+    /// The keyframe.
+    pub key: PlaceKey,
+    /// Cosine similarity (dense) or DBoW2 L1 score (bovw).
+    pub score: f64,
+}
+
+/// The descriptors of one map, searchable.
+pub enum PlaceIndex {
+    /// Exact dot-product search.
+    Dense {
+        /// The vectors.
+        index: Box<FlatIndex>,
+        /// Settings id the index is bound to.
+        settings: SettingsId,
+        /// Entry `i` of the index.
+        entries: Vec<PlaceKey>,
+    },
+    /// Inverted file.
+    Bow {
+        /// The database.
+        db: BowDatabase,
+        /// Entry `i` of the database.
+        entries: Vec<PlaceKey>,
+    },
+}
+
+impl PlaceIndex {
+    /// Number of descriptors.
+    pub fn len(&self) -> usize {
+        match self {
+            PlaceIndex::Dense { entries, .. } | PlaceIndex::Bow { entries, .. } => entries.len(),
+        }
+    }
+
+    /// No descriptor yet.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Adds a descriptor.
+    pub fn add(&mut self, key: PlaceKey, d: &PlaceDescriptor) -> Result<()> {
+        match (self, d) {
+            (
+                PlaceIndex::Dense {
+                    index,
+                    settings,
+                    entries,
+                },
+                PlaceDescriptor::Dense(v),
+            ) => {
+                index
+                    .add(settings, entries.len() as u64, 0, v)
+                    .map_err(|e| Error::Internal(format!("index: {e}")))?;
+                entries.push(key);
+                Ok(())
+            }
+            (PlaceIndex::Bow { db, entries }, PlaceDescriptor::Bow(b)) => {
+                db.add(b);
+                entries.push(key);
+                Ok(())
+            }
+            _ => Err(Error::Internal(
+                "descriptor kind does not match the index".into(),
+            )),
+        }
+    }
+
+    /// The `k` most similar keyframes that `keep` accepts, best first.
+    pub fn search(
+        &self,
+        d: &PlaceDescriptor,
+        k: usize,
+        keep: &(dyn Fn(&PlaceKey) -> bool + Sync),
+    ) -> Result<Vec<PlaceMatch>> {
+        if k == 0 || self.is_empty() {
+            return Ok(Vec::new());
+        }
+        match (self, d) {
+            (
+                PlaceIndex::Dense {
+                    index,
+                    settings,
+                    entries,
+                },
+                PlaceDescriptor::Dense(v),
+            ) => {
+                let pred = |id: u64, _g: u32| entries.get(id as usize).is_some_and(keep);
+                let filter = QueryFilter::none().with_predicate(&pred);
+                let hits = index
+                    .search(settings, v, k, &filter)
+                    .map_err(|e| Error::Internal(format!("index: {e}")))?;
+                Ok(hits
+                    .into_iter()
+                    .map(|h| PlaceMatch {
+                        key: entries[h.id as usize].clone(),
+                        score: h.score as f64,
+                    })
+                    .collect())
+            }
+            (PlaceIndex::Bow { db, entries }, PlaceDescriptor::Bow(b)) => Ok(db
+                .query(b, k, |e| entries.get(e).is_some_and(keep))
+                .into_iter()
+                .map(|h| PlaceMatch {
+                    key: entries[h.entry].clone(),
+                    score: h.score,
+                })
+                .collect()),
+            _ => Err(Error::Internal(
+                "descriptor kind does not match the index".into(),
+            )),
+        }
+    }
+}
+
+/// Indices of every map, built lazily from the store.
+#[derive(Default)]
+pub struct MapIndices {
+    /// By map name.
+    pub maps: HashMap<String, PlaceIndex>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn descriptors_round_trip_through_bytes() {
+        let d = PlaceDescriptor::Dense(vec![0.5, -0.25, 1.0]);
+        assert_eq!(
+            PlaceDescriptor::from_bytes("f32", &d.to_bytes()).unwrap(),
+            d
+        );
+        let b = PlaceDescriptor::Bow(BowVector(vec![(3, 0.5), (70000, 0.125)]));
+        assert_eq!(
+            PlaceDescriptor::from_bytes("bow", &b.to_bytes()).unwrap(),
+            b
+        );
+        assert!(PlaceDescriptor::from_bytes("f32", &[0u8; 5]).is_err());
+    }
+
+    #[test]
+    fn bow_index_returns_identical_vectors_first_and_honours_the_filter() {
+        let mut idx = PlaceIndex::Bow {
+            db: BowDatabase::new(),
+            entries: Vec::new(),
+        };
+        let v = |w: &[u32]| {
+            PlaceDescriptor::Bow(BowVector::from_pairs(w.iter().map(|&x| (x, 1.0)).collect()))
+        };
+        for (i, words) in [[1, 2, 3], [4, 5, 6], [1, 2, 7]].iter().enumerate() {
+            let key = PlaceKey {
+                session_id: "s".into(),
+                keyframe_id: i as u64,
+                ordinal: i,
+            };
+            idx.add(key, &v(words)).unwrap();
+        }
+        let hits = idx.search(&v(&[1, 2, 3]), 2, &|_| true).unwrap();
+        assert_eq!(hits[0].key.keyframe_id, 0);
+        assert!((hits[0].score - 1.0).abs() < 1e-12);
+        assert_eq!(hits[1].key.keyframe_id, 2);
+        let hits = idx.search(&v(&[1, 2, 3]), 2, &|k| k.ordinal != 0).unwrap();
+        assert_eq!(hits[0].key.keyframe_id, 2);
+    }
+}

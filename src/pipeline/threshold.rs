@@ -1,0 +1,242 @@
+//! The loop-detection similarity threshold: the paper's adaptive rule, or a fixed value.
+//!
+//! The paper (Zhang et al., "Loop Closure using AnyLoc Visual Place Recognition in DPV-SLAM")
+//! collects "a small set (e.g. 5) of similarity scores from valid loop closure candidates",
+//! takes their median as the initial `loop_thresh`, then "updates the loop_thresh with the
+//! maximum observed threshold value". It leaves *valid* and the update open; loopd reads them so:
+//!
+//! * A **valid candidate** is the best-scoring retrieved keyframe of one query after the
+//!   temporal exclusion (same session, fewer than `temporal_exclusion` keyframes apart) and the
+//!   suppression around accepted loops. Each query contributes at most one score, whether or not
+//!   it later passes verification: the threshold must be known before verification runs.
+//! * **Bootstrap**: the first `n` valid scores are collected (no loop is attempted meanwhile);
+//!   their median becomes the threshold.
+//! * **Update**: afterwards every valid score enters a window of the last `n` valid scores; the
+//!   *candidate threshold* is the window's median, and the threshold becomes
+//!   `max(threshold, candidate)`. It never falls.
+//!
+//! A threshold that only rises is fragile where similarities drift upward (for example a camera
+//! that looks at the same room for a long time): the window median can climb above the score
+//! of the true loops that come later, and then every later loop is rejected. The state keeps a
+//! history of every change so this can be seen (`GET /v1/sessions/{id}/threshold`), and the
+//! end-to-end report counts the candidates rejected by the threshold that verification would
+//! have accepted.
+
+use serde::{Deserialize, Serialize};
+
+/// How the threshold is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ThresholdMode {
+    /// The paper's adaptive rule (see the module docs).
+    Adaptive,
+    /// A constant (DPV-SLAM's DBoW2 threshold is 0.04).
+    Fixed,
+}
+
+/// One change of the threshold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdChange {
+    /// Query keyframe whose score caused it.
+    pub keyframe_id: u64,
+    /// Value after the change.
+    pub value: f64,
+    /// `bootstrap` or `raised`.
+    pub reason: String,
+}
+
+/// The persistent threshold state of one session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdState {
+    /// Adaptive or fixed.
+    pub mode: ThresholdMode,
+    /// Scores in the bootstrap median and in the running window.
+    pub bootstrap_count: usize,
+    /// The threshold, once set.
+    pub value: Option<f64>,
+    /// Scores collected while bootstrapping.
+    pub collected: Vec<f64>,
+    /// The last `bootstrap_count` valid scores.
+    pub recent: Vec<f64>,
+    /// Every change, oldest first.
+    pub history: Vec<ThresholdChange>,
+}
+
+/// What the threshold says about one valid candidate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Still collecting scores: no loop is attempted.
+    Bootstrapping,
+    /// The score is below the threshold.
+    Below {
+        /// The threshold the score was compared with.
+        threshold: f64,
+    },
+    /// The score reaches the threshold.
+    Pass {
+        /// The threshold the score was compared with.
+        threshold: f64,
+    },
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+impl ThresholdState {
+    /// A new adaptive state over `n ≥ 1` scores.
+    pub fn adaptive(n: usize) -> Self {
+        Self {
+            mode: ThresholdMode::Adaptive,
+            bootstrap_count: n.max(1),
+            value: None,
+            collected: Vec::new(),
+            recent: Vec::new(),
+            history: Vec::new(),
+        }
+    }
+
+    /// A fixed threshold.
+    pub fn fixed(value: f64) -> Self {
+        Self {
+            mode: ThresholdMode::Fixed,
+            bootstrap_count: 0,
+            value: Some(value),
+            collected: Vec::new(),
+            recent: Vec::new(),
+            history: Vec::new(),
+        }
+    }
+
+    /// Feeds the score of the valid candidate of query `keyframe_id` and judges it.
+    ///
+    /// The comparison uses the threshold *before* this score updates it, so a score cannot
+    /// raise the bar it is judged against.
+    pub fn observe(&mut self, keyframe_id: u64, score: f64) -> Verdict {
+        if self.mode == ThresholdMode::Fixed {
+            let t = self.value.unwrap_or(0.0);
+            return if score >= t {
+                Verdict::Pass { threshold: t }
+            } else {
+                Verdict::Below { threshold: t }
+            };
+        }
+        let n = self.bootstrap_count;
+        let Some(current) = self.value else {
+            self.collected.push(score);
+            self.push_recent(score);
+            if self.collected.len() >= n {
+                let m = median(&self.collected);
+                self.value = Some(m);
+                self.history.push(ThresholdChange {
+                    keyframe_id,
+                    value: m,
+                    reason: "bootstrap".into(),
+                });
+            }
+            return Verdict::Bootstrapping;
+        };
+        let verdict = if score >= current {
+            Verdict::Pass { threshold: current }
+        } else {
+            Verdict::Below { threshold: current }
+        };
+        self.push_recent(score);
+        if self.recent.len() >= n {
+            let candidate = median(&self.recent);
+            if candidate > current {
+                self.value = Some(candidate);
+                self.history.push(ThresholdChange {
+                    keyframe_id,
+                    value: candidate,
+                    reason: "raised".into(),
+                });
+            }
+        }
+        verdict
+    }
+
+    fn push_recent(&mut self, score: f64) {
+        self.recent.push(score);
+        let n = self.bootstrap_count.max(1);
+        if self.recent.len() > n {
+            let drop = self.recent.len() - n;
+            self.recent.drain(..drop);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bootstrap_takes_the_median_of_the_first_five_scores_and_attempts_nothing_before() {
+        let mut t = ThresholdState::adaptive(5);
+        for (k, s) in [0.3, 0.9, 0.5, 0.1, 0.7].into_iter().enumerate() {
+            assert_eq!(t.observe(k as u64, s), Verdict::Bootstrapping);
+        }
+        // Sorted: 0.1 0.3 0.5 0.7 0.9.
+        assert_eq!(t.value, Some(0.5));
+        assert_eq!(t.history.len(), 1);
+        assert_eq!(t.history[0].reason, "bootstrap");
+        assert_eq!(t.history[0].keyframe_id, 4);
+        assert_eq!(t.observe(5, 0.49), Verdict::Below { threshold: 0.5 });
+        assert_eq!(t.observe(6, 0.5), Verdict::Pass { threshold: 0.5 });
+    }
+
+    #[test]
+    fn threshold_rises_to_the_window_median_and_never_falls() {
+        let mut t = ThresholdState::adaptive(3);
+        for (k, s) in [0.2, 0.4, 0.3].into_iter().enumerate() {
+            t.observe(k as u64, s);
+        }
+        assert_eq!(t.value, Some(0.3));
+        // Window becomes [0.4, 0.3, 0.8] → median 0.4 > 0.3: raised, judged against 0.3.
+        assert_eq!(t.observe(3, 0.8), Verdict::Pass { threshold: 0.3 });
+        assert_eq!(t.value, Some(0.4));
+        // Low scores: window median falls, the threshold does not.
+        for k in 4..10 {
+            t.observe(k, 0.1);
+        }
+        assert_eq!(t.value, Some(0.4));
+        let values: Vec<f64> = t.history.iter().map(|c| c.value).collect();
+        assert!(values.windows(2).all(|w| w[1] > w[0]), "{values:?}");
+    }
+
+    #[test]
+    fn a_rising_threshold_can_reject_a_later_true_loop() {
+        // Scores that climb (a camera staring at one room), then a true loop at 0.6.
+        let mut t = ThresholdState::adaptive(5);
+        for k in 0..20 {
+            t.observe(k, 0.5 + 0.02 * k as f64);
+        }
+        assert!(matches!(t.observe(20, 0.6), Verdict::Below { .. }));
+    }
+
+    #[test]
+    fn fixed_mode_compares_with_the_constant() {
+        let mut t = ThresholdState::fixed(0.04);
+        assert_eq!(t.observe(0, 0.05), Verdict::Pass { threshold: 0.04 });
+        assert_eq!(t.observe(1, 0.03), Verdict::Below { threshold: 0.04 });
+        assert!(t.history.is_empty());
+    }
+
+    #[test]
+    fn state_round_trips_through_json() {
+        let mut t = ThresholdState::adaptive(5);
+        for k in 0..7 {
+            t.observe(k, k as f64 * 0.1);
+        }
+        let back: ThresholdState =
+            serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
+        assert_eq!(back, t);
+    }
+}

@@ -1,0 +1,447 @@
+//! Geometric verification of a loop candidate, as DPV-SLAM's `close_loop` (see
+//! `docs/architecture.md` and the reference notes §1.4–1.5), free of I/O:
+//!
+//! 1. **Lift** each of the two keyframes (query `i`, match `j`) to 3-D in its own camera frame:
+//!    its DISK keypoints are matched by LightGlue with its neighbours (`i−1`, `i+1`), and every
+//!    keypoint seen in at least `min_observations` neighbours is triangulated with the odometry
+//!    poses held fixed (one inverse depth per point, Gauss–Newton on the pixel reprojection
+//!    error; kept if the worst reprojection error is `< max_reprojection_px` (2 px), the depth
+//!    is positive, below `far_ratio` × the median depth (DPV-SLAM's `z < 20` in units where the
+//!    mean inverse depth is 1) and the rays have parallax). With a dense depth image from the
+//!    client the keypoints are lifted with it directly instead; sparse client depths give the
+//!    initial inverse depth (their median, as DPV-SLAM starts from the median patch depth).
+//! 2. **Match** the lifted keypoints of `i` and `j` with LightGlue: pairs of 3-D points
+//!    `(P_i in camera i, P_j in camera j)`.
+//! 3. **RANSAC + Umeyama Sim(3)** (`loopd_geometry::ransac_sim3`): `j_from_i` with
+//!    `P_j ≈ s·R·P_i + t`; the inlier test is scale-free (relative to the point's range).
+//! 4. **Accept** at `≥ min_inliers` (30) inliers. Every rejection names its stage.
+
+use loopd_features::{FeatureSet, MatchInput};
+use loopd_geometry::triangulate::{Pinhole, TriangulationParams, triangulate_hosted};
+use loopd_geometry::{InlierTest, RansacParams, SE3, Sim3, ransac_sim3};
+use nalgebra::{Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Verification settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifyParams {
+    /// DISK keypoints per keyframe (DPV-SLAM: 2048).
+    pub disk_keypoints: usize,
+    /// DISK NMS window, pixels (DPV-SLAM: 15).
+    pub disk_nms_window: usize,
+    /// DISK score threshold (DPV-SLAM: 40).
+    pub disk_score_threshold: f32,
+    /// Downscale images so the long side is at most this before DISK (0: full resolution, as
+    /// DPV-SLAM). Keypoints are scaled back to full-resolution pixels, so intrinsics stay valid.
+    /// On a CPU host 320–480 cuts DISK's cost 2–4×.
+    pub disk_max_side: u32,
+    /// Worst reprojection error of a triangulated point, pixels (DPV-SLAM: 2; loopd: 4, see
+    /// `deploy/loopd.toml`).
+    pub max_reprojection_px: f64,
+    /// Neighbour observations a keypoint needs to be triangulated (DPV-SLAM: 2, both neighbours;
+    /// loopd: 1).
+    pub min_observations: usize,
+    /// Minimum ray parallax, degrees.
+    pub min_parallax_deg: f64,
+    /// Points farther than this × the median depth are dropped (DPV-SLAM: 20).
+    pub far_ratio: f64,
+    /// Minimum lifted points per keyframe, and 3-D pairs, before RANSAC (DPV-SLAM: 10).
+    pub min_points: usize,
+    /// RANSAC iterations (DPV-SLAM: 400).
+    pub ransac_iterations: usize,
+    /// RANSAC inlier test: `‖s·R·P_i + t − P_j‖ / ‖P_j‖ <` this.
+    pub inlier_ratio: f64,
+    /// Inliers needed to accept (DPV-SLAM: 30).
+    pub min_inliers: usize,
+    /// RANSAC seed.
+    pub seed: u64,
+}
+
+impl Default for VerifyParams {
+    fn default() -> Self {
+        Self {
+            disk_keypoints: 2048,
+            disk_nms_window: 15,
+            disk_score_threshold: 40.0,
+            disk_max_side: 0,
+            max_reprojection_px: 4.0,
+            min_observations: 1,
+            min_parallax_deg: 0.5,
+            far_ratio: 20.0,
+            min_points: 10,
+            ransac_iterations: 400,
+            inlier_ratio: 0.1,
+            min_inliers: 30,
+            seed: 0,
+        }
+    }
+}
+
+/// Matches two feature sets: `(index in a, index in b)` pairs.
+pub trait PairMatcher {
+    /// Runs the matcher.
+    fn pairs(&self, a: MatchInput<'_>, b: MatchInput<'_>) -> Result<Vec<[u32; 2]>>;
+}
+
+/// Depth the client sent with a keyframe, for lifting its keypoints.
+#[derive(Debug, Clone)]
+pub enum HostDepth {
+    /// Nothing: triangulate from the neighbours.
+    None,
+    /// Sparse inverse depths; only their median is used (initial inverse depth).
+    SparseMedianInverse(f64),
+    /// Sparse inverse depths `(u, v, 1/z)` used directly: a keypoint takes the depth of the
+    /// nearest point within `radius_px` (for a single image, which has no neighbours).
+    SparsePoints {
+        /// The points.
+        points: Vec<[f64; 3]>,
+        /// Search radius, pixels.
+        radius_px: f64,
+    },
+    /// A dense depth map in the session's units: `depth[v * width + u]`, 0 = no data.
+    Dense {
+        /// Width in pixels.
+        width: usize,
+        /// Height in pixels.
+        height: usize,
+        /// Depth per pixel.
+        depth: Vec<f32>,
+    },
+}
+
+/// One keyframe with its neighbours, ready to be lifted.
+pub struct Triplet<'a> {
+    /// The keyframe.
+    pub host: &'a FeatureSet,
+    /// Its pose, world_from_camera (the latest odometry).
+    pub world_from_host: SE3,
+    /// Neighbour keyframes with their poses.
+    pub neighbours: Vec<(&'a FeatureSet, SE3)>,
+    /// Client depth.
+    pub depth: HostDepth,
+    /// Intrinsics.
+    pub camera: Pinhole,
+}
+
+/// Keypoints of a host keyframe with a 3-D point in its camera frame.
+#[derive(Debug, Clone, Default)]
+pub struct LiftedPoints {
+    /// Keypoint indices into the host's feature set.
+    pub keypoints: Vec<u32>,
+    /// Camera-frame points, same order.
+    pub points: Vec<Vector3<f64>>,
+    /// Keypoints that had enough observations to be tried.
+    pub tried: usize,
+}
+
+/// Outcome of a verification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verification {
+    /// Accepted?
+    pub accepted: bool,
+    /// `match_from_query` (camera i → camera j), when RANSAC found a model.
+    pub match_from_query: Option<Sim3>,
+    /// RANSAC inliers (0 before RANSAC).
+    pub inliers: usize,
+    /// 3-D points of the query and of the match.
+    pub lifted: (usize, usize),
+    /// 3-D pairs after matching.
+    pub pairs: usize,
+    /// Empty when accepted, else the stage and numbers that refused it.
+    pub reason: String,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// Lifts a host keyframe's keypoints to camera-frame 3-D points.
+pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Result<LiftedPoints> {
+    let host = t.host;
+    let mut out = LiftedPoints::default();
+    if let HostDepth::Dense {
+        width,
+        height,
+        depth,
+    } = &t.depth
+    {
+        for (k, kp) in host.keypoints.iter().enumerate() {
+            let (u, v) = (kp[0].round() as isize, kp[1].round() as isize);
+            if u < 0 || v < 0 || u as usize >= *width || v as usize >= *height {
+                continue;
+            }
+            let z = depth[v as usize * width + u as usize] as f64;
+            out.tried += 1;
+            if z > 0.0 && z.is_finite() {
+                let uv = Vector2::new(kp[0] as f64, kp[1] as f64);
+                out.keypoints.push(k as u32);
+                out.points.push(t.camera.unproject(&uv, 1.0 / z));
+            }
+        }
+        return Ok(far_filter(out, p.far_ratio));
+    }
+    if let HostDepth::SparsePoints { points, radius_px } = &t.depth {
+        for (k, kp) in host.keypoints.iter().enumerate() {
+            let (u, v) = (kp[0] as f64, kp[1] as f64);
+            let best = points
+                .iter()
+                .map(|q| ((q[0] - u).powi(2) + (q[1] - v).powi(2), q[2]))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            out.tried += 1;
+            if let Some((d2, inv)) = best
+                && d2 <= radius_px * radius_px
+                && inv > 0.0
+            {
+                out.keypoints.push(k as u32);
+                out.points
+                    .push(t.camera.unproject(&Vector2::new(u, v), inv));
+            }
+        }
+        return Ok(far_filter(out, p.far_ratio));
+    }
+    let mut obs: Vec<Vec<(SE3, Vector2<f64>)>> = vec![Vec::new(); host.len()];
+    for (nb, pose) in &t.neighbours {
+        for [a, b] in matcher.pairs((*nb).into(), host.into())? {
+            let kp = nb.keypoints[a as usize];
+            obs[b as usize].push((*pose, Vector2::new(kp[0] as f64, kp[1] as f64)));
+        }
+    }
+    let init = match t.depth {
+        HostDepth::SparseMedianInverse(d) if d > 0.0 => Some(d),
+        _ => None,
+    };
+    let tp = TriangulationParams {
+        max_reprojection_px: p.max_reprojection_px,
+        min_depth: 1e-9,
+        max_depth: f64::INFINITY,
+        min_parallax_deg: p.min_parallax_deg,
+        ..TriangulationParams::default()
+    };
+    for (k, o) in obs.iter().enumerate() {
+        if o.len() < p.min_observations.max(1) {
+            continue;
+        }
+        out.tried += 1;
+        let kp = host.keypoints[k];
+        let uv = Vector2::new(kp[0] as f64, kp[1] as f64);
+        if let Ok(pt) = triangulate_hosted(&t.camera, &t.world_from_host, &uv, o, init, &tp) {
+            out.keypoints.push(k as u32);
+            out.points.push(pt.p_host);
+        }
+    }
+    Ok(far_filter(out, p.far_ratio))
+}
+
+fn far_filter(mut l: LiftedPoints, far_ratio: f64) -> LiftedPoints {
+    let Some(m) = median(l.points.iter().map(|p| p.z).collect()) else {
+        return l;
+    };
+    let keep: Vec<bool> = l
+        .points
+        .iter()
+        .map(|p| p.z > 0.0 && p.z < far_ratio * m)
+        .collect();
+    let mut i = 0;
+    l.keypoints.retain(|_| {
+        i += 1;
+        keep[i - 1]
+    });
+    let mut i = 0;
+    l.points.retain(|_| {
+        i += 1;
+        keep[i - 1]
+    });
+    l
+}
+
+fn subset(f: &FeatureSet, idx: &[u32]) -> (Vec<[f32; 2]>, Vec<f32>) {
+    let kps = idx.iter().map(|&i| f.keypoints[i as usize]).collect();
+    let mut desc = Vec::with_capacity(idx.len() * 128);
+    for &i in idx {
+        desc.extend_from_slice(f.descriptor(i as usize));
+    }
+    (kps, desc)
+}
+
+fn reject(lifted: (usize, usize), pairs: usize, reason: String) -> Verification {
+    Verification {
+        accepted: false,
+        match_from_query: None,
+        inliers: 0,
+        lifted,
+        pairs,
+        reason,
+    }
+}
+
+/// Verifies query keyframe `i` against match keyframe `j` from their lifted points.
+pub fn verify_lifted(
+    query: &FeatureSet,
+    qi: &LiftedPoints,
+    matched: &FeatureSet,
+    mj: &LiftedPoints,
+    matcher: &dyn PairMatcher,
+    p: &VerifyParams,
+) -> Result<Verification> {
+    let lifted = (qi.points.len(), mj.points.len());
+    if qi.points.len() < p.min_points {
+        return Ok(reject(
+            lifted,
+            0,
+            format!(
+                "query keyframe: {} of {} keypoints lifted to 3-D (need {})",
+                qi.points.len(),
+                qi.tried,
+                p.min_points
+            ),
+        ));
+    }
+    if mj.points.len() < p.min_points {
+        return Ok(reject(
+            lifted,
+            0,
+            format!(
+                "matched keyframe: {} of {} keypoints lifted to 3-D (need {})",
+                mj.points.len(),
+                mj.tried,
+                p.min_points
+            ),
+        ));
+    }
+    let (qk, qd) = subset(query, &qi.keypoints);
+    let (mk, md) = subset(matched, &mj.keypoints);
+    let pairs = matcher.pairs(
+        MatchInput {
+            keypoints: &qk,
+            descriptors: &qd,
+            image_size: (query.image_width, query.image_height),
+        },
+        MatchInput {
+            keypoints: &mk,
+            descriptors: &md,
+            image_size: (matched.image_width, matched.image_height),
+        },
+    )?;
+    if pairs.len() < p.min_points {
+        return Ok(reject(
+            lifted,
+            pairs.len(),
+            format!(
+                "LightGlue: {} matches between the lifted keypoints (need {})",
+                pairs.len(),
+                p.min_points
+            ),
+        ));
+    }
+    let src: Vec<Vector3<f64>> = pairs.iter().map(|[a, _]| qi.points[*a as usize]).collect();
+    let dst: Vec<Vector3<f64>> = pairs.iter().map(|[_, b]| mj.points[*b as usize]).collect();
+    let params = RansacParams {
+        iterations: p.ransac_iterations,
+        min_inliers: p.min_inliers,
+        inlier_test: InlierTest::RelativeDepth {
+            ratio: p.inlier_ratio,
+        },
+        seed: p.seed,
+        ..RansacParams::default()
+    };
+    let r =
+        ransac_sim3(&src, &dst, &params).map_err(|e| Error::Internal(format!("RANSAC: {e}")))?;
+    let inliers = r.inliers.iter().filter(|&&b| b).count();
+    match r.model {
+        Some(m) if inliers >= p.min_inliers => Ok(Verification {
+            accepted: true,
+            match_from_query: Some(m),
+            inliers,
+            lifted,
+            pairs: pairs.len(),
+            reason: String::new(),
+        }),
+        m => Ok(Verification {
+            accepted: false,
+            match_from_query: m,
+            inliers,
+            lifted,
+            pairs: pairs.len(),
+            reason: format!(
+                "RANSAC Sim(3): {inliers} inliers of {} pairs (need {})",
+                pairs.len(),
+                p.min_inliers
+            ),
+        }),
+    }
+}
+
+/// Removes OpenCV radial–tangential distortion `[k1, k2, p1, p2, (k3)]` from a pixel: returns the
+/// pixel the ideal pinhole camera `(fx, fy, cx, cy)` would have seen. Distortion acts on
+/// normalised coordinates `x = (u − cx)/fx`:
+/// `x_d = x·(1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2x²)`, likewise for y; it is inverted
+/// by fixed-point iteration as OpenCV's `undistortPoints` (20 iterations, enough for TUM's
+/// k1 = 0.26 to reach 1e-6 px across the image).
+pub fn undistort_pixel(
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    d: &[f64],
+    u: f64,
+    v: f64,
+) -> (f64, f64) {
+    if d.is_empty() || d.iter().all(|c| *c == 0.0) {
+        return (u, v);
+    }
+    let (k1, k2, p1, p2) = (d[0], d[1], d[2], d[3]);
+    let k3 = d.get(4).copied().unwrap_or(0.0);
+    let (xd, yd) = ((u - cx) / fx, (v - cy) / fy);
+    let (mut x, mut y) = (xd, yd);
+    for _ in 0..20 {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        x = (xd - dx) / radial;
+        y = (yd - dy) / radial;
+    }
+    (fx * x + cx, fy * y + cy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn distort(fx: f64, fy: f64, cx: f64, cy: f64, d: &[f64], u: f64, v: f64) -> (f64, f64) {
+        let (x, y) = ((u - cx) / fx, (v - cy) / fy);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2;
+        let xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
+        let yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
+        (fx * xd + cx, fy * yd + cy)
+    }
+
+    #[test]
+    fn undistortion_inverts_the_opencv_model_on_tum_fr1() {
+        let (fx, fy, cx, cy) = (517.306408, 516.469215, 318.643040, 255.313989);
+        let d = [0.262383, -0.953104, -0.005358, 0.002628, 1.163314];
+        let mut worst: f64 = 0.0;
+        for i in 0..=16 {
+            for j in 0..=12 {
+                // Ideal pixels over the image; distort them, then undistort back.
+                let (u, v) = (i as f64 * 40.0, j as f64 * 40.0);
+                let (ud, vd) = distort(fx, fy, cx, cy, &d, u, v);
+                let (uu, vu) = undistort_pixel(fx, fy, cx, cy, &d, ud, vd);
+                worst = worst.max((uu - u).hypot(vu - v));
+            }
+        }
+        assert!(worst < 1e-3, "worst round-trip error {worst} px");
+        assert_eq!(
+            undistort_pixel(fx, fy, cx, cy, &[], 10.0, 20.0),
+            (10.0, 20.0)
+        );
+    }
+}

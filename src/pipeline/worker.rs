@@ -1,0 +1,801 @@
+//! The pipeline worker: describes keyframes, queries them for loops and verifies candidates.
+//! One thread; every step ends in one committed transaction.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::Arc;
+use std::time::Instant;
+
+use loopd_features::{
+    DescriptorEncoding, FeatureSet, LightGlue, LightGlueConfig, MatchInput, RgbF32,
+};
+use loopd_geometry::SE3;
+use loopd_geometry::triangulate::Pinhole;
+
+use super::candidates::{AcceptedLoop, Candidate, SelectionParams, suppressed};
+use super::place::{PlaceDescriptor, PlaceIndex, PlaceKey};
+use super::threshold::Verdict;
+use super::verify::{HostDepth, LiftedPoints, PairMatcher, Triplet, lift, verify_lifted};
+use super::{SelectionState, Shared, convert, lock, session_graph_inputs};
+use crate::domain::{Depth, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
+use crate::error::{Error, Result};
+use crate::store::{NewLoop, QueryRow, QueuedKeyframe};
+
+/// State shared with request threads (place queries): the map indices.
+#[derive(Default)]
+pub(crate) struct WorkerState {
+    indices: HashMap<String, PlaceIndex>,
+}
+
+impl WorkerState {
+    pub(crate) fn forget(&mut self, _session_id: &str) {
+        // A deleted session's descriptors are dropped with its map's index, rebuilt on next use.
+        self.indices.clear();
+    }
+}
+
+#[derive(Clone)]
+struct SessionInfo {
+    map: String,
+    intrinsics: Intrinsics,
+}
+
+/// A keyframe's features with its lifted 3-D points.
+struct Lifted {
+    features: Arc<FeatureSet>,
+    points: LiftedPoints,
+}
+
+const FEATURE_CACHE: usize = 48;
+
+/// Caches of the worker thread (or of one place query).
+#[derive(Default)]
+struct Local {
+    sessions: HashMap<String, SessionInfo>,
+    ids: HashMap<String, Vec<u64>>,
+    features: HashMap<(String, u64), Arc<FeatureSet>>,
+    feature_order: VecDeque<(String, u64)>,
+    lifted: HashMap<(String, u64), Arc<Lifted>>,
+    lifted_order: VecDeque<(String, u64)>,
+    odometry: HashMap<String, Vec<loopd_geometry::Sim3>>,
+    selection: HashMap<String, SelectionState>,
+    accepted: HashMap<String, Vec<AcceptedLoop>>,
+}
+
+struct Glue<'a> {
+    glue: &'a LightGlue,
+    config: LightGlueConfig,
+    shared: &'a Shared,
+}
+
+impl PairMatcher for Glue<'_> {
+    fn pairs(&self, a: MatchInput<'_>, b: MatchInput<'_>) -> Result<Vec<[u32; 2]>> {
+        let t = Instant::now();
+        let m = self
+            .glue
+            .match_features(a, b, &self.config)
+            .map_err(|e| Error::Internal(format!("LightGlue: {e}")))?;
+        self.shared.observe("lightglue", t.elapsed().as_secs_f64());
+        Ok(m.pairs)
+    }
+}
+
+fn models(sh: &Shared) -> Result<&super::Models> {
+    sh.models.as_ref().ok_or_else(|| {
+        Error::FailedPrecondition(
+            "loop detection is off ([pipeline] backend = none): configure a backend".into(),
+        )
+    })
+}
+
+/// The worker loop.
+pub(crate) fn run(sh: &Shared) {
+    let mut local = Local::default();
+    loop {
+        let sid = {
+            let mut q = lock(&sh.queues);
+            loop {
+                if sh.stopping() {
+                    return;
+                }
+                if let Some(s) = q.sessions.pop_front() {
+                    q.queued.remove(&s);
+                    q.busy.insert(s.clone());
+                    break s;
+                }
+                q = sh
+                    .wake
+                    .wait_timeout(q, std::time::Duration::from_secs(1))
+                    .map(|r| r.0)
+                    .unwrap_or_else(|p| p.into_inner().0);
+            }
+        };
+        let more = match step(sh, &mut local, &sid) {
+            Ok(more) => more,
+            Err(Error::NotFound { .. }) => false,
+            Err(e) => {
+                tracing::error!(session = %sid, error = %e, "pipeline step failed");
+                false
+            }
+        };
+        let mut q = lock(&sh.queues);
+        q.busy.remove(&sid);
+        if more && q.queued.insert(sid.clone()) {
+            q.sessions.push_back(sid);
+        }
+    }
+}
+
+fn session_info(sh: &Shared, local: &mut Local, sid: &str) -> Result<SessionInfo> {
+    if let Some(i) = local.sessions.get(sid) {
+        return Ok(i.clone());
+    }
+    let s = sh.store.session(sid)?.ok_or_else(|| Error::NotFound {
+        kind: "session",
+        id: sid.to_string(),
+    })?;
+    let info = SessionInfo {
+        map: s.map,
+        intrinsics: s.intrinsics,
+    };
+    local.sessions.insert(sid.to_string(), info.clone());
+    Ok(info)
+}
+
+/// One step: describe up to a few keyframes, then query the ones that are ready. Returns whether
+/// more work is left.
+fn step(sh: &Shared, local: &mut Local, sid: &str) -> Result<bool> {
+    const BATCH: u32 = 4;
+    let info = session_info(sh, local, sid)?;
+    let model = sh.model_id();
+    let ids = sh.store.undescribed(sid, &model, BATCH)?;
+    for id in &ids {
+        if sh.stopping() {
+            return Ok(false);
+        }
+        describe(sh, local, &info, sid, *id)?;
+    }
+    let mut more = ids.len() == BATCH as usize;
+    let (queue, n) = sh.store.unqueried(sid, &model)?;
+    let delay = sh.config.query_delay;
+    let mut done = 0;
+    for q in queue {
+        if q.ordinal + delay >= n || sh.stopping() {
+            break;
+        }
+        query(sh, local, &info, sid, &q)?;
+        done += 1;
+        if done >= BATCH {
+            more = true;
+            break;
+        }
+    }
+    Ok(more)
+}
+
+fn ensure_index(sh: &Shared, map: &str) -> Result<()> {
+    let m = models(sh)?;
+    let mut ws = lock(&sh.worker_state);
+    if ws.indices.contains_key(map) {
+        return Ok(());
+    }
+    let mut index = m.place.new_index();
+    for d in sh.store.map_descriptors(map, &sh.model_id())? {
+        index.add(
+            PlaceKey {
+                session_id: d.session_id,
+                keyframe_id: d.keyframe_id,
+                ordinal: d.ordinal,
+            },
+            &PlaceDescriptor::from_bytes(&d.dtype, &d.data)?,
+        )?;
+    }
+    tracing::info!(map = %map, descriptors = index.len(), "place index loaded");
+    ws.indices.insert(map.to_string(), index);
+    Ok(())
+}
+
+fn ids_of<'a>(sh: &Shared, local: &'a mut Local, sid: &str, need: u64) -> Result<&'a [u64]> {
+    let stale = local
+        .ids
+        .get(sid)
+        .is_none_or(|v| v.binary_search(&need).is_err());
+    if stale {
+        local
+            .ids
+            .insert(sid.to_string(), sh.store.keyframe_ids(sid)?);
+    }
+    Ok(local.ids.get(sid).map(|v| v.as_slice()).unwrap_or(&[]))
+}
+
+fn ordinal_of(sh: &Shared, local: &mut Local, sid: &str, id: u64) -> Result<usize> {
+    ids_of(sh, local, sid, id)?
+        .binary_search(&id)
+        .map_err(|_| Error::NotFound {
+            kind: "keyframe",
+            id: format!("{sid}/{id}"),
+        })
+}
+
+fn decode(bytes: &[u8]) -> Result<image::DynamicImage> {
+    image::load_from_memory(bytes)
+        .map_err(|e| Error::invalid("image", format!("cannot be decoded: {e}")))
+}
+
+fn describe(sh: &Shared, local: &mut Local, info: &SessionInfo, sid: &str, id: u64) -> Result<()> {
+    let m = models(sh)?;
+    let Some((_, bytes, _)) = sh.store.keyframe_payload(sid, id)? else {
+        return Ok(());
+    };
+    let img = decode(&bytes)?;
+    let t = Instant::now();
+    let f = extract(sh, m, &img, &info.intrinsics)?;
+    sh.observe("disk", t.elapsed().as_secs_f64());
+    let fbytes = f
+        .to_bytes(DescriptorEncoding::F16)
+        .map_err(|e| Error::Internal(format!("features: {e}")))?;
+    // What is stored (f16-rounded) is what every later step uses, so a restart sees the same.
+    let f = FeatureSet::from_bytes(&fbytes).map_err(|e| Error::Internal(e.to_string()))?;
+    let t = Instant::now();
+    let d = m.place.describe(&img, &f)?;
+    sh.observe("describe", t.elapsed().as_secs_f64());
+    ensure_index(sh, &info.map)?;
+    let descriptor = d.to_bytes();
+    sh.store.put_features(
+        sid,
+        id,
+        &crate::store::KeyframeFeatures {
+            model_id: &sh.model_id(),
+            dtype: d.dtype(),
+            dim: d.dim(),
+            descriptor: &descriptor,
+            local_model_id: &m.local_model_id,
+            local: &fbytes,
+        },
+    )?;
+    let ordinal = ordinal_of(sh, local, sid, id)?;
+    if let Some(index) = lock(&sh.worker_state).indices.get_mut(&info.map) {
+        index.add(
+            PlaceKey {
+                session_id: sid.to_string(),
+                keyframe_id: id,
+                ordinal,
+            },
+            &d,
+        )?;
+    }
+    cache_features(local, sid, id, Arc::new(f));
+    {
+        let mut b = lock(&sh.backlog);
+        if let Some(n) = b.get_mut(sid) {
+            *n = n.saturating_sub(1);
+        }
+    }
+    sh.room.notify_waiters();
+    sh.metrics.keyframes_described.inc();
+    Ok(())
+}
+
+/// DISK features of an image in full-resolution, *undistorted* pixels (see
+/// `VerifyParams::disk_max_side` and [`super::verify::undistort_pixel`]): every later step
+/// (LightGlue, triangulation, RANSAC) then works with the ideal pinhole camera `fx fy cx cy`.
+fn extract(
+    sh: &Shared,
+    m: &super::Models,
+    img: &image::DynamicImage,
+    k: &Intrinsics,
+) -> Result<FeatureSet> {
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let max_side = sh.config.verification.disk_max_side;
+    let small = if max_side > 0 && w.max(h) > max_side {
+        let (nw, nh) = if w >= h {
+            (
+                max_side,
+                ((h as u64 * max_side as u64) / w as u64).max(1) as u32,
+            )
+        } else {
+            (
+                ((w as u64 * max_side as u64) / h as u64).max(1) as u32,
+                max_side,
+            )
+        };
+        Some(image::imageops::resize(
+            &rgb,
+            nw,
+            nh,
+            image::imageops::FilterType::Triangle,
+        ))
+    } else {
+        None
+    };
+    let input = small.as_ref().unwrap_or(&rgb);
+    let mut f = m
+        .disk
+        .extract(&RgbF32::from_rgb8(input), &m.disk_config)
+        .map_err(|e| Error::Internal(format!("DISK: {e}")))?;
+    if small.is_some() {
+        let (sx, sy) = (
+            w as f32 / input.width() as f32,
+            h as f32 / input.height() as f32,
+        );
+        // Pixel centres: x_full + 0.5 = (x_small + 0.5)·s.
+        for k in &mut f.keypoints {
+            k[0] = (k[0] + 0.5) * sx - 0.5;
+            k[1] = (k[1] + 0.5) * sy - 0.5;
+        }
+        f.image_width = w;
+        f.image_height = h;
+    }
+    if !k.distortion.is_empty() {
+        for p in &mut f.keypoints {
+            let (u, v) = super::verify::undistort_pixel(
+                k.fx,
+                k.fy,
+                k.cx,
+                k.cy,
+                &k.distortion,
+                p[0] as f64,
+                p[1] as f64,
+            );
+            *p = [u as f32, v as f32];
+        }
+    }
+    Ok(f)
+}
+
+fn cache_features(local: &mut Local, sid: &str, id: u64, f: Arc<FeatureSet>) {
+    let key = (sid.to_string(), id);
+    if local.features.insert(key.clone(), f).is_none() {
+        local.feature_order.push_back(key);
+    }
+    while local.feature_order.len() > FEATURE_CACHE {
+        if let Some(k) = local.feature_order.pop_front() {
+            local.features.remove(&k);
+        }
+    }
+}
+
+fn features(sh: &Shared, local: &mut Local, sid: &str, id: u64) -> Result<Option<Arc<FeatureSet>>> {
+    if let Some(f) = local.features.get(&(sid.to_string(), id)) {
+        return Ok(Some(f.clone()));
+    }
+    let m = models(sh)?;
+    let Some(bytes) = sh.store.local_features(sid, id, &m.local_model_id)? else {
+        return Ok(None);
+    };
+    let f = Arc::new(FeatureSet::from_bytes(&bytes).map_err(|e| Error::Storage(e.to_string()))?);
+    cache_features(local, sid, id, f.clone());
+    Ok(Some(f))
+}
+
+fn selection<'a>(sh: &Shared, local: &'a mut Local, sid: &str) -> Result<&'a mut SelectionState> {
+    if !local.selection.contains_key(sid) {
+        let s = sh.selection_state(sid)?;
+        local.selection.insert(sid.to_string(), s);
+    }
+    Ok(local.selection.get_mut(sid).expect("inserted above"))
+}
+
+fn accepted_loops(sh: &Shared, local: &mut Local, map: &str) -> Result<Vec<AcceptedLoop>> {
+    if let Some(a) = local.accepted.get(map) {
+        return Ok(a.clone());
+    }
+    let mut out = Vec::new();
+    for l in sh.store.map_loops(map, &["accepted", "downweighted"])? {
+        let qo = ordinal_of(sh, local, &l.session_id, l.query_keyframe_id);
+        let mo = ordinal_of(sh, local, &l.match_session_id, l.match_keyframe_id);
+        if let (Ok(qo), Ok(mo)) = (qo, mo) {
+            out.push(AcceptedLoop {
+                query_session: l.session_id.clone(),
+                query_ordinal: qo,
+                match_session: l.match_session_id.clone(),
+                match_ordinal: mo,
+            });
+        }
+    }
+    local.accepted.insert(map.to_string(), out.clone());
+    Ok(out)
+}
+
+fn selection_params(sh: &Shared) -> SelectionParams {
+    SelectionParams {
+        temporal_exclusion: sh.config.temporal_exclusion,
+        consecutive_hits: sh.config.consecutive_hits,
+        suppression_radius: sh.config.suppression_radius,
+        consistency_window: sh.config.consistency_window,
+    }
+}
+
+fn query(
+    sh: &Shared,
+    local: &mut Local,
+    info: &SessionInfo,
+    sid: &str,
+    q: &QueuedKeyframe,
+) -> Result<()> {
+    let model = sh.model_id();
+    let Some((dtype, bytes)) = sh.store.descriptor(sid, q.keyframe_id, &model)? else {
+        return Ok(());
+    };
+    let d = PlaceDescriptor::from_bytes(&dtype, &bytes)?;
+    let accepted = accepted_loops(sh, local, &info.map)?;
+    let params = selection_params(sh);
+    ensure_index(sh, &info.map)?;
+    let t = Instant::now();
+    let excl = params.temporal_exclusion;
+    let keep = |k: &PlaceKey| {
+        if k.session_id == sid {
+            k.ordinal + excl <= q.ordinal
+        } else {
+            true
+        }
+    };
+    let hits = {
+        let ws = lock(&sh.worker_state);
+        match ws.indices.get(&info.map) {
+            Some(index) => index.search(&d, sh.config.top_k.max(1), &keep)?,
+            None => Vec::new(),
+        }
+    };
+    sh.observe("retrieve", t.elapsed().as_secs_f64());
+    let best = hits
+        .into_iter()
+        .map(|h| Candidate {
+            session_id: h.key.session_id,
+            keyframe_id: h.key.keyframe_id,
+            ordinal: h.key.ordinal,
+            score: h.score,
+        })
+        .find(|c| !suppressed(sid, q.ordinal, c, &accepted, params.suppression_radius));
+    let mut state = selection(sh, local, sid)?.clone();
+    let mut row = QueryRow {
+        session_id: sid.to_string(),
+        keyframe_id: q.keyframe_id,
+        model_id: model.clone(),
+        candidate: None,
+        score: None,
+        threshold: None,
+        decision: String::new(),
+    };
+    let mut new_loop = None;
+    match best {
+        None => {
+            state.streak.miss();
+            row.decision = "no-candidate".into();
+        }
+        Some(c) => {
+            row.candidate = Some((c.session_id.clone(), c.keyframe_id));
+            row.score = Some(c.score);
+            match state.threshold.observe(q.keyframe_id, c.score) {
+                Verdict::Bootstrapping => {
+                    state.streak.miss();
+                    row.decision = "bootstrap".into();
+                }
+                Verdict::Below { threshold } => {
+                    state.streak.miss();
+                    row.threshold = Some(threshold);
+                    row.decision = "below-threshold".into();
+                }
+                Verdict::Pass { threshold } => {
+                    row.threshold = Some(threshold);
+                    match state.streak.pass(q.ordinal, q.keyframe_id, c, &params) {
+                        None => row.decision = "streak".into(),
+                        Some((qo, qid, cand)) => {
+                            row.decision = "attempted".into();
+                            new_loop = Some(verify_pair(sh, local, sid, qo, qid, &cand)?);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let json = serde_json::to_string(&state).map_err(|e| Error::Internal(e.to_string()))?;
+    let loop_id = sh.store.record_query(&row, &json, new_loop.as_ref())?;
+    local.selection.insert(sid.to_string(), state);
+    sh.metrics.keyframes_queried.inc();
+    if let (Some(l), Some(id)) = (new_loop, loop_id) {
+        sh.metrics.count_loop(&l.status);
+        if l.status == "accepted" {
+            local.accepted.remove(&info.map);
+            let record = LoopRecord {
+                id,
+                session_id: l.session_id.clone(),
+                query_keyframe_id: l.query_keyframe_id,
+                match_session_id: l.match_session_id.clone(),
+                match_keyframe_id: l.match_keyframe_id,
+                match_from_query: l.match_from_query,
+                inliers: l.inliers,
+                similarity: l.similarity,
+                status: l.status.clone(),
+                reason: l.reason.clone(),
+            };
+            tracing::info!(
+                session = %sid, query = l.query_keyframe_id, matched = %l.match_session_id,
+                match_keyframe = l.match_keyframe_id, inliers = l.inliers, similarity = l.similarity,
+                "loop accepted"
+            );
+            sh.events
+                .publish(&l.session_id, Event::LoopClosed(record.clone()));
+            if l.match_session_id != l.session_id {
+                sh.events
+                    .publish(&l.match_session_id, Event::LoopClosed(record));
+            }
+            sh.request_optimisation(&info.map);
+        } else {
+            tracing::debug!(session = %sid, query = l.query_keyframe_id, reason = %l.reason, "loop rejected");
+        }
+    }
+    Ok(())
+}
+
+fn pinhole(k: &Intrinsics) -> Pinhole {
+    Pinhole {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+    }
+}
+
+fn host_depth(depth: Depth) -> Result<HostDepth> {
+    Ok(match depth {
+        Depth::None => HostDepth::None,
+        Depth::Sparse(points) => {
+            let mut v: Vec<f64> = points
+                .iter()
+                .map(|p| p.inverse_depth as f64)
+                .filter(|d| *d > 0.0)
+                .collect();
+            if v.is_empty() {
+                HostDepth::None
+            } else {
+                v.sort_by(f64::total_cmp);
+                HostDepth::SparseMedianInverse(v[v.len() / 2])
+            }
+        }
+        Depth::Image { png, scale } => {
+            let img = image::load_from_memory(&png)
+                .map_err(|e| Error::Storage(format!("stored depth image: {e}")))?
+                .to_luma16();
+            let (w, h) = img.dimensions();
+            HostDepth::Dense {
+                width: w as usize,
+                height: h as usize,
+                depth: img
+                    .pixels()
+                    .map(|p| (p.0[0] as f64 / scale) as f32)
+                    .collect(),
+            }
+        }
+    })
+}
+
+/// Lifts keyframe `ordinal` of session `sid` to 3-D with its neighbours (cached).
+fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<Arc<Lifted>> {
+    let m = models(sh)?;
+    let ids = match local.ids.get(sid) {
+        Some(v) if v.len() > ordinal + 1 => v.clone(),
+        _ => {
+            let v = sh.store.keyframe_ids(sid)?;
+            local.ids.insert(sid.to_string(), v.clone());
+            v
+        }
+    };
+    let id = *ids.get(ordinal).ok_or_else(|| Error::NotFound {
+        kind: "keyframe",
+        id: format!("{sid}/#{ordinal}"),
+    })?;
+    if let Some(l) = local.lifted.get(&(sid.to_string(), id)) {
+        return Ok(l.clone());
+    }
+    let info = session_info(sh, local, sid)?;
+    let rel = match local.odometry.get(sid) {
+        Some(r) if r.len() + 1 >= ids.len() => r.clone(),
+        _ => {
+            let (_, rel, _, _) = session_graph_inputs(&sh.store, sid)?;
+            local.odometry.insert(sid.to_string(), rel.clone());
+            rel
+        }
+    };
+    let host = features(sh, local, sid, id)?
+        .ok_or_else(|| Error::Internal(format!("keyframe {sid}/{id} has no local features yet")))?;
+    // Neighbour poses in the host camera frame: rel[k−1] = (k−1)_from_k.
+    let mut neighbours: Vec<(Arc<FeatureSet>, SE3)> = Vec::new();
+    if ordinal >= 1
+        && let (Some(f), Some(r)) = (
+            features(sh, local, sid, ids[ordinal - 1])?,
+            rel.get(ordinal - 1),
+        )
+    {
+        neighbours.push((f, r.inverse().to_se3()));
+    }
+    if ordinal + 1 < ids.len()
+        && let (Some(f), Some(r)) = (
+            features(sh, local, sid, ids[ordinal + 1])?,
+            rel.get(ordinal),
+        )
+    {
+        neighbours.push((f, r.to_se3()));
+    }
+    let depth = host_depth(sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None))?;
+    let t = Instant::now();
+    let matcher = Glue {
+        glue: &m.glue,
+        config: m.glue_config,
+        shared: sh,
+    };
+    let triplet = Triplet {
+        host: &host,
+        world_from_host: SE3::identity(),
+        neighbours: neighbours.iter().map(|(f, p)| (f.as_ref(), *p)).collect(),
+        depth,
+        camera: pinhole(&info.intrinsics),
+    };
+    let points = lift(&triplet, &matcher, &sh.config.verification)?;
+    sh.observe("lift", t.elapsed().as_secs_f64());
+    let l = Arc::new(Lifted {
+        features: host,
+        points,
+    });
+    let key = (sid.to_string(), id);
+    local.lifted.insert(key.clone(), l.clone());
+    local.lifted_order.push_back(key);
+    while local.lifted_order.len() > FEATURE_CACHE {
+        if let Some(k) = local.lifted_order.pop_front() {
+            local.lifted.remove(&k);
+        }
+    }
+    Ok(l)
+}
+
+fn verify_pair(
+    sh: &Shared,
+    local: &mut Local,
+    sid: &str,
+    query_ordinal: usize,
+    query_id: u64,
+    cand: &Candidate,
+) -> Result<NewLoop> {
+    let m = models(sh)?;
+    let t = Instant::now();
+    let qi = lifted(sh, local, sid, query_ordinal)?;
+    let mj = lifted(sh, local, &cand.session_id, cand.ordinal)?;
+    let matcher = Glue {
+        glue: &m.glue,
+        config: m.glue_config,
+        shared: sh,
+    };
+    let v = verify_lifted(
+        &qi.features,
+        &qi.points,
+        &mj.features,
+        &mj.points,
+        &matcher,
+        &sh.config.verification,
+    )?;
+    sh.observe("verify", t.elapsed().as_secs_f64());
+    tracing::debug!(
+        session = %sid, query = query_id, matched = cand.keyframe_id, lifted = ?v.lifted,
+        pairs = v.pairs, inliers = v.inliers, accepted = v.accepted, "verification"
+    );
+    Ok(NewLoop {
+        session_id: sid.to_string(),
+        query_keyframe_id: query_id,
+        match_session_id: cand.session_id.clone(),
+        match_keyframe_id: cand.keyframe_id,
+        match_from_query: v.match_from_query.as_ref().map(convert::sim3_pose),
+        inliers: v.inliers as u32,
+        similarity: cand.score,
+        status: if v.accepted { "accepted" } else { "rejected" }.into(),
+        reason: v.reason,
+    })
+}
+
+/// A place query: the `top_k` keyframes of the map most similar to the image, optionally
+/// verified (the query image is lifted with its sparse depth, keyframes with their neighbours).
+pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>> {
+    let m = models(sh)?;
+    if sh.store.sessions(Some(&req.map))?.is_empty() {
+        return Err(Error::NotFound {
+            kind: "map",
+            id: req.map.clone(),
+        });
+    }
+    let img = decode(&req.image)?;
+    let no_distortion = Intrinsics {
+        fx: 1.0,
+        fy: 1.0,
+        cx: 0.0,
+        cy: 0.0,
+        distortion: Vec::new(),
+        width: 0,
+        height: 0,
+    };
+    let f = extract(
+        sh,
+        m,
+        &img,
+        req.intrinsics.as_ref().unwrap_or(&no_distortion),
+    )?;
+    let t = Instant::now();
+    let d = m.place.describe(&img, &f)?;
+    sh.observe("describe", t.elapsed().as_secs_f64());
+    ensure_index(sh, &req.map)?;
+    let k = if req.top_k == 0 { 5 } else { req.top_k };
+    let hits = {
+        let ws = lock(&sh.worker_state);
+        match ws.indices.get(&req.map) {
+            Some(index) => index.search(&d, k, &|_| true)?,
+            None => Vec::new(),
+        }
+    };
+    let mut out: Vec<PlaceHit> = hits
+        .iter()
+        .map(|h| PlaceHit {
+            session_id: h.key.session_id.clone(),
+            keyframe_id: h.key.keyframe_id,
+            score: h.score,
+            verified: false,
+            keyframe_from_query: None,
+            inliers: 0,
+            reason: String::new(),
+        })
+        .collect();
+    if !req.verify {
+        return Ok(out);
+    }
+    let Some(intr) = &req.intrinsics else {
+        return Err(Error::invalid(
+            "intrinsics",
+            "are required with verify=true (the query image is lifted to 3-D with them)",
+        ));
+    };
+    let depth = HostDepth::SparsePoints {
+        points: req
+            .depth
+            .iter()
+            .map(|p| [p.u as f64, p.v as f64, p.inverse_depth as f64])
+            .collect(),
+        radius_px: 4.0,
+    };
+    let matcher = Glue {
+        glue: &m.glue,
+        config: m.glue_config,
+        shared: sh,
+    };
+    let qpoints = lift(
+        &Triplet {
+            host: &f,
+            world_from_host: SE3::identity(),
+            neighbours: Vec::new(),
+            depth,
+            camera: pinhole(intr),
+        },
+        &matcher,
+        &sh.config.verification,
+    )?;
+    let mut local = Local::default();
+    for (hit, h) in out.iter_mut().zip(&hits) {
+        let mj = lifted(sh, &mut local, &h.key.session_id, h.key.ordinal)?;
+        let v = verify_lifted(
+            &f,
+            &qpoints,
+            &mj.features,
+            &mj.points,
+            &matcher,
+            &sh.config.verification,
+        )?;
+        hit.verified = v.accepted;
+        hit.inliers = v.inliers as u32;
+        hit.keyframe_from_query = v.match_from_query.as_ref().map(convert::sim3_pose);
+        hit.reason = if req.depth.is_empty() && !v.accepted {
+            format!(
+                "{} (send the query's sparse depth to lift it to 3-D)",
+                v.reason
+            )
+        } else {
+            v.reason
+        };
+    }
+    Ok(out)
+}

@@ -1,0 +1,608 @@
+//! What the loop-closure pipeline reads and writes: descriptors and local features per keyframe,
+//! one row per place query with its decision, the per-session selection state (threshold and
+//! streak, as JSON), loops, trajectory revisions of several sessions at once, and the Sim(3)
+//! alignments of the sessions of a map.
+//!
+//! Each pipeline step commits in one transaction (a query's decision, the threshold state it
+//! changed and the loop it produced together), so a killed server resumes exactly after the
+//! last committed step.
+
+use std::collections::HashMap;
+
+use rusqlite::{OptionalExtension, params};
+
+use super::rows::pose_at;
+use super::{Store, unix_now};
+use crate::domain::{Depth, ImageFormat, KeyframePose, LoopRecord, Pose, Sim3Pose};
+use crate::error::Result;
+
+/// One keyframe's odometry as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OdometryRow {
+    /// Keyframe id.
+    pub keyframe_id: u64,
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Latest client pose.
+    pub pose: Pose,
+    /// Revision the client had applied.
+    pub applied_revision: u64,
+}
+
+/// A keyframe still to be queried for loops.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueuedKeyframe {
+    /// Keyframe id.
+    pub keyframe_id: u64,
+    /// Position in the session (0-based, id order).
+    pub ordinal: usize,
+}
+
+/// One stored descriptor of a map.
+#[derive(Debug, Clone)]
+pub struct StoredDescriptor {
+    /// Session.
+    pub session_id: String,
+    /// Keyframe.
+    pub keyframe_id: u64,
+    /// Ordinal in the session.
+    pub ordinal: usize,
+    /// `f32` or `bow`.
+    pub dtype: String,
+    /// Bytes.
+    pub data: Vec<u8>,
+}
+
+/// The outcome of one place query, as recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueryRow {
+    /// Query session.
+    pub session_id: String,
+    /// Query keyframe.
+    pub keyframe_id: u64,
+    /// Descriptor model.
+    pub model_id: String,
+    /// Best valid candidate.
+    pub candidate: Option<(String, u64)>,
+    /// Its score.
+    pub score: Option<f64>,
+    /// The threshold it was judged against.
+    pub threshold: Option<f64>,
+    /// `no-candidate`, `bootstrap`, `below-threshold`, `streak`, `attempted`.
+    pub decision: String,
+}
+
+/// A loop to insert.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewLoop {
+    /// Query session and keyframe.
+    pub session_id: String,
+    /// Query keyframe.
+    pub query_keyframe_id: u64,
+    /// Match session.
+    pub match_session_id: String,
+    /// Match keyframe.
+    pub match_keyframe_id: u64,
+    /// Measured match_from_query.
+    pub match_from_query: Option<Sim3Pose>,
+    /// Inliers.
+    pub inliers: u32,
+    /// Similarity.
+    pub similarity: f64,
+    /// `accepted` or `rejected`.
+    pub status: String,
+    /// Reason of a rejection.
+    pub reason: String,
+}
+
+/// A keyframe's place descriptor and local features, to store together.
+#[derive(Debug, Clone, Copy)]
+pub struct KeyframeFeatures<'a> {
+    /// Descriptor model id.
+    pub model_id: &'a str,
+    /// `f32` or `bow`.
+    pub dtype: &'a str,
+    /// Dimension (or number of words).
+    pub dim: usize,
+    /// Descriptor bytes.
+    pub descriptor: &'a [u8],
+    /// Local feature model id.
+    pub local_model_id: &'a str,
+    /// Local feature bytes.
+    pub local: &'a [u8],
+}
+
+/// Counters of a session's pipeline progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PipelineCounts {
+    /// Keyframes stored.
+    pub keyframes: u64,
+    /// With a descriptor of the model.
+    pub described: u64,
+    /// Queried.
+    pub queried: u64,
+    /// Verifications run (loops recorded, accepted or not).
+    pub verifications: u64,
+    /// Loops accepted (or down-weighted but kept).
+    pub accepted: u64,
+    /// Latest revision.
+    pub revision: u64,
+}
+
+/// A session's alignment in its map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Alignment {
+    /// The session.
+    pub session_id: String,
+    /// The session whose world frame is the map frame of this component.
+    pub reference_session_id: String,
+    /// map_from_session.
+    pub map_from_session: Sim3Pose,
+}
+
+fn sim3_cols(p: &Option<Sim3Pose>) -> [Option<f64>; 8] {
+    match p {
+        Some(s) => {
+            let [a, b, c, d, e, f, g] = s.pose.to_array();
+            [
+                Some(a),
+                Some(b),
+                Some(c),
+                Some(d),
+                Some(e),
+                Some(f),
+                Some(g),
+                Some(s.scale),
+            ]
+        }
+        None => [None; 8],
+    }
+}
+
+impl Store {
+    /// Client odometry of a session, in id order.
+    pub fn odometry(&self, session_id: &str) -> Result<Vec<OdometryRow>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "SELECT k.keyframe_id, k.timestamp, p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw, p.applied_revision
+                 FROM keyframes k JOIN client_poses p USING (session_id, keyframe_id)
+                 WHERE k.session_id = ?1 ORDER BY k.keyframe_id",
+            )?;
+            let rows = stmt
+                .query_map([session_id], |r| {
+                    Ok(OdometryRow {
+                        keyframe_id: r.get::<_, i64>(0)? as u64,
+                        timestamp: r.get(1)?,
+                        pose: pose_at(r, 2)?,
+                        applied_revision: r.get::<_, i64>(9)? as u64,
+                    })
+                })?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// The newest revision number of a session (0: none).
+    pub fn latest_revision(&self, session_id: &str) -> Result<u64> {
+        self.read(|c| {
+            let r: i64 = c.query_row(
+                "SELECT COALESCE(MAX(revision), 0) FROM trajectory_revisions WHERE session_id = ?1",
+                [session_id],
+                |r| r.get(0),
+            )?;
+            Ok(r as u64)
+        })
+    }
+
+    /// The poses of one revision, by keyframe id.
+    pub fn revision_poses(
+        &self,
+        session_id: &str,
+        revision: u64,
+    ) -> Result<HashMap<u64, Sim3Pose>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "SELECT keyframe_id, tx, ty, tz, qx, qy, qz, qw, scale FROM optimised_poses
+                 WHERE session_id = ?1 AND revision = ?2",
+            )?;
+            let rows = stmt
+                .query_map(params![session_id, revision as i64], |r| {
+                    Ok((
+                        r.get::<_, i64>(0)? as u64,
+                        Sim3Pose {
+                            pose: pose_at(r, 1)?,
+                            scale: r.get(8)?,
+                        },
+                    ))
+                })?
+                .collect::<rusqlite::Result<HashMap<_, _>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// Keyframes of a session without a descriptor of `model_id` (id order, at most `limit`).
+    pub fn undescribed(&self, session_id: &str, model_id: &str, limit: u32) -> Result<Vec<u64>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "SELECT k.keyframe_id FROM keyframes k
+                 WHERE k.session_id = ?1 AND NOT EXISTS (SELECT 1 FROM descriptors d
+                     WHERE d.session_id = k.session_id AND d.keyframe_id = k.keyframe_id AND d.model_id = ?2)
+                 ORDER BY k.keyframe_id LIMIT ?3",
+            )?;
+            let rows = stmt
+                .query_map(params![session_id, model_id, limit], |r| {
+                    Ok(r.get::<_, i64>(0)? as u64)
+                })?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// A keyframe's image and depth.
+    pub fn keyframe_payload(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+    ) -> Result<Option<(ImageFormat, Vec<u8>, Depth)>> {
+        let image = self.keyframe_image(session_id, keyframe_id)?;
+        let depth = self.keyframe_depth(session_id, keyframe_id)?;
+        Ok(match (image, depth) {
+            (Some((f, b)), Some(d)) => Some((f, b, d)),
+            _ => None,
+        })
+    }
+
+    /// Stores a keyframe's place descriptor and local features in one transaction.
+    pub fn put_features(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+        f: &KeyframeFeatures<'_>,
+    ) -> Result<()> {
+        let KeyframeFeatures {
+            model_id,
+            dtype,
+            dim,
+            descriptor,
+            local_model_id,
+            local,
+        } = *f;
+        self.write(|c| {
+            let tx = c.transaction()?;
+            tx.execute(
+                "INSERT OR REPLACE INTO descriptors(session_id, keyframe_id, model_id, dim, dtype, data)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![session_id, keyframe_id as i64, model_id, dim as i64, dtype, descriptor],
+            )?;
+            tx.execute(
+                "INSERT OR REPLACE INTO local_features(session_id, keyframe_id, model_id, data)
+                 VALUES (?1, ?2, ?3, ?4)",
+                params![session_id, keyframe_id as i64, local_model_id, local],
+            )?;
+            tx.commit()?;
+            Ok(())
+        })
+    }
+
+    /// A keyframe's local features.
+    pub fn local_features(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+        model_id: &str,
+    ) -> Result<Option<Vec<u8>>> {
+        self.read(|c| {
+            Ok(c.query_row(
+                "SELECT data FROM local_features WHERE session_id = ?1 AND keyframe_id = ?2 AND model_id = ?3",
+                params![session_id, keyframe_id as i64, model_id],
+                |r| r.get(0),
+            )
+            .optional()?)
+        })
+    }
+
+    /// Every descriptor of `model_id` in a map, with the keyframes' ordinals.
+    pub fn map_descriptors(&self, map: &str, model_id: &str) -> Result<Vec<StoredDescriptor>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "WITH o AS (SELECT k.session_id, k.keyframe_id,
+                                   ROW_NUMBER() OVER (PARTITION BY k.session_id ORDER BY k.keyframe_id) - 1 AS ordinal
+                            FROM keyframes k JOIN sessions s ON s.id = k.session_id WHERE s.map = ?1)
+                 SELECT d.session_id, d.keyframe_id, o.ordinal, d.dtype, d.data
+                 FROM descriptors d JOIN o USING (session_id, keyframe_id)
+                 WHERE d.model_id = ?2 ORDER BY d.session_id, d.keyframe_id",
+            )?;
+            let rows = stmt
+                .query_map(params![map, model_id], |r| {
+                    Ok(StoredDescriptor {
+                        session_id: r.get(0)?,
+                        keyframe_id: r.get::<_, i64>(1)? as u64,
+                        ordinal: r.get::<_, i64>(2)? as usize,
+                        dtype: r.get(3)?,
+                        data: r.get(4)?,
+                    })
+                })?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// Keyframes with a descriptor of `model_id` and no place query yet, with ordinals, plus the
+    /// number of keyframes of the session.
+    pub fn unqueried(
+        &self,
+        session_id: &str,
+        model_id: &str,
+    ) -> Result<(Vec<QueuedKeyframe>, usize)> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "WITH o AS (SELECT keyframe_id,
+                                   ROW_NUMBER() OVER (ORDER BY keyframe_id) - 1 AS ordinal
+                            FROM keyframes WHERE session_id = ?1)
+                 SELECT o.keyframe_id, o.ordinal FROM o
+                 WHERE EXISTS (SELECT 1 FROM descriptors d WHERE d.session_id = ?1
+                               AND d.keyframe_id = o.keyframe_id AND d.model_id = ?2)
+                   AND NOT EXISTS (SELECT 1 FROM place_queries q WHERE q.session_id = ?1
+                               AND q.keyframe_id = o.keyframe_id)
+                 ORDER BY o.keyframe_id",
+            )?;
+            let rows = stmt
+                .query_map(params![session_id, model_id], |r| {
+                    Ok(QueuedKeyframe {
+                        keyframe_id: r.get::<_, i64>(0)? as u64,
+                        ordinal: r.get::<_, i64>(1)? as usize,
+                    })
+                })?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            let n: i64 = c.query_row(
+                "SELECT COUNT(*) FROM keyframes WHERE session_id = ?1",
+                [session_id],
+                |r| r.get(0),
+            )?;
+            Ok((rows, n as usize))
+        })
+    }
+
+    /// The keyframe ids of a session in order (index = ordinal).
+    pub fn keyframe_ids(&self, session_id: &str) -> Result<Vec<u64>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "SELECT keyframe_id FROM keyframes WHERE session_id = ?1 ORDER BY keyframe_id",
+            )?;
+            let rows = stmt
+                .query_map([session_id], |r| Ok(r.get::<_, i64>(0)? as u64))?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// Records a place query with the selection state it left, and the loop it produced, in one
+    /// transaction; returns the loop's id.
+    pub fn record_query(
+        &self,
+        q: &QueryRow,
+        state_json: &str,
+        new_loop: Option<&NewLoop>,
+    ) -> Result<Option<u64>> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let now = unix_now();
+            tx.execute(
+                "INSERT OR REPLACE INTO place_queries(session_id, keyframe_id, model_id, match_session_id,
+                     match_keyframe_id, score, threshold, decision, created_at)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                params![
+                    q.session_id,
+                    q.keyframe_id as i64,
+                    q.model_id,
+                    q.candidate.as_ref().map(|c| c.0.clone()),
+                    q.candidate.as_ref().map(|c| c.1 as i64),
+                    q.score,
+                    q.threshold,
+                    q.decision,
+                    now
+                ],
+            )?;
+            tx.execute(
+                "INSERT OR REPLACE INTO pipeline_state(session_id, model_id, state, updated_at)
+                 VALUES (?1, ?2, ?3, ?4)",
+                params![q.session_id, q.model_id, state_json, now],
+            )?;
+            let id = match new_loop {
+                Some(l) => {
+                    let s = sim3_cols(&l.match_from_query);
+                    tx.execute(
+                        "INSERT INTO loops(session_id, query_keyframe_id, match_session_id, match_keyframe_id,
+                             tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason, created_at)
+                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17)",
+                        params![
+                            l.session_id,
+                            l.query_keyframe_id as i64,
+                            l.match_session_id,
+                            l.match_keyframe_id as i64,
+                            s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7],
+                            l.inliers,
+                            l.similarity,
+                            l.status,
+                            l.reason,
+                            now
+                        ],
+                    )?;
+                    Some(tx.last_insert_rowid() as u64)
+                }
+                None => None,
+            };
+            tx.commit()?;
+            Ok(id)
+        })
+    }
+
+    /// The selection state of a session (model id, JSON), if any.
+    pub fn pipeline_state(&self, session_id: &str) -> Result<Option<(String, String)>> {
+        self.read(|c| {
+            Ok(c.query_row(
+                "SELECT model_id, state FROM pipeline_state WHERE session_id = ?1",
+                [session_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?)
+        })
+    }
+
+    /// Loops of every session of a map with the given status, oldest first.
+    pub fn map_loops(&self, map: &str, statuses: &[&str]) -> Result<Vec<LoopRecord>> {
+        let sessions = self.sessions(Some(map))?;
+        let mut seen = std::collections::HashSet::new();
+        let mut out = Vec::new();
+        for s in sessions {
+            for l in self.loops(&s.id)? {
+                if statuses.contains(&l.status.as_str()) && seen.insert(l.id) {
+                    out.push(l);
+                }
+            }
+        }
+        out.sort_by_key(|l| l.id);
+        Ok(out)
+    }
+
+    /// Sets the status (and reason) of loops after an optimisation.
+    pub fn set_loop_status(&self, updates: &[(u64, String, String)]) -> Result<()> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            for (id, status, reason) in updates {
+                tx.execute(
+                    "UPDATE loops SET status = ?2, reason = ?3 WHERE id = ?1",
+                    params![*id as i64, status, reason],
+                )?;
+            }
+            tx.commit()?;
+            Ok(())
+        })
+    }
+
+    /// Stores new revisions of several sessions (a joint optimisation) atomically, with the
+    /// loop statuses it decided and the alignments it set; returns the revision numbers.
+    pub fn commit_optimisation(
+        &self,
+        revisions: &[(String, Vec<KeyframePose>)],
+        reason: &str,
+        loop_status: &[(u64, String, String)],
+        alignments: &[Alignment],
+    ) -> Result<Vec<u64>> {
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let now = unix_now();
+            let mut out = Vec::new();
+            for (session_id, poses) in revisions {
+                let last: Option<i64> = tx.query_row(
+                    "SELECT MAX(revision) FROM trajectory_revisions WHERE session_id = ?1",
+                    [session_id],
+                    |r| r.get(0),
+                )?;
+                let revision = last.unwrap_or(0) + 1;
+                tx.execute(
+                    "INSERT INTO trajectory_revisions(session_id, revision, created_at, reason) VALUES (?1, ?2, ?3, ?4)",
+                    params![session_id, revision, now, reason],
+                )?;
+                let mut stmt = tx.prepare(
+                    "INSERT INTO optimised_poses(session_id, revision, keyframe_id, tx, ty, tz, qx, qy, qz, qw, scale)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                )?;
+                for p in poses {
+                    let [x, y, z, qx, qy, qz, qw] = p.world_from_camera.to_array();
+                    stmt.execute(params![session_id, revision, p.keyframe_id as i64, x, y, z, qx, qy, qz, qw, p.scale])?;
+                }
+                out.push(revision as u64);
+            }
+            for (id, status, why) in loop_status {
+                tx.execute(
+                    "UPDATE loops SET status = ?2, reason = ?3 WHERE id = ?1",
+                    params![*id as i64, status, why],
+                )?;
+            }
+            for a in alignments {
+                let [x, y, z, qx, qy, qz, qw] = a.map_from_session.pose.to_array();
+                tx.execute(
+                    "INSERT OR REPLACE INTO session_alignments(session_id, reference_session_id, tx, ty, tz, qx, qy, qz, qw, scale, updated_at)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                    params![a.session_id, a.reference_session_id, x, y, z, qx, qy, qz, qw, a.map_from_session.scale, now],
+                )?;
+            }
+            tx.commit()?;
+            Ok(out)
+        })
+    }
+
+    /// Alignments of the sessions of a map.
+    pub fn alignments(&self, map: &str) -> Result<Vec<Alignment>> {
+        self.read(|c| {
+            let mut stmt = c.prepare(
+                "SELECT a.session_id, a.reference_session_id, a.tx, a.ty, a.tz, a.qx, a.qy, a.qz, a.qw, a.scale
+                 FROM session_alignments a JOIN sessions s ON s.id = a.session_id WHERE s.map = ?1",
+            )?;
+            let rows = stmt
+                .query_map([map], |r| {
+                    Ok(Alignment {
+                        session_id: r.get(0)?,
+                        reference_session_id: r.get(1)?,
+                        map_from_session: Sim3Pose {
+                            pose: pose_at(r, 2)?,
+                            scale: r.get(9)?,
+                        },
+                    })
+                })?
+                .collect::<rusqlite::Result<Vec<_>>>()?;
+            Ok(rows)
+        })
+    }
+
+    /// Progress counters of a session.
+    pub fn pipeline_counts(&self, session_id: &str, model_id: &str) -> Result<PipelineCounts> {
+        self.read(|c| {
+            let one = |sql: &str, with_model: bool| -> rusqlite::Result<u64> {
+                let n: i64 = if with_model {
+                    c.query_row(sql, params![session_id, model_id], |r| r.get(0))?
+                } else {
+                    c.query_row(sql, params![session_id], |r| r.get(0))?
+                };
+                Ok(n as u64)
+            };
+            Ok(PipelineCounts {
+                keyframes: one("SELECT COUNT(*) FROM keyframes WHERE session_id = ?1", false)?,
+                described: one(
+                    "SELECT COUNT(*) FROM descriptors WHERE session_id = ?1 AND model_id = ?2",
+                    true,
+                )?,
+                queried: one("SELECT COUNT(*) FROM place_queries WHERE session_id = ?1", false)?,
+                verifications: one("SELECT COUNT(*) FROM loops WHERE session_id = ?1", false)?,
+                accepted: one(
+                    "SELECT COUNT(*) FROM loops WHERE session_id = ?1 AND status IN ('accepted', 'downweighted')",
+                    false,
+                )?,
+                revision: one(
+                    "SELECT COALESCE(MAX(revision), 0) FROM trajectory_revisions WHERE session_id = ?1",
+                    false,
+                )?,
+            })
+        })
+    }
+}
+
+impl Store {
+    /// One keyframe's stored descriptor of `model_id`: (dtype, bytes).
+    pub fn descriptor(
+        &self,
+        session_id: &str,
+        keyframe_id: u64,
+        model_id: &str,
+    ) -> Result<Option<(String, Vec<u8>)>> {
+        self.read(|c| {
+            Ok(c.query_row(
+                "SELECT dtype, data FROM descriptors WHERE session_id = ?1 AND keyframe_id = ?2 AND model_id = ?3",
+                params![session_id, keyframe_id as i64, model_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?)
+        })
+    }
+}

@@ -1,0 +1,411 @@
+//! The loop-closure pipeline end to end on real TUM fr1_rpy keyframes: the threshold state over
+//! gRPC and HTTP across a restart, perceptual aliasing that must not corrupt the trajectory, and
+//! a server killed during an optimisation.
+//!
+//! The networks are the real DISK and LightGlue (weights from tools/fetch-models.sh) at full
+//! resolution (triangulation needs it: at 320 px DISK's keypoints are too few and too coarse for
+//! the 2 px gate). To keep CI on two cores within minutes the sessions are short, the temporal
+//! exclusion is 10 keyframes, and the vocabulary is a small disk-vlad one trained here on Gardens
+//! Point (another dataset).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use loopd_proto::v1 as pb;
+use pb::loop_closure_client::LoopClosureClient;
+use pb::stream_keyframes_request::Item;
+use tokio_stream::StreamExt;
+use tonic::transport::Channel;
+
+use crate::common::*;
+
+/// A 16-centre disk-vlad vocabulary trained once per test run on every 20th Gardens Point
+/// day_right image.
+fn test_vocabulary() -> &'static Path {
+    static VOCAB: OnceLock<PathBuf> = OnceLock::new();
+    VOCAB.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("loopd-test-vocab-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("disk-vlad-16.safetensors");
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_loopd"))
+            .args([
+                "vocab",
+                "build",
+                "--backend",
+                "disk-vlad",
+                "--clusters",
+                "16",
+            ])
+            .args(["--every", "20", "--disk-max-side", "320", "--images"])
+            .arg(shared_data().join("gardens_point_walking/day_right"))
+            .arg("--out")
+            .arg(&out)
+            .env("LOOPD_LOG", "warn")
+            .status()
+            .expect("run loopd vocab build");
+        assert!(status.success(), "loopd vocab build failed");
+        out
+    })
+}
+
+/// Pipeline settings small enough for CI.
+fn pipeline_args(suppression: &str) -> Vec<String> {
+    vec![
+        "--config".into(),
+        test_config_file(suppression).display().to_string(),
+    ]
+}
+
+fn test_config_text(suppression: &str) -> String {
+    format!(
+        r#"
+[pipeline]
+backend = "disk-vlad"
+vocabulary = "{}"
+temporal_exclusion = 10
+consecutive_hits = 1
+suppression_radius = {suppression}
+query_delay = 1
+[pipeline.threshold]
+mode = "adaptive"
+bootstrap = 5
+"#,
+        test_vocabulary().display()
+    )
+}
+
+fn test_config_file(suppression: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!(
+        "loopd-test-pipeline-{}-{suppression}.toml",
+        std::process::id()
+    ));
+    std::fs::write(&p, test_config_text(suppression)).unwrap();
+    p
+}
+
+fn in_process_config(dir: &Path, suppression: &str) -> loopd::config::Config {
+    let mut c = config(dir);
+    let file = test_config_file(suppression);
+    let loaded = loopd::config::Config::load(Some(&file)).expect("test config parses");
+    c.pipeline = loaded.pipeline;
+    c
+}
+
+async fn stream(client: &mut LoopClosureClient<Channel>, kfs: Vec<pb::Keyframe>) {
+    let n = kfs.len();
+    let msgs: Vec<_> = kfs
+        .into_iter()
+        .map(|k| pb::StreamKeyframesRequest {
+            item: Some(Item::Keyframe(k)),
+        })
+        .collect();
+    let mut r = client
+        .stream_keyframes(tokio_stream::iter(msgs))
+        .await
+        .expect("stream")
+        .into_inner();
+    let mut acked = 0;
+    while acked < n {
+        match r.next().await {
+            Some(Ok(m)) => {
+                if let Some(pb::stream_keyframes_response::Event::Ack(_)) = m.event {
+                    acked += 1;
+                }
+            }
+            other => panic!("stream ended after {acked}/{n} acks: {other:?}"),
+        }
+    }
+}
+
+async fn status(client: &mut LoopClosureClient<Channel>, s: &str) -> pb::PipelineStatus {
+    client
+        .get_pipeline_status(pb::GetPipelineStatusRequest {
+            session_id: s.into(),
+        })
+        .await
+        .expect("pipeline status")
+        .into_inner()
+}
+
+/// Waits until `done` holds for the session's status (panics after `secs`).
+async fn wait_for(
+    client: &mut LoopClosureClient<Channel>,
+    s: &str,
+    secs: u64,
+    what: &str,
+    done: impl Fn(&pb::PipelineStatus) -> bool,
+) -> pb::PipelineStatus {
+    let t = Instant::now();
+    loop {
+        let st = status(client, s).await;
+        if done(&st) {
+            return st;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(secs),
+            "timed out waiting for {what}: {st:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn threshold_state_is_served_over_grpc_and_http_and_survives_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = in_process_config(dir.path(), "50.0");
+    let server = loopd::server::start(&cfg).await.expect("start");
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "threshold").await.id;
+    let frames = tum_frames_every(12, 30);
+    stream(
+        &mut client,
+        frames.iter().map(|f| keyframe(&session, f)).collect(),
+    )
+    .await;
+    let st = wait_for(&mut client, &session, 900, "the pipeline to finish", |s| {
+        s.idle && s.queried + 1 >= s.keyframes
+    })
+    .await;
+    assert_eq!(st.backend, "disk-vlad");
+    assert_eq!(st.described, 30);
+    let t = client
+        .get_threshold(pb::GetThresholdRequest {
+            session_id: session.clone(),
+        })
+        .await
+        .expect("threshold")
+        .into_inner();
+    // Queries from ordinal 10 on have a candidate: 19 valid scores, 5 of them bootstrap it.
+    assert_eq!(t.mode, "adaptive");
+    assert!(t.ready, "{t:?}");
+    assert_eq!(t.collected.len(), 5, "{t:?}");
+    assert_eq!(t.history[0].reason, "bootstrap");
+    assert!((t.history[0].value - median(&t.collected)).abs() < 1e-12);
+    // The threshold never falls and is the last change.
+    assert!(
+        t.history.windows(2).all(|w| w[1].value > w[0].value),
+        "{t:?}"
+    );
+    assert!((t.value - t.history.last().unwrap().value).abs() < 1e-12);
+    // Each raise is the median of a window of 5 recent scores, so it lies within the score range.
+    let lo = t.collected.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(t.value >= lo && t.value <= 1.0 + 1e-9, "{t:?}");
+
+    // HTTP serves the same state.
+    let url = format!(
+        "http://{}/v1/sessions/{session}/threshold",
+        server.http_addr
+    );
+    let j: serde_json::Value = reqwest::get(&url).await.unwrap().json().await.unwrap();
+    assert_eq!(j["mode"], "adaptive");
+    assert_eq!(j["ready"], true);
+    assert!((j["value"].as_f64().unwrap() - t.value).abs() < 1e-12);
+    let collected: Vec<f64> = j["collected"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(collected, t.collected);
+    assert_eq!(j["history"].as_array().unwrap().len(), t.history.len());
+    let missing = reqwest::get(format!(
+        "http://{}/v1/sessions/nope/threshold",
+        server.http_addr
+    ))
+    .await
+    .unwrap();
+    assert_eq!(missing.status(), 404);
+
+    // A restart reads the same state back from the store.
+    server.shutdown().await;
+    let server = loopd::server::start(&cfg).await.expect("restart");
+    let mut client = grpc(server.grpc_addr).await;
+    let again = client
+        .get_threshold(pb::GetThresholdRequest {
+            session_id: session.clone(),
+        })
+        .await
+        .expect("threshold after restart")
+        .into_inner();
+    assert_eq!(again, t);
+    server.shutdown().await;
+}
+
+/// Keyframes 0..n of fr1_rpy at their true poses, then `aliases` keyframes that repeat the
+/// images of the first ones at poses shifted by 3 m: the same-looking place, elsewhere.
+fn aliased_keyframes(
+    session: &str,
+    n: usize,
+    aliases: usize,
+) -> (Vec<pb::Keyframe>, Vec<pb::Pose>) {
+    let frames = tum_frames_every(6, n);
+    let mut kfs: Vec<pb::Keyframe> = frames.iter().map(|f| keyframe(session, f)).collect();
+    let last = frames.last().unwrap();
+    for (k, f) in frames.iter().take(aliases).enumerate() {
+        let mut kf = keyframe(session, f);
+        kf.keyframe_id = 100_000 + k as u64;
+        kf.timestamp = last.timestamp + 1.0 + k as f64 * 0.1;
+        let mut p = f.pose;
+        p.tx += 3.0;
+        p.ty -= 1.0;
+        kf.world_from_camera = Some(p);
+        kfs.push(kf);
+    }
+    let poses = kfs.iter().map(|k| k.world_from_camera.unwrap()).collect();
+    (kfs, poses)
+}
+
+fn position_error(a: &pb::Pose, b: &pb::Pose) -> f64 {
+    ((a.tx - b.tx).powi(2) + (a.ty - b.ty).powi(2) + (a.tz - b.tz).powi(2)).sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn perceptual_aliasing_does_not_corrupt_the_trajectory() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = in_process_config(dir.path(), "0.0");
+    let server = loopd::server::start(&cfg).await.expect("start");
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "aliasing").await.id;
+    let (kfs, sent) = aliased_keyframes(&session, 30, 14);
+    let n = kfs.len() as u64;
+    stream(&mut client, kfs).await;
+    wait_for(&mut client, &session, 1200, "the pipeline to finish", |s| {
+        s.idle && s.queried + 1 >= n
+    })
+    .await;
+    let loops = client
+        .list_loops(pb::ListLoopsRequest {
+            session_id: session.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .loops;
+    let aliased: Vec<&pb::Loop> = loops
+        .iter()
+        .filter(|l| l.query_keyframe_id >= 100_000 && l.match_keyframe_id < 100_000)
+        .collect();
+    // Identical images pass verification: the false loops reach the pose graph...
+    assert!(
+        aliased.iter().any(|l| l.status != "rejected"),
+        "no aliased loop passed verification, the test tests nothing: {loops:#?}"
+    );
+    // ...which must refuse them.
+    for l in &aliased {
+        assert!(
+            l.status == "rejected" || l.status == "outlier" || l.status == "downweighted",
+            "aliased loop kept as accepted: {l:?}"
+        );
+    }
+    let t = client
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: session.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(t.revision >= 1, "no optimisation ran");
+    let worst = t
+        .poses
+        .iter()
+        .zip(&sent)
+        .map(|(p, s)| position_error(p.world_from_camera.as_ref().unwrap(), s))
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.05,
+        "the trajectory moved {worst:.3} m from the (consistent) client poses"
+    );
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revision() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = pipeline_args("0.0");
+    let args: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    let fault = [("LOOPD_FAULT_OPTIMISE_DELAY_MS", "4000")];
+    let mut server = spawn_server_with(dir.path(), 0, &args, &fault);
+    let mut client = grpc(server.grpc).await;
+    let session = create_session(&mut client, "kill-optimise").await.id;
+    let (kfs, _) = aliased_keyframes(&session, 30, 14);
+    let (first, second) = kfs.split_at(36);
+    stream(&mut client, first.to_vec()).await;
+    // The first optimisation commits (after the injected delay).
+    wait_for(&mut client, &session, 1200, "a first revision", |s| {
+        s.revision >= 1
+    })
+    .await;
+    let before = client
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: session.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let committed = before.revision;
+    let accepted = status(&mut client, &session).await.loops_accepted;
+    // More aliased loops: a new optimisation starts and sleeps before its commit; kill it then.
+    stream(&mut client, second.to_vec()).await;
+    let st = wait_for(&mut client, &session, 1200, "another accepted loop", |s| {
+        s.loops_accepted + s.verifications > accepted + 1 && s.loops_accepted > accepted
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let _ = server.child.kill();
+    let _ = server.child.wait();
+    assert!(st.revision <= committed + 1);
+
+    // After the restart: the committed revision is intact, the database is sound.
+    let store = loopd::store::Store::open(dir.path()).expect("open store");
+    store.integrity_check().expect("integrity");
+    let latest = store.latest_revision(&session).unwrap();
+    assert!(latest >= committed);
+    let stored = store.revision_poses(&session, committed).unwrap();
+    for p in &before.poses {
+        if let Some(s) = stored.get(&p.keyframe_id) {
+            let w = p.world_from_camera.unwrap();
+            assert!(position_error(&w, &loopd_proto_pose(&s.pose)) < 1e-9);
+            assert!((p.scale - s.scale).abs() < 1e-9);
+        }
+    }
+    assert_eq!(stored.len(), before.poses.len());
+    drop(store);
+    // The restarted pipeline redoes the optimisation that was killed.
+    let mut server = spawn_server_with(dir.path(), 0, &args, &[]);
+    let mut client = grpc(server.grpc).await;
+    wait_for(
+        &mut client,
+        &session,
+        1200,
+        "a revision after the restart",
+        |s| s.revision > latest.max(committed) || (s.idle && s.revision >= latest),
+    )
+    .await;
+    let _ = server.child.kill();
+    let _ = server.child.wait();
+}
+
+fn loopd_proto_pose(p: &loopd::domain::Pose) -> pb::Pose {
+    let [tx, ty, tz, qx, qy, qz, qw] = p.to_array();
+    pb::Pose {
+        tx,
+        ty,
+        tz,
+        qx,
+        qy,
+        qz,
+        qw,
+    }
+}
