@@ -14,7 +14,8 @@
 #   drift  `loopd-client stream --poses groundtruth --every 8 --drift-seed 1`: ground truth
 #          corrupted by a seeded drift. ATE before (the drifted poses as sent) and after (the
 #          server's final trajectory). Loops are judged with scale 1 (poses are metric, drifted).
-#   `--quick` runs only the drift mode.
+#   `--quick` runs only the drift mode. `--depth` also sends TUM's depth images in the drift mode
+#          (the server then lifts keypoints with them instead of triangulating).
 #
 # Per run the script waits until `GET /v1/sessions/{id}/pipeline` is idle and has queried every
 # keyframe but the last (`queried + 1 >= keyframes`; backend `none` only needs idle), then fetches
@@ -47,10 +48,11 @@ BACKENDS_SET=0
 OUT="$ROOT/target/e2e"
 VOCAB_DIR="$HOME/.cache/loopd/vocab"
 CONFIG=""
-DATASET="/work/shared/data/tum_fr1_rpy"
-VOCAB_IMAGES="/work/shared/data/gardens_point_walking/day_right"
+DATASET="${LOOPD_SHARED:-$ROOT/../shared}/data/tum_fr1_rpy"
+VOCAB_IMAGES="${LOOPD_SHARED:-$ROOT/../shared}/data/gardens_point_walking/day_right"
 WAIT_SECS=3600
 QUICK=0
+DEPTH=0
 
 die() { echo "bench-e2e: $*" >&2; exit 1; }
 log() { echo "[$(date -u +%H:%M:%S)] $*" >&2; }
@@ -64,6 +66,7 @@ while [[ $# -gt 0 ]]; do
     --dataset) DATASET="$2"; shift 2 ;;
     --wait-secs) WAIT_SECS="$2"; shift 2 ;;
     --quick) QUICK=1; shift ;;
+    --depth) DEPTH=1; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
   esac
@@ -238,7 +241,7 @@ run_one() {
   else
     log "$mode/$backend: loopd-client stream (every 8, drift seed 1)"
     "$CLIENT" stream --server "http://$GRPC" --dataset "$DATASET" --poses "$GT" --every 8 \
-      --drift-seed 1 --write-drifted "$dir/drifted.txt" --name "$name" --quiet \
+      --drift-seed 1 --write-drifted "$dir/drifted.txt" --name "$name" --quiet $([[ $DEPTH == 1 ]] && echo --depth) \
       >"$dir/client.log" 2>&1 \
       || { tail -n 20 "$dir/client.log" >&2; die "client failed ($mode/$backend)"; }
   fi

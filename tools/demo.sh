@@ -1,22 +1,41 @@
 #!/usr/bin/env bash
-# The main job on a fresh machine: build loopd, start the server, stream TUM fr1_rpy keyframes
-# (ground-truth poses) from the shared data with the bundled client, read the result back over
-# HTTP, and stop the server. Output lands in ./demo-out/.
+# The main job on a fresh machine: build loopd, start the server with loop closure (disk-vlad
+# retrieval, DISK + LightGlue verification, Sim(3) pose graph), run the bundled client's own
+# monocular odometry on TUM fr1_rpy streaming its keyframes and applying the corrections, wait
+# for the pipeline to finish, and report the trajectory error against the ground truth.
+# Output lands in ./demo-out/. The first run also builds a disk-vlad vocabulary from Gardens Point
+# (another dataset) into ~/.cache/loopd/vocab/ (a few minutes on 2 cores).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/setup.sh
-data="${LOOPD_SHARED:?set LOOPD_SHARED to the folder holding data/tum_fr1_rpy}/data/tum_fr1_rpy"
+shared="${LOOPD_SHARED:?set LOOPD_SHARED to the folder holding data/tum_fr1_rpy}"
+data="$shared/data/tum_fr1_rpy"
 cargo build --release -p loopd -p loopd-client
 target="${CARGO_TARGET_DIR:-target}/release"
-mkdir -p demo-out
-"$target/loopd" serve --data-dir demo-out/loopd-data > demo-out/server.json 2> demo-out/server.log &
+vocab="$HOME/.cache/loopd/vocab/disk-vlad.safetensors"
+if [[ ! -f "$vocab" ]]; then
+  mkdir -p "$(dirname "$vocab")"
+  "$target/loopd" vocab build --backend disk-vlad --every 4 \
+    --images "$shared/data/gardens_point_walking/day_right" --out "$vocab"
+fi
+rm -rf demo-out && mkdir -p demo-out
+"$target/loopd" serve --data-dir demo-out/loopd-data --backend disk-vlad --vocabulary "$vocab" \
+  > demo-out/server.json 2> demo-out/server.log &
 server=$!
 trap 'kill $server 2>/dev/null || true' EXIT
-for _ in $(seq 50); do grep -q listening demo-out/server.json 2>/dev/null && break; sleep 0.2; done
-"$target/loopd-client" stream --server http://127.0.0.1:50051 --dataset "$data" \
-  --poses "$data/groundtruth.txt" --every 5 --name fr1_rpy-demo --out demo-out/trajectory.tum
-curl -s http://127.0.0.1:8080/v1/sessions | head -c 600; echo
-curl -s http://127.0.0.1:8080/metrics | grep -E '^loopd_keyframes_(received|stored)_total'
+for _ in $(seq 100); do grep -q listening demo-out/server.json 2>/dev/null && break; sleep 0.2; done
+"$target/loopd-client" run --server http://127.0.0.1:50051 --dataset "$data" --name fr1_rpy-demo \
+  --out demo-out/client-trajectory.tum
+session=$(curl -sf http://127.0.0.1:8080/v1/sessions | jq -r '.sessions[-1].id')
+echo "waiting for the loop-closure pipeline (DISK on the CPU takes seconds per keyframe)..."
+until curl -sf "http://127.0.0.1:8080/v1/sessions/$session/pipeline" \
+  | jq -e '.idle and (.queried + 1 >= .keyframes)' > /dev/null; do sleep 5; done
+curl -sf "http://127.0.0.1:8080/v1/sessions/$session/pipeline"; echo
+curl -sf "http://127.0.0.1:8080/v1/sessions/$session/threshold" | jq -c '{mode, value, history}'
+curl -sf "http://127.0.0.1:8080/v1/sessions/$session/loops" | jq -c '.loops[] | {query_keyframe_id, match_keyframe_id, status, inliers, reason}'
+curl -sf "http://127.0.0.1:8080/v1/sessions/$session/trajectory?format=tum" > demo-out/keyframes.tum
+"$target/loopd" eval ate --ref "$data/groundtruth.txt" --est demo-out/client-trajectory.tum --format tum --align sim3
+"$target/loopd" eval ate --ref "$data/groundtruth.txt" --est demo-out/keyframes.tum --format tum --align sim3
 kill -TERM $server; wait $server || true
 trap - EXIT
-echo "demo done: trajectory in demo-out/trajectory.tum, server log in demo-out/server.log"
+echo "demo done: trajectories in demo-out/*.tum, server log in demo-out/server.log"

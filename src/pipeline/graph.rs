@@ -64,11 +64,17 @@ pub fn chain(
     optimised: &[Option<Sim3>],
 ) -> Vec<Sim3> {
     let mut out: Vec<Sim3> = Vec::with_capacity(kfs.len());
+    // Before the first optimised keyframe the chain *is* the client poses: return them exactly
+    // (composing relatives would add rounding).
+    let mut anchored = false;
     for (k, kf) in kfs.iter().enumerate() {
         let pose = match (optimised.get(k).copied().flatten(), out.last()) {
-            (Some(p), _) => p,
-            (None, Some(prev)) => prev.compose(&relatives[k - 1]),
-            (None, None) => Sim3::from_se3(&kf.client),
+            (Some(p), _) => {
+                anchored = true;
+                p
+            }
+            (None, Some(prev)) if anchored => prev.compose(&relatives[k - 1]),
+            _ => Sim3::from_se3(&kf.client),
         };
         out.push(pose);
     }

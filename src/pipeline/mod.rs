@@ -346,6 +346,23 @@ impl Shared {
 /// The latest trajectory of a session: the newest revision's poses, and keyframes stored after
 /// it chained to their predecessor by odometry (see [`graph`]).
 pub fn trajectory(store: &Store, session_id: &str) -> Result<Trajectory> {
+    if store.latest_revision(session_id)? == 0 {
+        // Never optimised: the client's poses exactly as stored.
+        return Ok(Trajectory {
+            session_id: session_id.to_string(),
+            revision: 0,
+            poses: store
+                .odometry(session_id)?
+                .into_iter()
+                .map(|r| KeyframePose {
+                    keyframe_id: r.keyframe_id,
+                    timestamp: r.timestamp,
+                    world_from_camera: r.pose,
+                    scale: 1.0,
+                })
+                .collect(),
+        });
+    }
     let (kfs, rel, revision, latest) = session_graph_inputs(store, session_id)?;
     let optimised: Vec<Option<loopd_geometry::Sim3>> = kfs
         .iter()

@@ -101,7 +101,9 @@ pub enum HostDepth {
         /// Search radius, pixels.
         radius_px: f64,
     },
-    /// A dense depth map in the session's units: `depth[v * width + u]`, 0 = no data.
+    /// A dense depth map in the session's units: `depth[v * width + u]`, 0 = no data, registered
+    /// to the *distorted* image (keypoints are undistorted; they are distorted back with
+    /// `distortion` to look their depth up).
     Dense {
         /// Width in pixels.
         width: usize,
@@ -109,6 +111,8 @@ pub enum HostDepth {
         height: usize,
         /// Depth per pixel.
         depth: Vec<f32>,
+        /// OpenCV distortion of the camera (empty: none).
+        distortion: Vec<f64>,
     },
 }
 
@@ -170,10 +174,21 @@ pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Res
         width,
         height,
         depth,
+        distortion,
     } = &t.depth
     {
+        let c = &t.camera;
         for (k, kp) in host.keypoints.iter().enumerate() {
-            let (u, v) = (kp[0].round() as isize, kp[1].round() as isize);
+            let (ud, vd) = distort_pixel(
+                c.fx,
+                c.fy,
+                c.cx,
+                c.cy,
+                distortion,
+                kp[0] as f64,
+                kp[1] as f64,
+            );
+            let (u, v) = (ud.round() as isize, vd.round() as isize);
             if u < 0 || v < 0 || u as usize >= *width || v as usize >= *height {
                 continue;
             }
@@ -411,10 +426,26 @@ pub fn undistort_pixel(
     (fx * x + cx, fy * y + cy)
 }
 
+/// Applies OpenCV radial–tangential distortion to an ideal pixel (the forward model that
+/// [`undistort_pixel`] inverts).
+pub fn distort_pixel(fx: f64, fy: f64, cx: f64, cy: f64, d: &[f64], u: f64, v: f64) -> (f64, f64) {
+    if d.len() < 4 {
+        return (u, v);
+    }
+    let k3 = d.get(4).copied().unwrap_or(0.0);
+    let (x, y) = ((u - cx) / fx, (v - cy) / fy);
+    let r2 = x * x + y * y;
+    let radial = 1.0 + d[0] * r2 + d[1] * r2 * r2 + k3 * r2 * r2 * r2;
+    let xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
+    let yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
+    (fx * xd + cx, fy * yd + cy)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    // An independent transcription of OpenCV's `projectPoints` distortion, for the round trip.
     fn distort(fx: f64, fy: f64, cx: f64, cy: f64, d: &[f64], u: f64, v: f64) -> (f64, f64) {
         let (x, y) = ((u - cx) / fx, (v - cy) / fy);
         let r2 = x * x + y * y;

@@ -537,7 +537,7 @@ fn pinhole(k: &Intrinsics) -> Pinhole {
     }
 }
 
-fn host_depth(depth: Depth) -> Result<HostDepth> {
+fn host_depth(depth: Depth, k: &Intrinsics) -> Result<HostDepth> {
     Ok(match depth {
         Depth::None => HostDepth::None,
         Depth::Sparse(points) => {
@@ -565,6 +565,7 @@ fn host_depth(depth: Depth) -> Result<HostDepth> {
                     .pixels()
                     .map(|p| (p.0[0] as f64 / scale) as f32)
                     .collect(),
+                distortion: k.distortion.clone(),
             }
         }
     })
@@ -617,7 +618,10 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
     {
         neighbours.push((f, r.to_se3()));
     }
-    let depth = host_depth(sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None))?;
+    let depth = host_depth(
+        sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
+        &info.intrinsics,
+    )?;
     let t = Instant::now();
     let matcher = Glue {
         glue: &m.glue,

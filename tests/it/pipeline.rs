@@ -347,6 +347,31 @@ async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revisio
         s.revision >= 1
     })
     .await;
+    let seen: Vec<u64> = list_loops(&mut client, &session)
+        .await
+        .iter()
+        .map(|l| l.id)
+        .collect();
+    // More aliased loops: verification accepts one, its optimisation starts and sleeps before
+    // the commit (the loop's status stays "accepted" until the commit); kill the server then.
+    stream(&mut client, second.to_vec()).await;
+    let t = Instant::now();
+    loop {
+        let fresh = list_loops(&mut client, &session)
+            .await
+            .into_iter()
+            .any(|l| !seen.contains(&l.id) && l.status == "accepted");
+        if fresh {
+            break;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(1200),
+            "no new accepted loop"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // The last committed revision as the API serves it, right before the kill.
     let before = client
         .get_trajectory(pb::GetTrajectoryRequest {
             session_id: session.clone(),
@@ -355,23 +380,19 @@ async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revisio
         .unwrap()
         .into_inner();
     let committed = before.revision;
-    let accepted = status(&mut client, &session).await.loops_accepted;
-    // More aliased loops: a new optimisation starts and sleeps before its commit; kill it then.
-    stream(&mut client, second.to_vec()).await;
-    let st = wait_for(&mut client, &session, 1200, "another accepted loop", |s| {
-        s.loops_accepted + s.verifications > accepted + 1 && s.loops_accepted > accepted
-    })
-    .await;
-    tokio::time::sleep(Duration::from_millis(1500)).await;
     let _ = server.child.kill();
     let _ = server.child.wait();
-    assert!(st.revision <= committed + 1);
 
     // After the restart: the committed revision is intact, the database is sound.
     let store = loopd::store::Store::open(dir.path()).expect("open store");
     store.integrity_check().expect("integrity");
     let latest = store.latest_revision(&session).unwrap();
-    assert!(latest >= committed);
+    // Nothing half-written: the newest revision is the one served before the kill (or, if the
+    // optimisation under way won the race and committed in the last instant, the next one).
+    assert!(
+        latest == committed || latest == committed + 1,
+        "revision {latest} after the kill, {committed} served before"
+    );
     let stored = store.revision_poses(&session, committed).unwrap();
     for p in &before.poses {
         if let Some(s) = stored.get(&p.keyframe_id) {
@@ -380,7 +401,7 @@ async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revisio
             assert!((p.scale - s.scale).abs() < 1e-9);
         }
     }
-    assert_eq!(stored.len(), before.poses.len());
+    assert!(!stored.is_empty() && stored.len() <= before.poses.len());
     drop(store);
     // The restarted pipeline redoes the optimisation that was killed.
     let mut server = spawn_server_with(dir.path(), 0, &args, &[]);
@@ -390,11 +411,22 @@ async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revisio
         &session,
         1200,
         "a revision after the restart",
-        |s| s.revision > latest.max(committed) || (s.idle && s.revision >= latest),
+        |s| s.revision > latest,
     )
     .await;
     let _ = server.child.kill();
     let _ = server.child.wait();
+}
+
+async fn list_loops(client: &mut LoopClosureClient<Channel>, s: &str) -> Vec<pb::Loop> {
+    client
+        .list_loops(pb::ListLoopsRequest {
+            session_id: s.into(),
+        })
+        .await
+        .expect("list loops")
+        .into_inner()
+        .loops
 }
 
 fn loopd_proto_pose(p: &loopd::domain::Pose) -> pb::Pose {

@@ -82,6 +82,11 @@ pub struct StreamArgs {
     /// Write the poses as sent (drifted with `--drift-seed`) here, TUM format, frame timestamps.
     #[arg(long)]
     pub write_drifted: Option<PathBuf>,
+    /// Send each keyframe's depth image (TUM RGB-D: `depth.txt` in the dataset folder, 16-bit
+    /// PNG, 5000 units per metre), the nearest within `--max-pose-dt`. The server then lifts
+    /// keypoints with it instead of triangulating.
+    #[arg(long)]
+    pub depth: bool,
 }
 
 impl StreamArgs {
@@ -146,6 +151,34 @@ pub fn write_trajectory(path: &Path, t: &pb::Trajectory) -> anyhow::Result<()> {
         .collect();
     dataset::write_tum_trajectory(path, &poses)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// `depth.txt` of a TUM RGB-D folder: `(timestamp, path)` sorted by time.
+fn read_tum_depth_index(dataset: &Path) -> anyhow::Result<Vec<(f64, PathBuf)>> {
+    let list = dataset.join("depth.txt");
+    let text = std::fs::read_to_string(&list).with_context(|| {
+        format!(
+            "--depth needs a TUM RGB-D folder with depth.txt; cannot read {}",
+            list.display()
+        )
+    })?;
+    let mut out = Vec::new();
+    for (no, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let (Some(t), Some(p)) = (it.next(), it.next()) else {
+            anyhow::bail!("{}:{}: expected `timestamp path`", list.display(), no + 1);
+        };
+        let t: f64 = t
+            .parse()
+            .with_context(|| format!("{}:{}: bad timestamp `{t}`", list.display(), no + 1))?;
+        out.push((t, dataset.join(p)));
+    }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(out)
 }
 
 fn session_name(args: &StreamArgs) -> String {
@@ -269,9 +302,40 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
         ev_tx,
     ));
 
+    let depth_index = if args.depth {
+        Some(read_tum_depth_index(&args.dataset)?)
+    } else {
+        None
+    };
+    let max_dt = args.max_pose_dt;
     let sid = session_id.clone();
     let producer = tokio::spawn(async move {
         for (f, pose) in selected {
+            let depth = match &depth_index {
+                Some(index) => {
+                    let i = index.partition_point(|(t, _)| *t < f.timestamp_s);
+                    let best = [i.checked_sub(1), Some(i)]
+                        .into_iter()
+                        .flatten()
+                        .filter_map(|j| index.get(j))
+                        .min_by(|a, b| {
+                            (a.0 - f.timestamp_s)
+                                .abs()
+                                .total_cmp(&(b.0 - f.timestamp_s).abs())
+                        })
+                        .filter(|(t, _)| (t - f.timestamp_s).abs() <= max_dt);
+                    match best {
+                        Some((_, path)) => Some(pb::keyframe::Depth::DepthImage(pb::DepthImage {
+                            png: tokio::fs::read(path)
+                                .await
+                                .with_context(|| format!("reading depth {}", path.display()))?,
+                            scale: 5000.0,
+                        })),
+                        None => None,
+                    }
+                }
+                None => None,
+            };
             let image = tokio::fs::read(&f.image_path)
                 .await
                 .with_context(|| format!("reading frame {}", f.image_path.display()))?;
@@ -281,7 +345,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 timestamp: f.timestamp_s,
                 image,
                 world_from_camera: Some(pose_to_wire(&pose)),
-                depth: None,
+                depth,
                 applied_revision: 0,
             };
             if kf_tx.send(kf).await.is_err() {
