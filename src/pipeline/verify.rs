@@ -56,6 +56,9 @@ pub struct VerifyParams {
     pub inlier_ratio: f64,
     /// Inliers needed to accept (DPV-SLAM: 30).
     pub min_inliers: usize,
+    /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
+    /// only the lifted keypoints (`false`, DPV-SLAM).
+    pub match_all_keypoints: bool,
     /// RANSAC seed.
     pub seed: u64,
 }
@@ -75,6 +78,7 @@ impl Default for VerifyParams {
             ransac_iterations: 400,
             inlier_ratio: 0.1,
             min_inliers: 30,
+            match_all_keypoints: false,
             seed: 0,
         }
     }
@@ -330,20 +334,41 @@ pub fn verify_lifted(
             ),
         ));
     }
-    let (qk, qd) = subset(query, &qi.keypoints);
-    let (mk, md) = subset(matched, &mj.keypoints);
-    let pairs = matcher.pairs(
-        MatchInput {
-            keypoints: &qk,
-            descriptors: &qd,
-            image_size: (query.image_width, query.image_height),
-        },
-        MatchInput {
-            keypoints: &mk,
-            descriptors: &md,
-            image_size: (matched.image_width, matched.image_height),
-        },
-    )?;
+    let pairs = if p.match_all_keypoints {
+        // Match every keypoint (LightGlue sees the whole image), keep pairs lifted on both sides;
+        // indices are mapped to positions in the lifted lists.
+        let pos = |l: &LiftedPoints, n: usize| {
+            let mut v = vec![u32::MAX; n];
+            for (i, k) in l.keypoints.iter().enumerate() {
+                v[*k as usize] = i as u32;
+            }
+            v
+        };
+        let (qpos, mpos) = (pos(qi, query.len()), pos(mj, matched.len()));
+        matcher
+            .pairs(query.into(), matched.into())?
+            .into_iter()
+            .filter_map(|[a, b]| {
+                let (x, y) = (qpos[a as usize], mpos[b as usize]);
+                (x != u32::MAX && y != u32::MAX).then_some([x, y])
+            })
+            .collect()
+    } else {
+        let (qk, qd) = subset(query, &qi.keypoints);
+        let (mk, md) = subset(matched, &mj.keypoints);
+        matcher.pairs(
+            MatchInput {
+                keypoints: &qk,
+                descriptors: &qd,
+                image_size: (query.image_width, query.image_height),
+            },
+            MatchInput {
+                keypoints: &mk,
+                descriptors: &md,
+                image_size: (matched.image_width, matched.image_height),
+            },
+        )?
+    };
     if pairs.len() < p.min_points {
         return Ok(reject(
             lifted,
@@ -357,9 +382,11 @@ pub fn verify_lifted(
     }
     let src: Vec<Vector3<f64>> = pairs.iter().map(|[a, _]| qi.points[*a as usize]).collect();
     let dst: Vec<Vector3<f64>> = pairs.iter().map(|[_, b]| mj.points[*b as usize]).collect();
+    // RANSAC keeps its best model whatever its support (min 3), so a rejection can report how
+    // many inliers the best model had; acceptance at `min_inliers` is decided here.
     let params = RansacParams {
         iterations: p.ransac_iterations,
-        min_inliers: p.min_inliers,
+        min_inliers: 3,
         inlier_test: InlierTest::RelativeDepth {
             ratio: p.inlier_ratio,
         },
