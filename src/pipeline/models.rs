@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use loopd_features::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir};
+use loopd_features::{Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir};
 use loopd_place::cli::{BackendArgs, BackendKind};
 
 use super::place::{PlaceModel, bovw_model};
@@ -225,6 +225,3 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
         local_model_id,
     })
 }
-
-/// Device handle type re-exported for callers that build models themselves.
-pub type NetDevice = Device;

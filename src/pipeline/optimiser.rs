@@ -178,7 +178,17 @@ fn optimise_component(
         .enumerate()
         .map(|(i, g)| (g.session.id.clone(), i))
         .collect();
-    let node_of = |g: usize, id: u64| -> Option<usize> { graphs[g].ids.binary_search(&id).ok() };
+    // A loop's graph, node and measurement on each side: (query graph, query node, match graph,
+    // match node, match_from_query); `None` for a loop without a measurement or whose keyframes
+    // are not in the graph.
+    let endpoints = |l: &LoopRecord| -> Option<(usize, usize, usize, usize, Sim3)> {
+        let meas = l.match_from_query.as_ref().map(convert::sim3)?;
+        let gq = *index_of.get(&l.session_id)?;
+        let gm = *index_of.get(&l.match_session_id)?;
+        let nq = graphs[gq].ids.binary_search(&l.query_keyframe_id).ok()?;
+        let nm = graphs[gm].ids.binary_search(&l.match_keyframe_id).ok()?;
+        Some((gq, nq, gm, nm, meas))
+    };
     // map_from_session for every session reachable from the reference through loops.
     let mut map_from: HashMap<String, Sim3> = HashMap::new();
     let mut new_alignments: Vec<Alignment> = Vec::new();
@@ -192,43 +202,36 @@ fn optimise_component(
     while changed {
         changed = false;
         for l in loops {
+            let Some((gq, nq, gm, nm, meas)) = endpoints(l) else {
+                continue;
+            };
+            // Align the unaligned side through the aligned one. With `a_from_b` the measured
+            // relative pose from side b's camera to side a's (match_from_query, or its inverse):
+            // map_from_cam_b = map_from_A · T_A · a_from_b, and map_from_B = map_from_cam_b · T_B⁻¹.
             let (q, m) = (&l.session_id, &l.match_session_id);
-            let Some(meas) = l.match_from_query.as_ref().map(convert::sim3) else {
-                continue;
-            };
-            let (Some(&gq), Some(&gm)) = (index_of.get(q), index_of.get(m)) else {
-                continue;
-            };
-            let (Some(nq), Some(nm)) = (
-                node_of(gq, l.query_keyframe_id),
-                node_of(gm, l.match_keyframe_id),
-            ) else {
-                continue;
-            };
-            // map_from_cam_query = map_from_M · T_M(j) · j_from_i.
-            if map_from.contains_key(m) && !map_from.contains_key(q) {
-                let cam = map_from[m].compose(&graphs[gm].poses[nm]).compose(&meas);
-                let a = cam.compose(&graphs[gq].poses[nq].inverse());
-                map_from.insert(q.clone(), a);
-                new_alignments.push(Alignment {
-                    session_id: q.clone(),
-                    reference_session_id: reference.clone(),
-                    map_from_session: convert::sim3_pose(&a),
-                });
-                changed = true;
-            } else if map_from.contains_key(q) && !map_from.contains_key(m) {
-                let cam = map_from[q]
-                    .compose(&graphs[gq].poses[nq])
-                    .compose(&meas.inverse());
-                let a = cam.compose(&graphs[gm].poses[nm].inverse());
-                map_from.insert(m.clone(), a);
-                new_alignments.push(Alignment {
-                    session_id: m.clone(),
-                    reference_session_id: reference.clone(),
-                    map_from_session: convert::sim3_pose(&a),
-                });
-                changed = true;
-            }
+            let (known, known_pose, new, new_pose, a_from_b) =
+                match (map_from.contains_key(m), map_from.contains_key(q)) {
+                    (true, false) => (m, graphs[gm].poses[nm], q, graphs[gq].poses[nq], meas),
+                    (false, true) => (
+                        q,
+                        graphs[gq].poses[nq],
+                        m,
+                        graphs[gm].poses[nm],
+                        meas.inverse(),
+                    ),
+                    _ => continue,
+                };
+            let a = map_from[known]
+                .compose(&known_pose)
+                .compose(&a_from_b)
+                .compose(&new_pose.inverse());
+            map_from.insert(new.clone(), a);
+            new_alignments.push(Alignment {
+                session_id: new.clone(),
+                reference_session_id: reference.clone(),
+                map_from_session: convert::sim3_pose(&a),
+            });
+            changed = true;
         }
     }
     // Nodes: aligned sessions only, reference first.
@@ -259,22 +262,10 @@ fn optimise_component(
     }
     let mut loop_ids: Vec<u64> = Vec::new();
     for l in loops {
-        let Some(meas) = l.match_from_query.as_ref().map(convert::sim3) else {
-            continue;
-        };
-        let (Some(&gq), Some(&gm)) = (
-            index_of.get(&l.session_id),
-            index_of.get(&l.match_session_id),
-        ) else {
+        let Some((gq, nq, gm, nm, meas)) = endpoints(l) else {
             continue;
         };
         let (Some(oq), Some(om)) = (offset.get(&gq), offset.get(&gm)) else {
-            continue;
-        };
-        let (Some(nq), Some(nm)) = (
-            node_of(gq, l.query_keyframe_id),
-            node_of(gm, l.match_keyframe_id),
-        ) else {
             continue;
         };
         let step = 0.5 * (graphs[gq].median_step + graphs[gm].median_step);

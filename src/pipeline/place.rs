@@ -6,8 +6,6 @@
 //! and settings); descriptors of another model are ignored when an index is built, so changing
 //! the backend never mixes incomparable scores.
 
-use std::collections::HashMap;
-
 use loopd_bovw::{BowDatabase, BowVector, GrayImage, OrbExtractor, OrbParams, Vocabulary};
 use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter, SettingsId};
 use loopd_place::GlobalDescriptor;
@@ -332,13 +330,6 @@ impl PlaceIndex {
             )),
         }
     }
-}
-
-/// Indices of every map, built lazily from the store.
-#[derive(Default)]
-pub struct MapIndices {
-    /// By map name.
-    pub maps: HashMap<String, PlaceIndex>,
 }
 
 #[cfg(test)]

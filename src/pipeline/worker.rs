@@ -18,7 +18,7 @@ use super::verify::{HostDepth, LiftedPoints, PairMatcher, Triplet, lift, verify_
 use super::{SelectionState, Shared, convert, lock, session_graph_inputs};
 use crate::domain::{Depth, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
 use crate::error::{Error, Result};
-use crate::store::{NewLoop, QueryRow, QueuedKeyframe};
+use crate::store::{QueryRow, QueuedKeyframe};
 
 /// State shared with request threads (place queries): the map indices.
 #[derive(Default)]
@@ -493,33 +493,22 @@ fn query(
     let loop_id = sh.store.record_query(&row, &json, new_loop.as_ref())?;
     local.selection.insert(sid.to_string(), state);
     sh.metrics.keyframes_queried.inc();
-    if let (Some(l), Some(id)) = (new_loop, loop_id) {
+    if let (Some(mut l), Some(id)) = (new_loop, loop_id) {
+        l.id = id;
         sh.metrics.count_loop(&l.status);
         if l.status == "accepted" {
             local.accepted.remove(&info.map);
-            let record = LoopRecord {
-                id,
-                session_id: l.session_id.clone(),
-                query_keyframe_id: l.query_keyframe_id,
-                match_session_id: l.match_session_id.clone(),
-                match_keyframe_id: l.match_keyframe_id,
-                match_from_query: l.match_from_query,
-                inliers: l.inliers,
-                similarity: l.similarity,
-                status: l.status.clone(),
-                reason: l.reason.clone(),
-            };
             tracing::info!(
                 session = %sid, query = l.query_keyframe_id, matched = %l.match_session_id,
                 match_keyframe = l.match_keyframe_id, inliers = l.inliers, similarity = l.similarity,
                 "loop accepted"
             );
-            sh.events
-                .publish(&l.session_id, Event::LoopClosed(record.clone()));
             if l.match_session_id != l.session_id {
                 sh.events
-                    .publish(&l.match_session_id, Event::LoopClosed(record));
+                    .publish(&l.match_session_id, Event::LoopClosed(l.clone()));
             }
+            sh.events
+                .publish(&l.session_id.clone(), Event::LoopClosed(l));
             sh.request_optimisation(&info.map);
         } else {
             tracing::debug!(session = %sid, query = l.query_keyframe_id, reason = %l.reason, "loop rejected");
@@ -659,7 +648,7 @@ fn verify_pair(
     query_ordinal: usize,
     query_id: u64,
     cand: &Candidate,
-) -> Result<NewLoop> {
+) -> Result<LoopRecord> {
     let m = models(sh)?;
     let t = Instant::now();
     let qi = lifted(sh, local, sid, query_ordinal)?;
@@ -682,7 +671,8 @@ fn verify_pair(
         session = %sid, query = query_id, matched = cand.keyframe_id, lifted = ?v.lifted,
         pairs = v.pairs, inliers = v.inliers, accepted = v.accepted, "verification"
     );
-    Ok(NewLoop {
+    Ok(LoopRecord {
+        id: 0,
         session_id: sid.to_string(),
         query_keyframe_id: query_id,
         match_session_id: cand.session_id.clone(),

@@ -20,7 +20,7 @@ use crate::domain::{
 use crate::error::{Error, Result};
 
 pub use pipeline::{
-    Alignment, KeyframeFeatures, NewLoop, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe,
+    Alignment, KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe,
     StoredDescriptor,
 };
 pub use rows::StoredKeyframe;

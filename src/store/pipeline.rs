@@ -72,29 +72,6 @@ pub struct QueryRow {
     pub decision: String,
 }
 
-/// A loop to insert.
-#[derive(Debug, Clone, PartialEq)]
-pub struct NewLoop {
-    /// Query session and keyframe.
-    pub session_id: String,
-    /// Query keyframe.
-    pub query_keyframe_id: u64,
-    /// Match session.
-    pub match_session_id: String,
-    /// Match keyframe.
-    pub match_keyframe_id: u64,
-    /// Measured match_from_query.
-    pub match_from_query: Option<Sim3Pose>,
-    /// Inliers.
-    pub inliers: u32,
-    /// Similarity.
-    pub similarity: f64,
-    /// `accepted` or `rejected`.
-    pub status: String,
-    /// Reason of a rejection.
-    pub reason: String,
-}
-
 /// A keyframe's place descriptor and local features, to store together.
 #[derive(Debug, Clone, Copy)]
 pub struct KeyframeFeatures<'a> {
@@ -377,12 +354,12 @@ impl Store {
     }
 
     /// Records a place query with the selection state it left, and the loop it produced, in one
-    /// transaction; returns the loop's id.
+    /// transaction; returns the loop's id (the store assigns it: `new_loop.id` is ignored).
     pub fn record_query(
         &self,
         q: &QueryRow,
         state_json: &str,
-        new_loop: Option<&NewLoop>,
+        new_loop: Option<&LoopRecord>,
     ) -> Result<Option<u64>> {
         self.write(|c| {
             let tx = c.transaction()?;

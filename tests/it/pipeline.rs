@@ -397,7 +397,7 @@ async fn a_server_killed_during_an_optimisation_keeps_its_last_committed_revisio
     for p in &before.poses {
         if let Some(s) = stored.get(&p.keyframe_id) {
             let w = p.world_from_camera.unwrap();
-            assert!(position_error(&w, &loopd_proto_pose(&s.pose)) < 1e-9);
+            assert!(position_error(&w, &loopd::api::grpc::convert::pose_out(&s.pose)) < 1e-9);
             assert!((p.scale - s.scale).abs() < 1e-9);
         }
     }
@@ -427,17 +427,4 @@ async fn list_loops(client: &mut LoopClosureClient<Channel>, s: &str) -> Vec<pb:
         .expect("list loops")
         .into_inner()
         .loops
-}
-
-fn loopd_proto_pose(p: &loopd::domain::Pose) -> pb::Pose {
-    let [tx, ty, tz, qx, qy, qz, qw] = p.to_array();
-    pb::Pose {
-        tx,
-        ty,
-        tz,
-        qx,
-        qy,
-        qz,
-        qw,
-    }
 }
