@@ -14,8 +14,14 @@
 #   drift  `loopd-client stream --poses groundtruth --every 8 --drift-seed 1`: ground truth
 #          corrupted by a seeded drift. ATE before (the drifted poses as sent) and after (the
 #          server's final trajectory). Loops are judged with scale 1 (poses are metric, drifted).
-#   `--quick` runs only the drift mode. `--depth` also sends TUM's depth images in the drift mode
-#          (the server then lifts keypoints with them instead of triangulating).
+#   depth  `loopd-client stream --poses groundtruth --every 2 --limit 85 --depth` with a stronger
+#          seeded drift (DEPTH_DRIFT below): the first 170 frames, the part of fr1_rpy that has
+#          depth images, so the server lifts keypoints with the sensor depth. Monocular
+#          triangulation on this sequence is too weak to verify loops even with ground-truth poses
+#          (`examples/verify_recall.rs`: triangulated depth is off by a median 24-80 %); with depth
+#          a true revisit gets ~200 RANSAC inliers. ATE before/after as in drift, over these frames.
+#   `--modes "run drift depth"` picks modes (default all three); `--quick` is `--modes "drift
+#          depth"`. `--depth` also sends TUM's depth images in the drift mode.
 #
 # Per run the script waits until `GET /v1/sessions/{id}/pipeline` is idle and has queried every
 # keyframe but the last (`queried + 1 >= keyframes`; backend `none` only needs idle), then fetches
@@ -53,6 +59,12 @@ VOCAB_IMAGES="${LOOPD_SHARED:-$ROOT/../shared}/data/gardens_point_walking/day_ri
 WAIT_SECS=3600
 QUICK=0
 DEPTH=0
+MODES_ARG=""
+# The depth mode's drift (override with DEPTH_DRIFT_ARGS): over its 0.43 m and 5.8 rad of travel
+# the stream defaults (2 deg/rad, 3 %, 0.05/m) move the trajectory by millimetres; these give
+# ~1 cm of ATE. A drift 3x stronger (3 deg/rad, 30 %, 0.5/m: 2.5 cm) is beyond the odometry noise
+# model of [pipeline.optimisation], and the χ² gate then rejects the true loop as an outlier.
+DEPTH_DRIFT=(${DEPTH_DRIFT_ARGS:---drift-seed 1 --drift-rot-deg-per-rad 1 --drift-trans 0.1 --drift-scale-per-m 0.2})
 
 die() { echo "bench-e2e: $*" >&2; exit 1; }
 log() { echo "[$(date -u +%H:%M:%S)] $*" >&2; }
@@ -66,6 +78,7 @@ while [[ $# -gt 0 ]]; do
     --dataset) DATASET="$2"; shift 2 ;;
     --wait-secs) WAIT_SECS="$2"; shift 2 ;;
     --quick) QUICK=1; shift ;;
+    --modes) MODES_ARG="$2"; shift 2 ;;
     --depth) DEPTH=1; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
@@ -82,8 +95,10 @@ if [[ "$BACKENDS_SET" == 0 && -n "${LOOPD_DINOV2_WEIGHTS:-}" && -f "${LOOPD_DINO
       && -f "$VOCAB_DIR/anyloc.safetensors" ]]; then
   BACKENDS="$BACKENDS anyloc"
 fi
-MODES="run drift"
-[[ "$QUICK" == 1 ]] && MODES="drift"
+MODES="run drift depth"
+[[ "$QUICK" == 1 ]] && MODES="drift depth"
+[[ -n "$MODES_ARG" ]] && MODES="$MODES_ARG"
+for m in $MODES; do [[ "$m" =~ ^(run|drift|depth)$ ]] || die "unknown mode $m (run, drift, depth)"; done
 mkdir -p "$OUT"
 OUT="$(realpath "$OUT")"
 
@@ -238,6 +253,12 @@ run_one() {
     "$CLIENT" run --server "http://$GRPC" --dataset "$DATASET" --name "$name" \
       --out "$dir/traj_client.txt" --quiet >"$dir/client.log" 2>&1 \
       || { tail -n 20 "$dir/client.log" >&2; die "client failed ($mode/$backend)"; }
+  elif [[ "$mode" == depth ]]; then
+    log "$mode/$backend: loopd-client stream (every 2, first 85, depth, ${DEPTH_DRIFT[*]})"
+    "$CLIENT" stream --server "http://$GRPC" --dataset "$DATASET" --poses "$GT" --every 2 \
+      --limit 85 --depth "${DEPTH_DRIFT[@]}" --write-drifted "$dir/drifted.txt" --name "$name" \
+      --quiet >"$dir/client.log" 2>&1 \
+      || { tail -n 20 "$dir/client.log" >&2; die "client failed ($mode/$backend)"; }
   else
     log "$mode/$backend: loopd-client stream (every 8, drift seed 1)"
     "$CLIENT" stream --server "http://$GRPC" --dataset "$DATASET" --poses "$GT" --every 8 \
@@ -316,6 +337,15 @@ write_report() {
         echo "ATE's alignment scale (m per odometry unit)."
         echo
         echo "| backend | keyframes | ATE client (m) | ATE server (m) | loops accepted | false loops (accepted) | true loops | verifications | seconds per stage | wall (s) |"
+        echo "|---|---|---|---|---|---|---|---|---|---|"
+      elif [[ "$mode" == depth ]]; then
+        echo "## Mode \`depth\`: ground truth of frames 0-169 (the part with depth images), every 2nd, seeded drift, sensor depth sent"
+        echo
+        echo "Drift: \`${DEPTH_DRIFT[*]}\`. The server lifts keypoints with the depth images."
+        echo "ATE before: the drifted poses as sent; after: the server's final trajectory (both over"
+        echo "these 85 keyframes)."
+        echo
+        echo "| backend | keyframes | ATE before (m) | ATE after (m) | loops accepted | false loops (accepted) | true loops | verifications | seconds per stage | wall (s) |"
         echo "|---|---|---|---|---|---|---|---|---|---|"
       else
         echo "## Mode \`drift\`: ground truth every 8th frame with seeded drift (seed 1)"

@@ -44,6 +44,9 @@ pub struct VerifyParams {
     /// Neighbour observations a keypoint needs to be triangulated (DPV-SLAM: 2, both neighbours;
     /// loopd: 1).
     pub min_observations: usize,
+    /// Keyframes on each side of a keyframe used to triangulate it (DPV-SLAM: 1, the triplet
+    /// `k−1, k, k+1`; 2 adds `k±2`, which doubles the baseline of a mostly rotating camera).
+    pub neighbours: usize,
     /// Minimum ray parallax, degrees.
     pub min_parallax_deg: f64,
     /// Points farther than this × the median depth are dropped (DPV-SLAM: 20).
@@ -52,8 +55,13 @@ pub struct VerifyParams {
     pub min_points: usize,
     /// RANSAC iterations (DPV-SLAM: 400).
     pub ransac_iterations: usize,
-    /// RANSAC inlier test: `‖s·R·P_i + t − P_j‖ / ‖P_j‖ <` this.
+    /// RANSAC inlier test: `‖s·R·P_i + t − P_j‖ / ‖P_j‖ <` this (used when `inlier_px` is 0).
     pub inlier_ratio: f64,
+    /// RANSAC inlier test in pixels (0: off, use `inlier_ratio`): `s·R·P_i + t` projected into
+    /// camera `j` lands within this many pixels of `j`'s keypoint. Scale-free like the ratio, but
+    /// it does not punish depth error along the ray, which is what triangulation from a small
+    /// baseline gets wrong most.
+    pub inlier_px: f64,
     /// Inliers needed to accept (DPV-SLAM: 30).
     pub min_inliers: usize,
     /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
@@ -72,11 +80,13 @@ impl Default for VerifyParams {
             disk_max_side: 0,
             max_reprojection_px: 4.0,
             min_observations: 1,
+            neighbours: 1,
             min_parallax_deg: 0.5,
             far_ratio: 20.0,
             min_points: 10,
             ransac_iterations: 400,
             inlier_ratio: 0.1,
+            inlier_px: 0.0,
             min_inliers: 30,
             match_all_keypoints: false,
             seed: 0,
@@ -300,12 +310,14 @@ fn reject(lifted: (usize, usize), pairs: usize, reason: String) -> Verification 
     }
 }
 
-/// Verifies query keyframe `i` against match keyframe `j` from their lifted points.
+/// Verifies query keyframe `i` against match keyframe `j` from their lifted points;
+/// `match_camera` is `j`'s (undistorted pinhole) camera, for the pixel inlier test.
 pub fn verify_lifted(
     query: &FeatureSet,
     qi: &LiftedPoints,
     matched: &FeatureSet,
     mj: &LiftedPoints,
+    match_camera: &Pinhole,
     matcher: &dyn PairMatcher,
     p: &VerifyParams,
 ) -> Result<Verification> {
@@ -387,8 +399,18 @@ pub fn verify_lifted(
     let params = RansacParams {
         iterations: p.ransac_iterations,
         min_inliers: 3,
-        inlier_test: InlierTest::RelativeDepth {
-            ratio: p.inlier_ratio,
+        inlier_test: if p.inlier_px > 0.0 {
+            InlierTest::Reprojection {
+                fx: match_camera.fx,
+                fy: match_camera.fy,
+                cx: match_camera.cx,
+                cy: match_camera.cy,
+                max_px: p.inlier_px,
+            }
+        } else {
+            InlierTest::RelativeDepth {
+                ratio: p.inlier_ratio,
+            }
         },
         seed: p.seed,
         ..RansacParams::default()

@@ -43,6 +43,7 @@ struct SessionInfo {
 struct Lifted {
     features: Arc<FeatureSet>,
     points: LiftedPoints,
+    camera: Pinhole,
 }
 
 const FEATURE_CACHE: usize = 48;
@@ -589,23 +590,27 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
     };
     let host = features(sh, local, sid, id)?
         .ok_or_else(|| Error::Internal(format!("keyframe {sid}/{id} has no local features yet")))?;
-    // Neighbour poses in the host camera frame: rel[k−1] = (k−1)_from_k.
+    // Neighbour poses in the host camera frame, chained from rel[k] = k_from_(k+1): up to
+    // `neighbours` keyframes on each side (the triplet k−1, k, k+1 when it is 1).
+    let span = sh.config.verification.neighbours.max(1);
     let mut neighbours: Vec<(Arc<FeatureSet>, SE3)> = Vec::new();
-    if ordinal >= 1
-        && let (Some(f), Some(r)) = (
-            features(sh, local, sid, ids[ordinal - 1])?,
-            rel.get(ordinal - 1),
-        )
-    {
-        neighbours.push((f, r.inverse().to_se3()));
+    let mut host_from = SE3::identity();
+    for k in (ordinal.saturating_sub(span)..ordinal).rev() {
+        let Some(r) = rel.get(k) else { break };
+        // host_from_k = host_from_(k+1) · (k+1)_from_k.
+        host_from = host_from.compose(&r.inverse().to_se3());
+        if let Some(f) = features(sh, local, sid, ids[k])? {
+            neighbours.push((f, host_from));
+        }
     }
-    if ordinal + 1 < ids.len()
-        && let (Some(f), Some(r)) = (
-            features(sh, local, sid, ids[ordinal + 1])?,
-            rel.get(ordinal),
-        )
-    {
-        neighbours.push((f, r.to_se3()));
+    let mut host_from = SE3::identity();
+    for (k, &kf) in ids.iter().enumerate().skip(ordinal + 1).take(span) {
+        let Some(r) = rel.get(k - 1) else { break };
+        // host_from_k = host_from_(k−1) · (k−1)_from_k.
+        host_from = host_from.compose(&r.to_se3());
+        if let Some(f) = features(sh, local, sid, kf)? {
+            neighbours.push((f, host_from));
+        }
     }
     let depth = host_depth(
         sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
@@ -617,18 +622,20 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
         config: m.glue_config,
         shared: sh,
     };
+    let camera = pinhole(&info.intrinsics);
     let triplet = Triplet {
         host: &host,
         world_from_host: SE3::identity(),
         neighbours: neighbours.iter().map(|(f, p)| (f.as_ref(), *p)).collect(),
         depth,
-        camera: pinhole(&info.intrinsics),
+        camera,
     };
     let points = lift(&triplet, &matcher, &sh.config.verification)?;
     sh.observe("lift", t.elapsed().as_secs_f64());
     let l = Arc::new(Lifted {
         features: host,
         points,
+        camera,
     });
     let key = (sid.to_string(), id);
     local.lifted.insert(key.clone(), l.clone());
@@ -663,6 +670,7 @@ fn verify_pair(
         &qi.points,
         &mj.features,
         &mj.points,
+        &mj.camera,
         &matcher,
         &sh.config.verification,
     )?;
@@ -744,11 +752,27 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             "are required with verify=true (the query image is lifted to 3-D with them)",
         ));
     };
+    // Depth points are image pixels; keypoints are undistorted (see `extract`): undistort them.
     let depth = HostDepth::SparsePoints {
         points: req
             .depth
             .iter()
-            .map(|p| [p.u as f64, p.v as f64, p.inverse_depth as f64])
+            .map(|p| {
+                let (u, v) = if intr.distortion.is_empty() {
+                    (p.u as f64, p.v as f64)
+                } else {
+                    super::verify::undistort_pixel(
+                        intr.fx,
+                        intr.fy,
+                        intr.cx,
+                        intr.cy,
+                        &intr.distortion,
+                        p.u as f64,
+                        p.v as f64,
+                    )
+                };
+                [u, v, p.inverse_depth as f64]
+            })
             .collect(),
         radius_px: 4.0,
     };
@@ -776,6 +800,7 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             &qpoints,
             &mj.features,
             &mj.points,
+            &mj.camera,
             &matcher,
             &sh.config.verification,
         )?;
