@@ -4,6 +4,7 @@
 # Usage:
 #   tools/bench-e2e.sh [--backends "none bovw disk-vlad"] [--out DIR] [--vocab-dir DIR]
 #                      [--config FILE.toml] [--dataset DIR] [--wait-secs N] [--quick]
+#                      [--modes "run drift depth"] [--depth] [--keep-data]
 #
 # Modes (each backend runs once per mode, against its own `loopd serve` on free ports with a
 # fresh temporary data dir):
@@ -20,6 +21,8 @@
 #          triangulation on this sequence is too weak to verify loops even with ground-truth poses
 #          (`examples/verify_recall.rs`: triangulated depth is off by a median 24-80 %); with depth
 #          a true revisit gets ~200 RANSAC inliers. ATE before/after as in drift, over these frames.
+#   `--keep-data` keeps each server's data directory (its SQLite database, for
+#          `tools/threshold-audit.py`) instead of deleting it; the log names the folder.
 #   `--modes "run drift depth"` picks modes (default all three); `--quick` is `--modes "drift
 #          depth"`. `--depth` also sends TUM's depth images in the drift mode.
 #
@@ -60,6 +63,7 @@ WAIT_SECS=3600
 QUICK=0
 DEPTH=0
 MODES_ARG=""
+KEEP_DATA=0
 # The depth mode's drift (override with DEPTH_DRIFT_ARGS): over its 0.43 m and 5.8 rad of travel
 # the stream defaults (2 deg/rad, 3 %, 0.05/m) move the trajectory by millimetres; these give
 # ~1 cm of ATE. A drift 3x stronger (3 deg/rad, 30 %, 0.5/m: 2.5 cm) is beyond the odometry noise
@@ -79,6 +83,7 @@ while [[ $# -gt 0 ]]; do
     --wait-secs) WAIT_SECS="$2"; shift 2 ;;
     --quick) QUICK=1; shift ;;
     --modes) MODES_ARG="$2"; shift 2 ;;
+    --keep-data) KEEP_DATA=1; shift ;;
     --depth) DEPTH=1; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
@@ -109,7 +114,11 @@ cleanup() {
     kill "$SERVER_PID" 2>/dev/null || true
     wait "$SERVER_PID" 2>/dev/null || true
   fi
-  rm -rf "$TMP_ROOT"
+  if [[ "$KEEP_DATA" == 1 ]]; then
+    log "server data directories kept under $TMP_ROOT (tools/threshold-audit.py reads them)"
+  else
+    rm -rf "$TMP_ROOT"
+  fi
 }
 trap cleanup EXIT
 

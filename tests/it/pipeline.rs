@@ -70,6 +70,10 @@ query_delay = 1
 [pipeline.threshold]
 mode = "adaptive"
 bootstrap = 5
+[pipeline.verification]
+# Two keyframes on each side (DPV-SLAM's triplet is 1): runs the worker's chaining of odometry
+# relatives to the farther neighbours.
+neighbours = 2
 "#,
         test_vocabulary().display()
     )
