@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 
 use crate::associate::associate;
-use crate::metrics::{Alignment, DeltaUnit, MetricResult, ape_translation, rpe_translation};
+use crate::metrics::{Alignment, DeltaUnit, MetricResult, PoseRelation, ape_translation, rpe};
 use crate::trajectory::{Trajectory, read_euroc_csv, read_kitti, read_tum};
 
 /// File format pair, as evo's subcommands.
@@ -58,6 +58,10 @@ pub struct RpeArgs {
     /// Choose pose pairs on the reference instead of the estimate (evo's `--pairs_from_reference`).
     #[arg(long)]
     pub pairs_from_reference: bool,
+    /// What to measure of each pair's relative error: translation (`trans_part`, trajectory
+    /// units) or rotation angle (`angle_deg`, degrees), as evo's `--pose_relation`.
+    #[arg(long, value_enum, default_value = "trans_part")]
+    pub pose_relation: PoseRelation,
 }
 
 /// `loopd eval plot` arguments.
@@ -107,7 +111,7 @@ pub struct LoopsArgs {
 pub enum EvalCommand {
     /// Absolute pose error (translation), like `evo_ape`.
     Ate(Inputs),
-    /// Relative pose error (translation), like `evo_rpe`.
+    /// Relative pose error (translation or rotation angle), like `evo_rpe`.
     Rpe(RpeArgs),
     /// Plot the trajectories (top view and x/y/z over time).
     Plot(PlotArgs),
@@ -147,7 +151,7 @@ fn print(name: &str, res: &MetricResult, json: bool) -> anyhow::Result<()> {
     } else {
         let s = &res.stats;
         println!(
-            "{name} (translation, m), {} pairs, alignment scale {:.10}",
+            "{name}, {} pairs, alignment scale {:.10}",
             res.num_pairs, res.alignment_scale
         );
         for (k, v) in [
@@ -171,19 +175,24 @@ pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
         EvalCommand::Ate(inp) => {
             let (r, e) = load_pair(&inp)?;
             let res = ape_translation(&r, &e, inp.align)?;
-            print("APE", &res, inp.json)
+            print("APE (translation, m)", &res, inp.json)
         }
         EvalCommand::Rpe(a) => {
             let (r, e) = load_pair(&a.inputs)?;
-            let res = rpe_translation(
+            let res = rpe(
                 &r,
                 &e,
                 a.inputs.align,
                 a.delta,
                 a.delta_unit,
                 a.pairs_from_reference,
+                a.pose_relation,
             )?;
-            print("RPE", &res, a.inputs.json)
+            let what = match a.pose_relation {
+                PoseRelation::TransPart => "RPE (translation, m)",
+                PoseRelation::AngleDeg => "RPE (rotation angle, deg)",
+            };
+            print(what, &res, a.inputs.json)
         }
         EvalCommand::Plot(a) => {
             let (r, e) = load_pair(&a.inputs)?;

@@ -235,6 +235,31 @@ pub fn pose_pairs(
     Ok(pairs)
 }
 
+/// What an RPE measures of the relative error `E = (Q_i⁻¹Q_j)⁻¹ (P_i⁻¹P_j)` of a pair (`Q`
+/// reference, `P` aligned estimate), as evo's `--pose_relation`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseRelation {
+    /// `‖t(E)‖`, trajectory units (evo `trans_part`).
+    #[value(name = "trans_part")]
+    TransPart,
+    /// The rotation angle of `E`, degrees (evo `angle_deg`).
+    #[value(name = "angle_deg")]
+    AngleDeg,
+}
+
+/// Rotation angle of the 3×3 block of `e`, radians, as `atan2(‖v‖, (tr R − 1)/2)` with
+/// `v = (R₃₂−R₂₃, R₁₃−R₃₁, R₂₁−R₁₂)/2` (= sin θ·axis): accurate near 0 where `acos` is not.
+fn rotation_angle(e: &Matrix4<f64>) -> f64 {
+    let v = nalgebra::Vector3::new(
+        e[(2, 1)] - e[(1, 2)],
+        e[(0, 2)] - e[(2, 0)],
+        e[(1, 0)] - e[(0, 1)],
+    ) * 0.5;
+    let c = (e[(0, 0)] + e[(1, 1)] + e[(2, 2)] - 1.0) * 0.5;
+    v.norm().atan2(c)
+}
+
 /// RPE on the translation part of already associated trajectories. Pairs are chosen on the
 /// aligned estimate unless `pairs_from_reference` (evo's default is the estimate).
 pub fn rpe_translation(
@@ -244,6 +269,28 @@ pub fn rpe_translation(
     delta: f64,
     unit: DeltaUnit,
     pairs_from_reference: bool,
+) -> Result<MetricResult, EvalError> {
+    rpe(
+        reference,
+        est,
+        how,
+        delta,
+        unit,
+        pairs_from_reference,
+        PoseRelation::TransPart,
+    )
+}
+
+/// RPE of already associated trajectories for a [`PoseRelation`]; pairs as
+/// [`rpe_translation`].
+pub fn rpe(
+    reference: &Trajectory,
+    est: &Trajectory,
+    how: Alignment,
+    delta: f64,
+    unit: DeltaUnit,
+    pairs_from_reference: bool,
+    relation: PoseRelation,
 ) -> Result<MetricResult, EvalError> {
     if reference.len() != est.len() {
         return Err(EvalError::LengthMismatch(reference.len(), est.len()));
@@ -264,7 +311,10 @@ pub fn rpe_translation(
             let q = se3_inverse(&reference.poses[i]) * reference.poses[j];
             let p = se3_inverse(&aligned.poses[i]) * aligned.poses[j];
             let e = se3_inverse(&q) * p;
-            e.fixed_view::<3, 1>(0, 3).norm()
+            match relation {
+                PoseRelation::TransPart => e.fixed_view::<3, 1>(0, 3).norm(),
+                PoseRelation::AngleDeg => rotation_angle(&e).to_degrees(),
+            }
         })
         .collect();
     let s = t.fixed_view::<3, 3>(0, 0).determinant().cbrt();

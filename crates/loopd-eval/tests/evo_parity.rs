@@ -9,8 +9,8 @@
 use std::path::{Path, PathBuf};
 
 use loopd_eval::{
-    Alignment, DeltaUnit, MetricResult, Stats, ape_translation, associate, read_euroc_csv,
-    read_kitti, read_tum, rpe_translation,
+    Alignment, DeltaUnit, MetricResult, PoseRelation, Stats, ape_translation, associate,
+    read_euroc_csv, read_kitti, read_tum, rpe, rpe_translation,
 };
 use serde_json::Value;
 
@@ -64,9 +64,11 @@ fn run_evo_command(cmd: &str) -> Option<MetricResult> {
     let (tool, fmt, r, e) = (toks[0], toks[1], toks[2], toks[3]);
     let flags = &toks[4..];
     let flag_val = |f: &str| flags.iter().position(|t| *t == f).map(|k| flags[k + 1]);
-    if flag_val("--pose_relation").is_some() {
-        return None; // rotation RPE: not part of loopd's translation metrics
-    }
+    let relation = match flag_val("--pose_relation") {
+        None | Some("trans_part") => PoseRelation::TransPart,
+        Some("angle_deg") => PoseRelation::AngleDeg,
+        Some(other) => panic!("pose relation {other} is not replayed"),
+    };
     let align = if flags.contains(&"-as") {
         Alignment::Sim3
     } else if flags.contains(&"-a") {
@@ -92,7 +94,7 @@ fn run_evo_command(cmd: &str) -> Option<MetricResult> {
                 "m" => DeltaUnit::Meters,
                 _ => DeltaUnit::Frames,
             };
-            rpe_translation(&rt, &et, align, delta, unit, false).unwrap()
+            rpe(&rt, &et, align, delta, unit, false, relation).unwrap()
         }
         t => panic!("tool {t}"),
     })
@@ -141,9 +143,12 @@ fn reproduces_every_expected_result_of_evo_1_38_1() {
             rpe += 1
         }
     }
-    println!("checked {ape} APE and {rpe} RPE cases; skipped (rotation RPE) {skipped:?}");
+    println!(
+        "checked {ape} APE and {rpe} RPE cases (translation and rotation); skipped {skipped:?}"
+    );
     assert!(ape >= 14, "only {ape} APE cases found");
-    assert_eq!(skipped.len(), 1);
+    assert!(skipped.is_empty(), "not replayed: {skipped:?}");
+    assert!(rpe >= 6, "only {rpe} RPE cases found");
 }
 
 #[test]
