@@ -327,21 +327,21 @@ fn extract(
         f.image_width = w;
         f.image_height = h;
     }
-    if !k.distortion.is_empty() {
-        for p in &mut f.keypoints {
-            let (u, v) = super::verify::undistort_pixel(
-                k.fx,
-                k.fy,
-                k.cx,
-                k.cy,
-                &k.distortion,
-                p[0] as f64,
-                p[1] as f64,
-            );
-            *p = [u as f32, v as f32];
-        }
+    for p in &mut f.keypoints {
+        let (u, v) = undistorted(k, p[0] as f64, p[1] as f64);
+        *p = [u as f32, v as f32];
     }
     Ok(f)
+}
+
+/// An image pixel of camera `k` as the ideal pinhole camera `fx fy cx cy` sees it (unchanged
+/// without distortion): the frame every keypoint is stored in.
+fn undistorted(k: &Intrinsics, u: f64, v: f64) -> (f64, f64) {
+    if k.distortion.is_empty() {
+        (u, v)
+    } else {
+        super::verify::undistort_pixel(k.fx, k.fy, k.cx, k.cy, &k.distortion, u, v)
+    }
 }
 
 fn cache_features(local: &mut Local, sid: &str, id: u64, f: Arc<FeatureSet>) {
@@ -562,6 +562,48 @@ fn host_depth(depth: Depth, k: &Intrinsics) -> Result<HostDepth> {
 }
 
 /// Lifts keyframe `ordinal` of session `sid` to 3-D with its neighbours (cached).
+/// The keyframes that triangulate keyframe `ordinal` of `sid` (`ids`: the session's keyframe
+/// ids), with their poses in its camera frame, chained from the odometry relatives
+/// `rel[k] = k_from_(k+1)`: up to `neighbours` keyframes on each side (the triplet k−1, k, k+1
+/// when it is 1). Keyframes without local features yet are left out.
+fn triangulation_neighbours(
+    sh: &Shared,
+    local: &mut Local,
+    sid: &str,
+    ids: &[u64],
+    ordinal: usize,
+) -> Result<Vec<(Arc<FeatureSet>, SE3)>> {
+    let rel = match local.odometry.get(sid) {
+        Some(r) if r.len() + 1 >= ids.len() => r.clone(),
+        _ => {
+            let (_, rel, _, _) = session_graph_inputs(&sh.store, sid)?;
+            local.odometry.insert(sid.to_string(), rel.clone());
+            rel
+        }
+    };
+    let span = sh.config.verification.neighbours.max(1);
+    let mut out = Vec::new();
+    let mut host_from = SE3::identity();
+    for k in (ordinal.saturating_sub(span)..ordinal).rev() {
+        let Some(r) = rel.get(k) else { break };
+        // host_from_k = host_from_(k+1) · (k+1)_from_k.
+        host_from = host_from.compose(&r.inverse().to_se3());
+        if let Some(f) = features(sh, local, sid, ids[k])? {
+            out.push((f, host_from));
+        }
+    }
+    let mut host_from = SE3::identity();
+    for (k, &kf) in ids.iter().enumerate().skip(ordinal + 1).take(span) {
+        let Some(r) = rel.get(k - 1) else { break };
+        // host_from_k = host_from_(k−1) · (k−1)_from_k.
+        host_from = host_from.compose(&r.to_se3());
+        if let Some(f) = features(sh, local, sid, kf)? {
+            out.push((f, host_from));
+        }
+    }
+    Ok(out)
+}
+
 fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<Arc<Lifted>> {
     let m = models(sh)?;
     let ids = match local.ids.get(sid) {
@@ -580,42 +622,18 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
         return Ok(l.clone());
     }
     let info = session_info(sh, local, sid)?;
-    let rel = match local.odometry.get(sid) {
-        Some(r) if r.len() + 1 >= ids.len() => r.clone(),
-        _ => {
-            let (_, rel, _, _) = session_graph_inputs(&sh.store, sid)?;
-            local.odometry.insert(sid.to_string(), rel.clone());
-            rel
-        }
-    };
     let host = features(sh, local, sid, id)?
         .ok_or_else(|| Error::Internal(format!("keyframe {sid}/{id} has no local features yet")))?;
-    // Neighbour poses in the host camera frame, chained from rel[k] = k_from_(k+1): up to
-    // `neighbours` keyframes on each side (the triplet k−1, k, k+1 when it is 1).
-    let span = sh.config.verification.neighbours.max(1);
-    let mut neighbours: Vec<(Arc<FeatureSet>, SE3)> = Vec::new();
-    let mut host_from = SE3::identity();
-    for k in (ordinal.saturating_sub(span)..ordinal).rev() {
-        let Some(r) = rel.get(k) else { break };
-        // host_from_k = host_from_(k+1) · (k+1)_from_k.
-        host_from = host_from.compose(&r.inverse().to_se3());
-        if let Some(f) = features(sh, local, sid, ids[k])? {
-            neighbours.push((f, host_from));
-        }
-    }
-    let mut host_from = SE3::identity();
-    for (k, &kf) in ids.iter().enumerate().skip(ordinal + 1).take(span) {
-        let Some(r) = rel.get(k - 1) else { break };
-        // host_from_k = host_from_(k−1) · (k−1)_from_k.
-        host_from = host_from.compose(&r.to_se3());
-        if let Some(f) = features(sh, local, sid, kf)? {
-            neighbours.push((f, host_from));
-        }
-    }
     let depth = host_depth(
         sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
         &info.intrinsics,
     )?;
+    // A dense depth image lifts the keypoints by itself: no neighbour is matched.
+    let neighbours = if matches!(depth, HostDepth::Dense { .. }) {
+        Vec::new()
+    } else {
+        triangulation_neighbours(sh, local, sid, &ids, ordinal)?
+    };
     let t = Instant::now();
     let matcher = Glue {
         glue: &m.glue,
@@ -758,19 +776,7 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             .depth
             .iter()
             .map(|p| {
-                let (u, v) = if intr.distortion.is_empty() {
-                    (p.u as f64, p.v as f64)
-                } else {
-                    super::verify::undistort_pixel(
-                        intr.fx,
-                        intr.fy,
-                        intr.cx,
-                        intr.cy,
-                        &intr.distortion,
-                        p.u as f64,
-                        p.v as f64,
-                    )
-                };
+                let (u, v) = undistorted(intr, p.u as f64, p.v as f64);
                 [u, v, p.inverse_depth as f64]
             })
             .collect(),

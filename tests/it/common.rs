@@ -130,11 +130,20 @@ pub async fn grpc(addr: std::net::SocketAddr) -> LoopClosureClient<Channel> {
 
 /// Creates a TUM-sized session.
 pub async fn create_session(client: &mut LoopClosureClient<Channel>, name: &str) -> pb::Session {
+    create_session_in_map(client, name, "").await
+}
+
+/// Creates a session with TUM fr1 intrinsics in map `map` (empty: a map of its own).
+pub async fn create_session_in_map(
+    client: &mut LoopClosureClient<Channel>,
+    name: &str,
+    map: &str,
+) -> pb::Session {
     client
         .create_session(pb::CreateSessionRequest {
             name: name.into(),
             intrinsics: Some(tum_intrinsics()),
-            map: String::new(),
+            map: map.into(),
         })
         .await
         .expect("create session")

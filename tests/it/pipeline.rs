@@ -479,23 +479,8 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
     cfg.pipeline.threshold.fixed = 0.0;
     let server = loopd::server::start(&cfg).await.expect("start");
     let mut client = grpc(server.grpc_addr).await;
-    let mk = |name: &str| pb::CreateSessionRequest {
-        name: name.into(),
-        map: "desk".into(),
-        intrinsics: Some(tum_intrinsics()),
-    };
-    let a = client
-        .create_session(mk("a"))
-        .await
-        .unwrap()
-        .into_inner()
-        .id;
-    let b = client
-        .create_session(mk("b"))
-        .await
-        .unwrap()
-        .into_inner()
-        .id;
+    let a = create_session_in_map(&mut client, "a", "desk").await.id;
+    let b = create_session_in_map(&mut client, "b", "desk").await.id;
     let frames = tum_frames(170);
     let g = nalgebra::Isometry3::from_parts(
         nalgebra::Translation3::new(2.0, -1.0, 0.5),

@@ -260,29 +260,8 @@ fn rotation_angle(e: &Matrix4<f64>) -> f64 {
     v.norm().atan2(c)
 }
 
-/// RPE on the translation part of already associated trajectories. Pairs are chosen on the
+/// RPE of already associated trajectories for a [`PoseRelation`]. Pairs are chosen on the
 /// aligned estimate unless `pairs_from_reference` (evo's default is the estimate).
-pub fn rpe_translation(
-    reference: &Trajectory,
-    est: &Trajectory,
-    how: Alignment,
-    delta: f64,
-    unit: DeltaUnit,
-    pairs_from_reference: bool,
-) -> Result<MetricResult, EvalError> {
-    rpe(
-        reference,
-        est,
-        how,
-        delta,
-        unit,
-        pairs_from_reference,
-        PoseRelation::TransPart,
-    )
-}
-
-/// RPE of already associated trajectories for a [`PoseRelation`]; pairs as
-/// [`rpe_translation`].
 pub fn rpe(
     reference: &Trajectory,
     est: &Trajectory,

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use loopd_eval::{
     Alignment, DeltaUnit, MetricResult, PoseRelation, Stats, ape_translation, associate,
-    read_euroc_csv, read_kitti, read_tum, rpe, rpe_translation,
+    read_euroc_csv, read_kitti, read_tum, rpe,
 };
 use serde_json::Value;
 
@@ -202,8 +202,16 @@ fn reproduces_evo_stored_kitti00_results() {
         check_stats(key, &ape.stats, &want["stats"]);
         // RPE 10 m: the stored (older evo) result has one pair fewer — it did not start the
         // first pair at pose 0. evo 1.38.1 (what loopd matches) = stored result + that pair.
-        let rpe =
-            rpe_translation(&gt, &est, Alignment::None, 10.0, DeltaUnit::Meters, false).unwrap();
+        let rpe = rpe(
+            &gt,
+            &est,
+            Alignment::None,
+            10.0,
+            DeltaUnit::Meters,
+            false,
+            PoseRelation::TransPart,
+        )
+        .unwrap();
         let want = &fx[format!("{key}_rpe")];
         let n_old = want["num_pairs"].as_u64().unwrap() as usize;
         assert_eq!(rpe.num_pairs, n_old + 1, "{key}: evo 1.38.1 pair count");
