@@ -24,6 +24,8 @@ struct TemplateLevel {
     val: Vec<f32>,
     gx: Vec<f32>,
     gy: Vec<f32>,
+    /// Σ gx, Σ gy, Σ gx·val, Σ gy·val, Σ val²: the constant parts of the one-pass residual sums.
+    sums: [f32; 5],
     h_inv: [f32; 4],
     ok: bool,
 }
@@ -54,24 +56,40 @@ impl Template {
             .enumerate()
             .map(|(l, img)| {
                 let (cx, cy) = (to_level(c[0], l), to_level(c[1], l));
+                // One clamped sample per pixel of the (n+2)² grid around the patch; the central
+                // differences then read the grid (the same sample positions as sampling x ± 1).
+                let g = n + 2;
+                let mut grid = Vec::with_capacity(g * g);
+                for j in 0..g {
+                    let y = cy + j as f32 - r - 1.0;
+                    for i in 0..g {
+                        grid.push(img.sample(cx + i as f32 - r - 1.0, y));
+                    }
+                }
                 let mut val = Vec::with_capacity(n * n);
                 let mut gx = Vec::with_capacity(n * n);
                 let mut gy = Vec::with_capacity(n * n);
-                for j in 0..n {
-                    for i in 0..n {
-                        let (x, y) = (cx + i as f32 - r, cy + j as f32 - r);
-                        val.push(img.sample(x, y));
-                        gx.push(0.5 * (img.sample(x + 1.0, y) - img.sample(x - 1.0, y)));
-                        gy.push(0.5 * (img.sample(x, y + 1.0) - img.sample(x, y - 1.0)));
+                for j in 1..=n {
+                    for i in 1..=n {
+                        let k = j * g + i;
+                        val.push(grid[k]);
+                        gx.push(0.5 * (grid[k + 1] - grid[k - 1]));
+                        gy.push(0.5 * (grid[k + g] - grid[k - g]));
                     }
                 }
                 let mean = val.iter().sum::<f32>() / val.len() as f32;
                 val.iter_mut().for_each(|v| *v -= mean);
                 let (mut a, mut b, mut d) = (0.0f32, 0.0f32, 0.0f32);
+                let mut sums = [0.0f32; 5];
                 for k in 0..val.len() {
                     a += gx[k] * gx[k];
                     b += gx[k] * gy[k];
                     d += gy[k] * gy[k];
+                    sums[0] += gx[k];
+                    sums[1] += gy[k];
+                    sums[2] += gx[k] * val[k];
+                    sums[3] += gy[k] * val[k];
+                    sums[4] += val[k] * val[k];
                 }
                 let det = a * d - b * b;
                 let ok = det > 1e-3 * (a + d).powi(2).max(1e-6)
@@ -86,6 +104,7 @@ impl Template {
                     val,
                     gx,
                     gy,
+                    sums,
                     h_inv,
                     ok,
                 }
@@ -113,7 +132,6 @@ impl Template {
         let top = start_level.min(self.levels.len().min(target.levels.len()) - 1);
         let mut c = init;
         let mut rms = f32::INFINITY;
-        let mut e = vec![0.0f32; n * n];
         if !self.levels[0].ok {
             return None;
         }
@@ -140,28 +158,38 @@ impl Template {
                     left = true;
                     break;
                 }
-                let mut mean = 0.0f32;
-                let mut k = 0;
+                // One pass over the warped samples e(o) = I(W(o; c)). With m the mean of e and
+                // Σ val = 0 (the template is mean-subtracted), the residual r = e − m − val gives
+                //   Σ ∇T·r = Σ ∇T·e − m·Σ ∇T − Σ ∇T·val,   Σ r² = Σ e² − N·m² − 2·Σ e·val + Σ val².
+                let (mut se, mut see, mut sev, mut segx, mut segy) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
                 for j in 0..n {
                     let oy = j as f32 - r;
-                    for i in 0..n {
-                        let ox = i as f32 - r;
+                    // Row start W(−R, oy); each column step adds the first column of A.
+                    let mut px = x - a[0] * r + a[1] * oy;
+                    let mut py = y - a[2] * r + a[3] * oy;
+                    let row = j * n..(j + 1) * n;
+                    for ((&tv, &tgx), &tgy) in tl.val[row.clone()]
+                        .iter()
+                        .zip(&tl.gx[row.clone()])
+                        .zip(&tl.gy[row])
+                    {
                         // `inside(x, y, margin)` above keeps every warped sample in the image.
-                        let v =
-                            img.sample_inside(x + a[0] * ox + a[1] * oy, y + a[2] * ox + a[3] * oy);
-                        e[k] = v;
-                        mean += v;
-                        k += 1;
+                        let v = img.sample_inside(px, py);
+                        se += v;
+                        see += v * v;
+                        sev += v * tv;
+                        segx += v * tgx;
+                        segy += v * tgy;
+                        px += a[0];
+                        py += a[2];
                     }
                 }
-                mean /= (n * n) as f32;
-                let (mut bx, mut by, mut ss) = (0.0f32, 0.0f32, 0.0f32);
-                for (k, ek) in e.iter().enumerate() {
-                    let res = ek - mean - tl.val[k];
-                    ss += res * res;
-                    bx += tl.gx[k] * res;
-                    by += tl.gy[k] * res;
-                }
+                let nn = (n * n) as f32;
+                let mean = se / nn;
+                let [sgx, sgy, sgxv, sgyv, svv] = tl.sums;
+                let bx = segx - mean * sgx - sgxv;
+                let by = segy - mean * sgy - sgyv;
+                let ss = (see - nn * mean * mean - 2.0 * sev + svv).max(0.0);
                 rms = (ss / (n * n) as f32).sqrt();
                 if it == iters || converged {
                     break;

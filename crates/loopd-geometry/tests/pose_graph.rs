@@ -1,8 +1,8 @@
 //! Sim(3) pose-graph optimisation on synthetic loops with drift and false loops.
 
-use loopd_geometry::pose_graph::optimize;
+use loopd_geometry::pose_graph::{marginal_covariances, optimize};
 use loopd_geometry::synthetic::{Scenario, generate, max_difference, position_error};
-use loopd_geometry::{LieGroup, Sim3, Vector7, relative_residual};
+use loopd_geometry::{EdgeKind, LieGroup, Matrix7, Sim3, Vector7, relative_residual};
 use loopd_geometry::{LoopStatus, PoseGraphParams};
 
 #[test]
@@ -31,13 +31,117 @@ fn one_loop_edge_corrects_sim3_drift() {
         res.iterations, res.loops
     );
     assert!(rmse0 > 1.0, "scenario must drift by metres, got {rmse0}");
-    // Measured: 6.14 m → 0.077 m. A constant bias is removed to first order by one loop; what is
-    // left (≈ 16× the noise-only error) is its second-order part, which one loop cannot observe.
+    // Measured: 6.14 m → 0.077 m (≈ 16× the noise-only error). A constant per-step bias is not
+    // the noise the graph models: one loop edge gives 7 constraints, and least squares spreads
+    // the loop residual as the minimum-information-norm correction c_k ∝ Ω⁻¹·Ad_kᵀ·λ, which
+    // differs from the true correction −bias wherever the adjoints Ad_k (the frames along the
+    // circle) differ. What the graph can promise, the truth within its own posterior noise, is
+    // `one_loop_edge_brings_random_walk_drift_within_the_posterior_noise`.
     assert!(rmse < 0.02 * rmse0, "rmse {rmse} vs initial {rmse0}");
     assert!(max < 0.15, "max error {max} m");
     assert!((s_end - 1.0).abs() < 1e-3, "scale drift left: {s_end}");
     assert!(rmse_noise < 0.01, "noise-only scenario: rmse {rmse_noise}");
     assert_eq!(res.loops[0].status, LoopStatus::Accepted);
+}
+
+/// Mean normalised estimation error squared over `nodes`: `δ_kᵀ Σ_k⁻¹ δ_k` with
+/// `δ_k = Log(T̂_k⁻¹·T_k)` (the right perturbation that takes the estimate to the truth) and
+/// `Σ_k` its marginal covariance. For a consistent estimator its expectation is 7 (χ²(7)).
+fn mean_nees(est: &[Sim3], truth: &[Sim3], cov: &[Matrix7], nodes: &[usize]) -> f64 {
+    let sum: f64 = nodes
+        .iter()
+        .zip(cov)
+        .map(|(&k, c)| {
+            let d = est[k].inverse().compose(&truth[k]).log();
+            let c_inv = c.try_inverse().expect("covariance is invertible");
+            (d.transpose() * c_inv * d)[(0, 0)]
+        })
+        .sum();
+    sum / nodes.len() as f64
+}
+
+/// Position standard deviation (m) of node k from its covariance: `√tr(sR·Σ_ρρ·(sR)ᵀ)`.
+fn position_sigma(pose: &Sim3, cov: &Matrix7) -> f64 {
+    let sr = pose.rotation.to_rotation_matrix().into_inner() * pose.scale;
+    let c = cov.fixed_view::<3, 3>(0, 0);
+    (sr * c * sr.transpose()).trace().sqrt()
+}
+
+/// Drift that is the graph's own noise: every odometry step is the true motion times
+/// `Exp(n)`, `n ~ N(0, Ω⁻¹)` with the information matrix the edges carry, so rotation, translation
+/// and scale random-walk away from the truth (metres over the loop). One loop edge must bring the
+/// trajectory back to the truth within the noise the graph itself predicts once the loop is
+/// closed: the normalised estimation error squared (NEES) of every node, against the marginal
+/// covariances of the loop-closed graph, averages χ²(7)'s mean of 7 over the nodes of 20 seeds.
+/// The same covariances computed on the odometry chain alone make the chained odometry's NEES ≈ 7
+/// too (the covariance computation is right), while the drifted chain measured against the
+/// loop-closed covariances is far outside them (the loop is what brings the error within noise).
+#[test]
+fn one_loop_edge_brings_random_walk_drift_within_the_posterior_noise() {
+    let sigma = [2e-3, 2e-3, 2e-3, 1e-3, 1e-3, 1e-3, 1e-3];
+    let nodes: Vec<usize> = (1..1000).collect();
+    let seeds = 20u64;
+    let (mut after, mut chain, mut chain_vs_loop) = (0.0, 0.0, 0.0);
+    let (mut rmse_before, mut rmse_after, mut sd_after) = (0.0, 0.0, 0.0);
+    for seed in 0..seeds {
+        let p = generate(&Scenario {
+            nodes: 1000,
+            laps: 1,
+            drift: [0.0; 7],
+            sigma,
+            info_sigma: sigma,
+            seed,
+            ..Scenario::default()
+        });
+        let res = optimize(&p.initial, &p.edges, &PoseGraphParams::default()).expect("pgo");
+        assert_eq!(res.loops[0].status, LoopStatus::Accepted, "seed {seed}");
+        let cov_loop = marginal_covariances(&res.poses, &p.edges, &nodes).expect("covariances");
+        let odometry: Vec<_> = p
+            .edges
+            .iter()
+            .copied()
+            .filter(|e| e.kind == EdgeKind::Odometry)
+            .collect();
+        let cov_chain = marginal_covariances(&p.initial, &odometry, &nodes).expect("covariances");
+        let n_after = mean_nees(&res.poses, &p.truth, &cov_loop, &nodes);
+        let n_chain = mean_nees(&p.initial, &p.truth, &cov_chain, &nodes);
+        let n_chain_loop = mean_nees(&p.initial, &p.truth, &cov_loop, &nodes);
+        let (r0, _) = position_error(&p.initial, &p.truth);
+        let (r1, _) = position_error(&res.poses, &p.truth);
+        let sd = (nodes
+            .iter()
+            .zip(&cov_loop)
+            .map(|(&k, c)| position_sigma(&res.poses[k], c).powi(2))
+            .sum::<f64>()
+            / nodes.len() as f64)
+            .sqrt();
+        println!(
+            "seed {seed}: position rmse {r0:.3} m -> {r1:.3} m (posterior sd {sd:.3} m); NEES after \
+             {n_after:.2}, chain {n_chain:.2}, chain vs loop-closed {n_chain_loop:.1}"
+        );
+        after += n_after;
+        chain += n_chain;
+        chain_vs_loop += n_chain_loop;
+        rmse_before += r0;
+        rmse_after += r1;
+        sd_after += sd;
+    }
+    let k = seeds as f64;
+    let (after, chain, chain_vs_loop) = (after / k, chain / k, chain_vs_loop / k);
+    println!(
+        "mean over {seeds} seeds: position rmse {:.3} m -> {:.3} m, posterior sd {:.3} m; NEES \
+         after {after:.2}, chain {chain:.2}, chain vs loop-closed {chain_vs_loop:.1}",
+        rmse_before / k,
+        rmse_after / k,
+        sd_after / k
+    );
+    assert!(rmse_before / k > 0.5, "the scenario must drift");
+    assert!((5.0..9.0).contains(&after), "NEES after the loop {after}");
+    assert!((5.0..9.0).contains(&chain), "NEES of the chain {chain}");
+    assert!(
+        chain_vs_loop > 50.0,
+        "drift against loop-closed noise {chain_vs_loop}"
+    );
 }
 
 fn multi_loop(false_loops: usize) -> loopd_geometry::synthetic::Problem {

@@ -124,6 +124,39 @@ pub fn optimize(
     robust::optimize_robust(poses, edges, params)
 }
 
+/// Marginal covariances of `nodes` at `poses` (typically an optimum from [`optimize`]): the
+/// Gauss–Newton approximation `Σ_k = (H⁻¹)_kk` of the 7×7 covariance of the right perturbation
+/// `δ_k` in `T_k = T̂_k·Exp(δ_k)`, tangent order `[ρ, ω, σ]`, with node 0 held fixed (its
+/// covariance is zero: uncertainty is relative to the first keyframe). Every edge counts with
+/// its full information: leave out the loops the optimiser rejected, or scale their information
+/// by the reported weight.
+///
+/// # Errors
+/// As [`optimize`].
+pub fn marginal_covariances(
+    poses: &[Sim3],
+    edges: &[Edge],
+    nodes: &[usize],
+) -> Result<Vec<Matrix7>, GeometryError> {
+    validate(poses, edges)?;
+    if let Some(&k) = nodes.iter().find(|&&k| k >= poses.len()) {
+        return Err(GeometryError::InvalidParameter {
+            name: "nodes",
+            reason: format!("node {k} of a graph with {} nodes", poses.len()),
+        });
+    }
+    let mut pat = solver::Pattern::new(poses.len(), edges)?;
+    let weights = vec![1.0; edges.len()];
+    solver::marginal_covariances(
+        &mut pat,
+        poses,
+        edges,
+        &weights,
+        nodes,
+        <Sim3 as crate::lie::LieGroup<7>>::right_jacobian_inverse,
+    )
+}
+
 /// The optimiser as it was before the closed-form Jacobians and the shortened annealing: `J_r⁻¹`
 /// by inverting the quadrature `J_r` and a full LM solve at every annealing scale. Same poses as
 /// [`optimize`] to ~1e-6 m (7e-8 m at 1k nodes, 1.4e-6 m at 10k in `benches/pgo.rs`), 6–8×
@@ -191,6 +224,7 @@ mod tests {
     use super::robust::{REFERENCE_SCHEDULE, SCHEDULE, optimize_robust_with};
     use super::*;
     use crate::lie::LieGroup;
+    use crate::sim3::Vector7;
     use crate::synthetic::{Scenario, generate, max_difference};
 
     fn problem() -> crate::synthetic::Problem {
@@ -202,6 +236,44 @@ mod tests {
             seed: 11,
             ..Scenario::default()
         })
+    }
+
+    /// On a chain 0 → 1 → 2 at zero residual the covariances are known in closed form: the
+    /// perturbation of node 2 is `δ_2 = Ad(T_12⁻¹)·δ_1 + n_12`, so `Σ_1 = Ω_01⁻¹` and
+    /// `Σ_2 = A·Σ_1·Aᵀ + Ω_12⁻¹` with `A = Ad(T_12⁻¹)`; node 0 (the gauge) has none.
+    #[test]
+    fn marginal_covariances_of_a_chain_match_the_closed_form() {
+        let t01 = Sim3::exp(&Vector7::from_column_slice(&[
+            0.5, -0.2, 1.0, 0.1, 0.3, -0.2, 0.05,
+        ]));
+        let t12 = Sim3::exp(&Vector7::from_column_slice(&[
+            -0.3, 0.8, 0.2, -0.4, 0.1, 0.2, -0.1,
+        ]));
+        let poses = [Sim3::identity(), t01, t01.compose(&t12)];
+        let om_a = Matrix7::from_fn(|r, c| if r == c { 100.0 + 10.0 * r as f64 } else { 1.0 });
+        let om_b = Matrix7::from_fn(|r, c| {
+            if r == c {
+                400.0 - 20.0 * c as f64
+            } else {
+                -2.0
+            }
+        });
+        let edge = |i, j, z, information| Edge {
+            i,
+            j,
+            i_from_j: z,
+            information,
+            kind: EdgeKind::Odometry,
+        };
+        let edges = [edge(0, 1, t01, om_a), edge(1, 2, t12, om_b)];
+        let cov = marginal_covariances(&poses, &edges, &[0, 1, 2]).expect("covariances");
+        let s1 = om_a.try_inverse().unwrap();
+        let a = t12.inverse().adjoint();
+        let s2 = a * s1 * a.transpose() + om_b.try_inverse().unwrap();
+        assert_eq!(cov[0], Matrix7::zeros());
+        assert!((cov[1] - s1).norm() < 1e-9 * s1.norm(), "{}", cov[1] - s1);
+        assert!((cov[2] - s2).norm() < 1e-9 * s2.norm(), "{}", cov[2] - s2);
+        assert!(marginal_covariances(&poses, &edges, &[3]).is_err());
     }
 
     /// Closed-form Jacobians give the same optimum as the quadrature ones, on a drifted graph

@@ -401,3 +401,65 @@ pub(crate) fn solve(
     }
     Ok((x, it))
 }
+
+/// Gauss–Newton marginal covariances `Σ_k = (H⁻¹)_kk` of the right perturbations `δ_k`
+/// (`T_k = T̂_k·Exp(δ_k)`) of `nodes` at `poses`, with `H` the undamped normal matrix of `edges`
+/// at `weights` and node 0 fixed (its covariance is zero). Each block is read from the solution
+/// of `H·X = E_k` for the 7 unit columns `E_k` of node k, solved in batches of nodes.
+pub(crate) fn marginal_covariances(
+    pat: &mut Pattern,
+    poses: &[Sim3],
+    edges: &[Edge],
+    weights: &[f64],
+    nodes: &[usize],
+    jr_inverse: JrInverse,
+) -> Result<Vec<Matrix7>, GeometryError> {
+    let mut out = vec![Matrix7::zeros(); nodes.len()];
+    let free: Vec<(usize, usize)> = nodes
+        .iter()
+        .enumerate()
+        .filter(|&(_, &k)| k > 0)
+        .map(|(slot, &k)| (slot, pat.pos[k - 1]))
+        .collect();
+    if free.is_empty() {
+        return Ok(out);
+    }
+    let sys = linearize(pat, poses, edges, weights, jr_inverse)?;
+    let mut vals = sys.h.clone();
+    for b in 0..pat.n_free {
+        for c in 0..7 {
+            let p = pat.diag_pos(b, c, c);
+            vals[p] += 1e-12;
+        }
+    }
+    let mat = SparseColMatRef::new(pat.symbolic.rb(), &vals);
+    let llt = pat
+        .llt
+        .factorize_numeric_llt::<f64>(
+            &mut pat.l_values,
+            mat,
+            Side::Lower,
+            Default::default(),
+            PAR,
+            MemStack::new(&mut pat.stack),
+            Default::default(),
+        )
+        .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))?;
+    const BATCH: usize = 16;
+    let dim = 7 * pat.n_free;
+    let mut scratch = MemBuffer::try_new(llt.solve_in_place_scratch::<f64>(7 * BATCH, PAR))
+        .map_err(|e| GeometryError::Solver(format!("workspace: {e:?}")))?;
+    for chunk in free.chunks(BATCH) {
+        let mut rhs = Mat::<f64>::zeros(dim, 7 * chunk.len());
+        for (c, &(_, b)) in chunk.iter().enumerate() {
+            for r in 0..7 {
+                rhs[(7 * b + r, 7 * c + r)] = 1.0;
+            }
+        }
+        llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), PAR, MemStack::new(&mut scratch));
+        for (c, &(slot, b)) in chunk.iter().enumerate() {
+            out[slot] = Matrix7::from_fn(|r, q| rhs[(7 * b + r, 7 * c + q)]);
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Odometry accuracy on TUM fr1/rpy (whole sequence, 723 frames): `loopd-client vo` with N seeds
+# (default 5: seeds 0..4), ATE after Sim(3) alignment from `loopd eval ate`, and the median.
+# DPVO's published median of 5 runs on this sequence is 0.0455 m (DPV-SLAM 0.0294 m).
+# With evo installed (EVO=path/to/evo_ape), each run is cross-checked with `evo_ape tum -as`.
+#
+# Usage: tools/bench-vo.sh [--seeds N] [--out DIR]
+# Binaries from ${CARGO_TARGET_DIR:-target}/release. Throughput: `cargo bench -p loopd-client --bench vo_fps`.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+BIN="${CARGO_TARGET_DIR:-$ROOT/target}/release"
+DS="${LOOPD_SHARED:-$ROOT/../shared}/data/tum_fr1_rpy"
+SEEDS=5
+OUT="$ROOT/target/vo"
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --seeds) SEEDS="$2"; shift 2 ;;
+    --out) OUT="$2"; shift 2 ;;
+    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+    *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+for b in loopd loopd-client; do
+  [[ -x "$BIN/$b" ]] || { echo "no $BIN/$b: run cargo build --release --workspace first" >&2; exit 1; }
+done
+mkdir -p "$OUT"
+echo "| seed | ATE rmse (m) | evo rmse (m) | wall s |"
+echo "|---|---|---|---|"
+ates=()
+for ((s = 0; s < SEEDS; s++)); do
+  est="$OUT/seed$s.tum"
+  t0=$(date +%s.%N)
+  "$BIN/loopd-client" vo --dataset "$DS" --out "$est" --seed "$s" 2> "$OUT/seed$s.log"
+  t1=$(date +%s.%N)
+  ate=$("$BIN/loopd" eval ate --ref "$DS/groundtruth.txt" --est "$est" --format tum --align sim3 --json |
+    python3 -c 'import json,sys; print("%.6f" % json.load(sys.stdin)["stats"]["rmse"])')
+  evo="-"
+  if [[ -n "${EVO:-}" ]]; then
+    evo=$("$EVO" tum "$DS/groundtruth.txt" "$est" -as 2>/dev/null | awk '$1=="rmse"{printf "%.6f", $2}')
+  fi
+  ates+=("$ate")
+  printf '| %d | %s | %s | %s |\n' "$s" "$ate" "$evo" "$(python3 -c "print(round($t1 - $t0, 1))")"
+done
+printf '%s\n' "${ates[@]}" | sort -g | awk '{a[NR]=$1} END{m=(NR%2)?a[(NR+1)/2]:(a[NR/2]+a[NR/2+1])/2; printf "median ATE of %d runs: %.4f m (DPVO 0.0455 m, DPV-SLAM 0.0294 m; target <= 0.09 m)\n", NR, m}'
