@@ -48,6 +48,11 @@ pub struct BaOptions {
     /// Image size (for DPVO's out-of-image mask).
     pub width: f64,
     pub height: f64,
+    /// Weight λ (px² per unit² of inverse depth) of a prior `λ/2·(d_k − d̄)²` pulling every
+    /// patch inverse depth towards the median d̄ of the solve's patches (taken at its start).
+    /// 0 = none, as DPVO. Under rotation-only motion the reprojections do not depend on depth,
+    /// and without it depths drift to the clamp; with parallax the data outweighs it.
+    pub depth_prior: f64,
 }
 
 /// Summary of a solve: robust cost before the first and after the last iteration.
@@ -137,6 +142,14 @@ pub fn solve(
     let np = n - t0;
     let (cost_before, _) = cost(k, opts, poses, patches, depths, edges);
     let var = |i: usize| (i >= t0).then(|| i - t0);
+    let prior_mean = if opts.depth_prior > 0.0 {
+        let mut ds: Vec<f64> = edges.iter().map(|e| depths[e.patch]).collect();
+        ds.dedup();
+        ds.sort_by(f64::total_cmp);
+        ds.get(ds.len() / 2).copied()
+    } else {
+        None
+    };
     for _ in 0..opts.iterations {
         let mut b = DMatrix::<f64>::zeros(6 * np, 6 * np);
         let mut v = DVector::<f64>::zeros(6 * np);
@@ -198,6 +211,12 @@ pub fn solve(
                 blk += cross;
                 let mut blk = b.fixed_view_mut::<6, 6>(6 * si, 6 * ti);
                 blk += cross.transpose();
+            }
+        }
+        if let Some(dm) = prior_mean {
+            for acc in &mut accs {
+                acc.c += opts.depth_prior;
+                acc.w += opts.depth_prior * (dm - depths[acc.patch]);
             }
         }
         // Schur complement on the depths.

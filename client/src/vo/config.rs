@@ -45,6 +45,13 @@ pub struct VoConfig {
     pub photometric_sigma: f64,
     /// Huber threshold on the reprojection residual (full-res px).
     pub huber_px: f64,
+    /// Weight of the bundle adjustment's prior pulling patch inverse depths towards their median
+    /// (px² per unit² of inverse depth; 0 = none, as DPVO). Not in DPVO: without it, on TUM
+    /// fr1_rpy's rotation-dominated motion, patch depths collapse towards the inverse-depth clamp
+    /// (depth 100-700x the truth for ~30 keyframes) and the trajectory's scale with them.
+    /// Measured with `tools/bench-vo.sh` (median ATE of 5 seeds): 0 → 0.0566 m, 1 → 0.0502,
+    /// 10 → 0.0493, 100 → 0.0566, 1000 → 0.0561.
+    pub depth_prior_weight: f64,
     /// Seed for patch selection and initial depths.
     pub seed: u64,
 }
@@ -68,6 +75,7 @@ impl Default for VoConfig {
             fb_max_px: 1.0,
             photometric_sigma: 10.0,
             huber_px: 2.0,
+            depth_prior_weight: 10.0,
             seed: 0,
         }
     }

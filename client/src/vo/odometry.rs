@@ -413,6 +413,7 @@ impl Odometry {
             huber_px: self.cfg.huber_px,
             width: self.width as f64,
             height: self.height as f64,
+            depth_prior: self.cfg.depth_prior_weight,
         };
         let stats = ba::solve(
             &self.k,

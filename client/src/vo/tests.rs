@@ -260,6 +260,7 @@ fn ba_converges_from_a_perturbed_start() {
         huber_px: 1e9,
         width: 640.0,
         height: 480.0,
+        depth_prior: 0.0,
     };
     let stats = ba::solve(&K, &opts, &mut poses, 2, &patches, &mut depths, &edges);
     assert!(
@@ -275,6 +276,87 @@ fn ba_converges_from_a_perturbed_start() {
     for (d, t) in depths.iter().zip(&depths_true) {
         assert!((d / t - 1.0).abs() < 1e-3, "inverse depth {d} vs {t}");
     }
+}
+
+/// The inverse-depth prior: with parallax the data outweigh it (the truth stays the optimum to
+/// within 1 %), and with a baseline of 1 mm and 0.5 px of pixel noise, where the reprojections
+/// barely depend on depth, it keeps the depths near their median instead of letting the noise
+/// scatter them towards the clamps.
+#[test]
+fn depth_prior_is_outweighed_by_parallax_and_holds_unobservable_depths() {
+    let opts = |depth_prior| BaOptions {
+        iterations: 10,
+        huber_px: 1e9,
+        width: 640.0,
+        height: 480.0,
+        depth_prior,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (truth, patches, depths_true, edges) = synthetic_scene(6, &mut rng);
+    let mut poses = truth.clone();
+    let mut depths: Vec<f64> = depths_true.iter().map(|d| d * 1.1).collect();
+    ba::solve(
+        &K,
+        &opts(10.0),
+        &mut poses,
+        2,
+        &patches,
+        &mut depths,
+        &edges,
+    );
+    let worst = depths
+        .iter()
+        .zip(&depths_true)
+        .map(|(d, t)| (d / t - 1.0).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.01, "prior biased an observable depth by {worst}");
+
+    // Rotation about the camera centre plus a 1 mm baseline: depth is nearly unobservable.
+    let n = 6;
+    let poses0: Vec<SE3> = (0..n)
+        .map(|i| {
+            let t = i as f64;
+            SE3::exp(&Vector6::new(2e-4 * t, 0.0, 0.0, 0.01 * t, 0.02 * t, 0.0))
+        })
+        .collect();
+    let mut noisy = Vec::new();
+    for (pi, p) in patches.iter().enumerate() {
+        for t in 0..n {
+            if t == p.source {
+                continue;
+            }
+            let q = project(
+                &K,
+                &transform(
+                    &(poses0[t] * poses0[p.source].inverse()),
+                    &p.ray,
+                    depths_true[pi],
+                ),
+            );
+            noisy.push(BaEdge {
+                patch: pi,
+                target: t,
+                uv: [
+                    q.x + rng.random_range(-0.5..0.5),
+                    q.y + rng.random_range(-0.5..0.5),
+                ],
+                weight: 1.0,
+            });
+        }
+    }
+    let spread = |prior: f64| {
+        let mut poses = poses0.clone();
+        let mut d = depths_true.clone();
+        ba::solve(&K, &opts(prior), &mut poses, 2, &patches, &mut d, &noisy);
+        let mut ratio: Vec<f64> = d.iter().zip(&depths_true).map(|(a, b)| a / b).collect();
+        ratio.sort_by(f64::total_cmp);
+        // Ratio of the 90th to the 10th percentile of estimated / true inverse depth.
+        ratio[ratio.len() * 9 / 10] / ratio[ratio.len() / 10]
+    };
+    let (without, with) = (spread(0.0), spread(10.0));
+    println!("inverse-depth spread p90/p10: without prior {without:.2}, with prior {with:.2}");
+    assert!(with < 5.0, "prior did not hold the depths: spread {with}");
+    assert!(without > 2.0 * with, "without {without}, with {with}");
 }
 
 #[test]
@@ -294,6 +376,7 @@ fn ba_two_iterations_reduce_the_cost_with_outliers_under_huber() {
         huber_px: 2.0,
         width: 640.0,
         height: 480.0,
+        depth_prior: 0.0,
     };
     let mut last = f64::INFINITY;
     for _ in 0..5 {

@@ -73,6 +73,9 @@ pub struct PlotArgs {
     /// Output file; `.png` or `.svg`.
     #[arg(long, short)]
     pub output: PathBuf,
+    /// Figure title (default: the two file names and the alignment).
+    #[arg(long)]
+    pub title: Option<String>,
 }
 
 /// `loopd eval loops` arguments: judge the server's loops against ground truth (see
@@ -197,7 +200,25 @@ pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
         EvalCommand::Plot(a) => {
             let (r, e) = load_pair(&a.inputs)?;
             let (aligned, _) = crate::metrics::align(&r, &e, a.inputs.align)?;
-            crate::plot::plot_trajectories(&r, &aligned, &a.output)?;
+            let name = |p: &Path| {
+                p.file_name()
+                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into())
+            };
+            let (ref_name, est_name) = (name(&a.inputs.reference), name(&a.inputs.est));
+            let align = match a.inputs.align {
+                crate::metrics::Alignment::None => "not aligned",
+                crate::metrics::Alignment::Se3 => "SE(3)-aligned",
+                crate::metrics::Alignment::Sim3 => "Sim(3)-aligned",
+            };
+            let text = crate::plot::PlotText {
+                title: a
+                    .title
+                    .clone()
+                    .unwrap_or_else(|| format!("{est_name} vs {ref_name} ({align})")),
+                reference: format!("reference: {ref_name}"),
+                estimate: format!("estimate: {est_name} ({align})"),
+            };
+            crate::plot::plot_trajectories(&r, &aligned, &text, &a.output)?;
             tracing::info!(output = %a.output.display(), "wrote plot");
             Ok(())
         }

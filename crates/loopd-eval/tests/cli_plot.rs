@@ -96,6 +96,18 @@ fn subcommands_parse_and_run() {
                     s.contains("<svg") && s.matches("<polyline").count() >= 8,
                     "8 series expected"
                 );
+                // Axis labels, legend and title are drawn as text.
+                for label in [
+                    "x (m)",
+                    "y (m)",
+                    "z (m)",
+                    "time (s)",
+                    "reference: ",
+                    "estimate: ",
+                ] {
+                    assert!(s.contains(label), "no '{label}' in the SVG");
+                }
+                assert!(s.contains("Sim(3)-aligned"), "title names the alignment");
             }
         }
     }
