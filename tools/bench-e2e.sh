@@ -245,8 +245,8 @@ ate() { # ate REF EST OUT.json
   "$LOOPD" eval ate --ref "$1" --est "$2" --format tum --align sim3 --json >"$3"
 }
 
-plot() { # plot EST OUT.png
-  "$LOOPD" eval plot --ref "$GT" --est "$1" --format tum --align sim3 --output "$2" \
+plot() { # plot EST OUT.png TITLE
+  "$LOOPD" eval plot --ref "$GT" --est "$1" --format tum --align sim3 --output "$2" --title "$3" \
     2>>"$(dirname "$2")/plot.log" || log "plot of $1 failed (see plot.log)"
 }
 
@@ -288,13 +288,13 @@ run_one() {
     ate "$GT" "$dir/traj_client.txt" "$dir/ate_client.json"
     client="$(jq .stats.rmse "$dir/ate_client.json")"
     scale="$(jq .alignment_scale "$dir/ate.json")"
-    plot "$dir/traj_client.txt" "$dir/plot_client.png"
+    plot "$dir/traj_client.txt" "$dir/plot_client.png" "$mode/$backend: client per-frame trajectory (Sim(3)-aligned)"
   else
     ate "$GT" "$dir/drifted.txt" "$dir/ate_before.json"
     before="$(jq .stats.rmse "$dir/ate_before.json")"
-    plot "$dir/drifted.txt" "$dir/plot_before.png"
+    plot "$dir/drifted.txt" "$dir/plot_before.png" "$mode/$backend: drifted poses as sent (Sim(3)-aligned)"
   fi
-  plot "$dir/traj.tum" "$dir/plot.png"
+  plot "$dir/traj.tum" "$dir/plot.png" "$mode/$backend: server's final keyframe trajectory (Sim(3)-aligned)"
   "$LOOPD" eval loops --ref "$GT" --trajectory "$dir/traj.json" --loops "$dir/loops.json" \
     --scale "$scale" --json >"$dir/loops_eval.json"
   "$LOOPD" eval loops --ref "$GT" --trajectory "$dir/traj.json" --loops "$dir/loops.json" \
