@@ -4,7 +4,10 @@
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../proto");
+    // Read at run time, not with `env!`: cargo shares one build-script binary between checkouts
+    // of the workspace that use the same target directory (its hash has the package's path
+    // relative to the workspace), so a compile-time path would name whichever checkout built it.
+    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR")?).join("../../proto");
     let files = [
         "loopd/v1/common.proto",
         "loopd/v1/sessions.proto",
