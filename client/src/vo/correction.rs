@@ -7,7 +7,7 @@
 //! and a newer keyframe b, `a_from_b` = W_a⁻¹·W_b keeps its rotation, its translation is scaled by
 //! s, and W'_b = W'_a·a_from_b'; b's inverse depths are divided by s as well. Stored relative
 //! motions of removed frames get their translation scaled by the s of the keyframe they refer to
-//! (DPV-SLAM `_rescale_deltas`).
+//! (DPV-SLAM `_rescale_deltas`), on both sides for a removed keyframe.
 
 use loopd_geometry::SE3;
 
@@ -76,9 +76,19 @@ impl Odometry {
         let keys: Vec<usize> = self.deltas.keys().copied().collect();
         let newest_anchor_id = self.kfs[ai].frame_id;
         for id in keys {
-            let s_ref = scale_of(id, &self.deltas).or((id > newest_anchor_id).then_some(s));
-            if let (Some(sr), Some(d)) = (s_ref, self.deltas.get_mut(&id)) {
-                d.frame_from_ref = scaled(&d.frame_from_ref, sr);
+            let d = self.deltas[&id];
+            let s_ref =
+                scale_of(d.ref_frame_id, &self.deltas).or((id > newest_anchor_id).then_some(s));
+            let s_next = d.next.and_then(|(nid, _, _)| {
+                scale_of(nid, &self.deltas).or((nid > newest_anchor_id).then_some(s))
+            });
+            if let Some(d) = self.deltas.get_mut(&id) {
+                if let Some(sr) = s_ref {
+                    d.frame_from_ref = scaled(&d.frame_from_ref, sr);
+                }
+                if let (Some(sn), Some(next)) = (s_next, d.next.as_mut()) {
+                    next.1 = scaled(&next.1, sn);
+                }
             }
         }
         changed

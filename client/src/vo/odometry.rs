@@ -54,10 +54,18 @@ pub(crate) struct Edge {
 
 /// A frame removed from the graph (dropped at init or removed as a keyframe): its pose is
 /// `ref_from_world`'s relative motion `frame_from_ref` applied to its reference frame's pose.
+///
+/// A removed keyframe also keeps its motion relative to the keyframe that followed it
+/// (`next`, unlike DPVO, which keeps the previous one only): the bundle adjustment goes on moving
+/// both neighbours after the removal, and a pose chained from one side alone jumps where the
+/// next keyframe starts. [`Odometry::trajectory`] blends the two chained poses by time.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Delta {
     pub ref_frame_id: usize,
     pub frame_from_ref: SE3,
+    /// The following keyframe's frame id, this frame's motion relative to it, and the blend
+    /// weight α = (t − t_ref)/(t_next − t_ref) of the pose chained from it.
+    pub next: Option<(usize, SE3, f64)>,
 }
 
 /// A keyframe that left the optimisation window (its pose no longer changes by odometry).
@@ -152,6 +160,7 @@ impl Odometry {
                 Delta {
                     ref_frame_id: last.frame_id,
                     frame_from_ref: SE3::identity(),
+                    next: None,
                 },
             );
             return FrameOutcome::Dropped;
@@ -489,15 +498,29 @@ impl Odometry {
         self.publish_stable(n.saturating_sub(self.cfg.optimization_window));
     }
 
-    /// Remove keyframe k, keeping its pose relative to keyframe k − 1.
+    /// Remove keyframe k, keeping its pose relative to keyframes k − 1 and k + 1.
     pub(crate) fn remove_keyframe(&mut self, k: usize) {
         let prev = &self.kfs[k - 1];
         let cur = &self.kfs[k];
+        let next = self.kfs.get(k + 1).map(|nx| {
+            let span = nx.timestamp_s - prev.timestamp_s;
+            let alpha = if span > 0.0 {
+                ((cur.timestamp_s - prev.timestamp_s) / span).clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
+            (
+                nx.frame_id,
+                cur.camera_from_world * nx.camera_from_world.inverse(),
+                alpha,
+            )
+        });
         self.deltas.insert(
             cur.frame_id,
             Delta {
                 ref_frame_id: prev.frame_id,
                 frame_from_ref: cur.camera_from_world * prev.camera_from_world.inverse(),
+                next,
             },
         );
         self.edges.retain(|e| e.source != k && e.target != k);
@@ -555,22 +578,54 @@ impl Odometry {
     }
 
     /// `world_from_camera` of every frame seen so far, by frame id: keyframes directly, removed
-    /// frames through their chain of relative motions. Frames whose chain ends nowhere are left out.
+    /// frames through their relative motions. A removed keyframe's pose is
+    /// `A·Exp(α·Log(A⁻¹·B))` (as `camera_from_world`) of the poses A chained from its previous and
+    /// B from its following keyframe, α its time between them; with one side only, that side's.
+    /// Frames whose chain ends nowhere are left out.
     pub fn trajectory(&self) -> std::collections::BTreeMap<usize, SE3> {
-        let mut cw: std::collections::BTreeMap<usize, SE3> = self
+        let mut cw: std::collections::HashMap<usize, SE3> = self
             .kfs
             .iter()
             .map(|k| (k.frame_id, k.camera_from_world))
             .collect();
         let mut ids: Vec<usize> = self.deltas.keys().copied().collect();
         ids.sort_unstable();
-        // Deltas refer to earlier frames, so resolving in id order always finds the reference.
         for id in ids {
-            let d = self.deltas[&id];
-            if let Some(r) = cw.get(&d.ref_frame_id).copied() {
-                cw.insert(id, d.frame_from_ref * r);
-            }
+            self.resolve(id, &mut cw, 0);
         }
         cw.into_iter().map(|(id, p)| (id, p.inverse())).collect()
+    }
+
+    /// `camera_from_world` of frame `id`, memoised in `cw`. A delta only refers to frames that
+    /// were keyframes when it was made, so they were removed later, if at all: the recursion
+    /// follows strictly later removals and ends (`depth` guards against a corrupt state).
+    fn resolve(
+        &self,
+        id: usize,
+        cw: &mut std::collections::HashMap<usize, SE3>,
+        depth: usize,
+    ) -> Option<SE3> {
+        if let Some(p) = cw.get(&id) {
+            return Some(*p);
+        }
+        let d = *self.deltas.get(&id)?;
+        if depth > self.deltas.len() {
+            return None;
+        }
+        let a = self
+            .resolve(d.ref_frame_id, cw, depth + 1)
+            .map(|r| d.frame_from_ref * r);
+        let b = d.next.and_then(|(nid, frame_from_next, alpha)| {
+            self.resolve(nid, cw, depth + 1)
+                .map(|r| (frame_from_next * r, alpha))
+        });
+        let pose = match (a, b) {
+            (Some(a), Some((b, alpha))) => a * SE3::exp(&((a.inverse() * b).log() * alpha)),
+            (Some(a), None) => a,
+            (None, Some((b, _))) => b,
+            (None, None) => return None,
+        };
+        cw.insert(id, pose);
+        Some(pose)
     }
 }

@@ -446,6 +446,51 @@ fn motion_magnitude_is_dpvos_half_full_half_translation_flow() {
     assert!((vo.motion_magnitude(0, 1) - 25.0).abs() < 1e-9);
 }
 
+/// A removed keyframe follows both neighbours: when the bundle adjustment later moves the next
+/// keyframe, the removed frame moves by its share of the time between them (here half), where
+/// DPVO's one-sided chain would leave it behind and jump at the next keyframe.
+#[test]
+fn removed_keyframe_pose_blends_both_neighbours() {
+    let at = |x: f64| {
+        SE3::from_parts(
+            nalgebra::UnitQuaternion::identity(),
+            Vector3::new(-x, 0.0, 0.0),
+        )
+    };
+    // camera_from_world of cameras at x = 0, 1, 2 (frames 0, 1, 2 at 30 Hz).
+    let mut vo = synthetic_odometry(&[at(0.0), at(1.0), at(2.0)]);
+    vo.remove_keyframe(1);
+    assert_eq!(vo.kfs.len(), 2);
+    // Frame 2 moves to x = 2.3 after the removal.
+    vo.kfs[1].camera_from_world = at(2.3);
+    let traj = vo.trajectory();
+    let x1 = traj[&1].translation.x;
+    assert!(
+        (x1 - 1.15).abs() < 1e-9,
+        "removed frame at x = {x1}, expected 1.15"
+    );
+    assert!((traj[&2].translation.x - 2.3).abs() < 1e-12);
+    // A correction with scale 2 scales both stored relative motions.
+    let n = vo.apply_corrections(&[
+        super::KeyframeCorrection {
+            frame_id: 0,
+            world_from_camera: at(0.0).inverse(),
+            scale: 2.0,
+        },
+        super::KeyframeCorrection {
+            frame_id: 2,
+            world_from_camera: at(4.6).inverse(),
+            scale: 2.0,
+        },
+    ]);
+    assert_eq!(n, 2);
+    let x1 = vo.trajectory()[&1].translation.x;
+    assert!(
+        (x1 - 2.3).abs() < 1e-9,
+        "after the correction x = {x1}, expected 2.3"
+    );
+}
+
 #[test]
 fn keyframe_removal_follows_dpvos_rule() {
     // Slow motion: 1 cm per frame at 2 m depth ≈ 2.5 px flow per frame ≪ 60 px → keyframe n−4
