@@ -220,9 +220,15 @@ fn synthetic_scene(
             depths.push(1.0 / rng.random_range(1.0..4.0));
         }
     }
+    let edges = observe(&poses, &patches, &depths);
+    (poses, patches, depths, edges)
+}
+
+/// Exact observations of every patch in every other frame (weight 1), ordered by patch.
+fn observe(poses: &[SE3], patches: &[BaPatch], depths: &[f64]) -> Vec<BaEdge> {
     let mut edges = Vec::new();
     for (pi, p) in patches.iter().enumerate() {
-        for t in 0..n {
+        for t in 0..poses.len() {
             if t == p.source {
                 continue;
             }
@@ -238,7 +244,7 @@ fn synthetic_scene(
             });
         }
     }
-    (poses, patches, depths, edges)
+    edges
 }
 
 #[test]
@@ -319,30 +325,10 @@ fn depth_prior_is_outweighed_by_parallax_and_holds_unobservable_depths() {
             SE3::exp(&Vector6::new(2e-4 * t, 0.0, 0.0, 0.01 * t, 0.02 * t, 0.0))
         })
         .collect();
-    let mut noisy = Vec::new();
-    for (pi, p) in patches.iter().enumerate() {
-        for t in 0..n {
-            if t == p.source {
-                continue;
-            }
-            let q = project(
-                &K,
-                &transform(
-                    &(poses0[t] * poses0[p.source].inverse()),
-                    &p.ray,
-                    depths_true[pi],
-                ),
-            );
-            noisy.push(BaEdge {
-                patch: pi,
-                target: t,
-                uv: [
-                    q.x + rng.random_range(-0.5..0.5),
-                    q.y + rng.random_range(-0.5..0.5),
-                ],
-                weight: 1.0,
-            });
-        }
+    let mut noisy = observe(&poses0, &patches, &depths_true);
+    for e in &mut noisy {
+        e.uv[0] += rng.random_range(-0.5..0.5);
+        e.uv[1] += rng.random_range(-0.5..0.5);
     }
     let spread = |prior: f64| {
         let mut poses = poses0.clone();

@@ -17,7 +17,8 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::prelude::*;
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
 };
 use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
@@ -308,36 +309,55 @@ fn linearize(
     Ok(sys)
 }
 
+/// Numeric Cholesky factorisation of `H` damped as `H_jj ← (1 + λ)·H_jj + 1e-12` (Marquardt;
+/// λ = 0 factorises `H` itself). `h` holds the undamped lower-triangle values in `symbolic`'s
+/// layout, where each column starts with its diagonal entry; `vals` is the scratch they are damped
+/// in. Takes the pattern's fields apart so that the factor (borrowing `llt` and `l_values`) leaves
+/// the caller free to use another buffer for the solves.
+fn factorize<'a>(
+    llt: &'a SymbolicCholesky<usize>,
+    l_values: &'a mut [f64],
+    symbolic: &SymbolicSparseColMat<usize>,
+    stack: &mut MemBuffer,
+    h: &[f64],
+    vals: &mut Vec<f64>,
+    lambda: f64,
+) -> Result<LltRef<'a, usize, f64>, GeometryError> {
+    vals.clear();
+    vals.extend_from_slice(h);
+    for &p in &symbolic.col_ptr()[..symbolic.ncols()] {
+        vals[p] = vals[p] * (1.0 + lambda) + 1e-12;
+    }
+    let mat = SparseColMatRef::new(symbolic.rb(), vals);
+    llt.factorize_numeric_llt::<f64>(
+        l_values,
+        mat,
+        Side::Lower,
+        Default::default(),
+        PAR,
+        MemStack::new(stack),
+        Default::default(),
+    )
+    .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))
+}
+
 fn solve_damped(
     pat: &mut Pattern,
     sys: &System,
     vals: &mut Vec<f64>,
     lambda: f64,
 ) -> Result<Vec<Vector7>, GeometryError> {
-    vals.clone_from(&sys.h);
-    for b in 0..pat.n_free {
-        for c in 0..7 {
-            let p = pat.diag_pos(b, c, c);
-            vals[p] = vals[p] * (1.0 + lambda) + 1e-12;
-        }
-    }
-    let par = PAR;
-    let mat = SparseColMatRef::new(pat.symbolic.rb(), vals);
-    let stack = MemStack::new(&mut pat.stack);
-    let llt = pat
-        .llt
-        .factorize_numeric_llt::<f64>(
-            &mut pat.l_values,
-            mat,
-            Side::Lower,
-            Default::default(),
-            par,
-            stack,
-            Default::default(),
-        )
-        .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))?;
+    let llt = factorize(
+        &pat.llt,
+        &mut pat.l_values,
+        &pat.symbolic,
+        &mut pat.stack,
+        &sys.h,
+        vals,
+        lambda,
+    )?;
     let mut rhs = Mat::<f64>::from_fn(7 * pat.n_free, 1, |i, _| -sys.grad[i]);
-    llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), par, MemStack::new(&mut pat.stack));
+    llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), PAR, MemStack::new(&mut pat.stack));
     Ok(pat
         .pos
         .iter()
@@ -425,28 +445,18 @@ pub(crate) fn marginal_covariances(
         return Ok(out);
     }
     let sys = linearize(pat, poses, edges, weights, jr_inverse)?;
-    let mut vals = sys.h.clone();
-    for b in 0..pat.n_free {
-        for c in 0..7 {
-            let p = pat.diag_pos(b, c, c);
-            vals[p] += 1e-12;
-        }
-    }
-    let mat = SparseColMatRef::new(pat.symbolic.rb(), &vals);
-    let llt = pat
-        .llt
-        .factorize_numeric_llt::<f64>(
-            &mut pat.l_values,
-            mat,
-            Side::Lower,
-            Default::default(),
-            PAR,
-            MemStack::new(&mut pat.stack),
-            Default::default(),
-        )
-        .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))?;
-    const BATCH: usize = 16;
     let dim = 7 * pat.n_free;
+    let mut vals = Vec::new();
+    let llt = factorize(
+        &pat.llt,
+        &mut pat.l_values,
+        &pat.symbolic,
+        &mut pat.stack,
+        &sys.h,
+        &mut vals,
+        0.0,
+    )?;
+    const BATCH: usize = 16;
     let mut scratch = MemBuffer::try_new(llt.solve_in_place_scratch::<f64>(7 * BATCH, PAR))
         .map_err(|e| GeometryError::Solver(format!("workspace: {e:?}")))?;
     for chunk in free.chunks(BATCH) {
