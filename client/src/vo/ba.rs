@@ -49,7 +49,8 @@ pub struct BaOptions {
     pub width: f64,
     pub height: f64,
     /// Weight λ (px² per unit² of inverse depth) of a prior `λ/2·(d_k − d̄)²` pulling every
-    /// patch inverse depth towards the median d̄ of the solve's patches (taken at its start).
+    /// patch inverse depth towards the median d̄ of the solve's patch depths (taken at its start;
+    /// patches sharing one initial depth count once, see `solve`).
     /// 0 = none, as DPVO. Under rotation-only motion the reprojections do not depend on depth,
     /// and without it depths drift to the clamp; with parallax the data outweighs it.
     pub depth_prior: f64,
@@ -143,6 +144,11 @@ pub fn solve(
     let (cost_before, _) = cost(k, opts, poses, patches, depths, edges);
     let var = |i: usize| (i >= t0).then(|| i - t0);
     let prior_mean = if opts.depth_prior > 0.0 {
+        // Edges are grouped by patch, so `dedup` keeps one value per patch, and one per run of
+        // neighbouring patches with the same depth: a new frame's patches, which all start at
+        // one initial depth, count once, and d̄ follows the depths the adjustment has refined.
+        // (A plain median over every patch measured worse: `tools/bench-vo.sh` median ATE
+        // 0.0537 m against 0.0490 m.)
         let mut ds: Vec<f64> = edges.iter().map(|e| depths[e.patch]).collect();
         ds.dedup();
         ds.sort_by(f64::total_cmp);
