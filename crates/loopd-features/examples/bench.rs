@@ -142,12 +142,12 @@ fn main() -> anyhow::Result<()> {
     let glue = LightGlue::from_models_dir(&dir, &device)?;
     let rate = faer_rate(threads);
 
-    let host_conv = disk.clone().with_host_conv();
+    let burn_conv = disk.clone().with_burn_conv();
     let mut rust_disk = Vec::new();
     for p in [&img640, &img960a] {
         let img = RgbF32::open(p)?;
         let (t, _) = time(reps, || disk.extract(&img, &DiskConfig::default()));
-        let (tb, _) = time(reps, || host_conv.extract(&img, &DiskConfig::default()));
+        let (tb, _) = time(reps, || burn_conv.extract(&img, &DiskConfig::default()));
         rust_disk.push((img.width, img.height, t, tb));
     }
     let after_disk = peak_rss_mib();
@@ -210,7 +210,7 @@ fn main() -> anyhow::Result<()> {
     for (i, (w, h, t, tb)) in rust_disk.iter().enumerate() {
         let tp = py["disk"][i]["seconds"].as_f64().unwrap_or(f64::NAN);
         let f = disk_flops(*w, *h);
-        for (label, t) in [("burn-flex conv", *t), ("im2col + faer conv", *tb)] {
+        for (label, t) in [("fused host conv blocks", *t), ("burn-flex ops", *tb)] {
             println!(
                 "| DISK {w}×{h} ({label}) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | |",
                 t / tp,

@@ -12,6 +12,7 @@
 
 mod conv_cpu;
 pub mod detect;
+mod resample_cpu;
 pub mod unet;
 
 use std::path::Path;
@@ -92,10 +93,10 @@ impl Disk {
         })
     }
 
-    /// Run the convolutions as im2col + faer GEMM on the CPU device instead of burn-flex's
-    /// convolution (opt-in; for benchmarks and cross-checks).
-    pub fn with_host_conv(mut self) -> Self {
-        self.unet = self.unet.with_host_conv();
+    /// Run the U-Net's conv blocks with burn's own operations instead of the fused host kernel
+    /// that the CPU device uses by default (for benchmarks and cross-checks).
+    pub fn with_burn_conv(mut self) -> Self {
+        self.unet = self.unet.with_burn_conv();
         self
     }
 

@@ -11,7 +11,8 @@ use burn::tensor::module::{avg_pool2d, conv2d, interpolate};
 use burn::tensor::ops::{AvgPoolOptions, ConvOptions, InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor, activation::prelu};
 
-use super::conv_cpu::HostConv;
+use super::conv_cpu::{HostConv, PaddedInput};
+use super::resample_cpu::{avg_pool2, upsample2};
 use crate::error::Result;
 use crate::nn::{download, upload};
 use crate::weights::Checkpoint;
@@ -32,9 +33,8 @@ struct ConvBlock {
     prelu: Option<Tensor<1>>,
     weight: Tensor<4>,
     bias: Tensor<1>,
-    /// The same convolution as im2col + faer GEMM (opt-in on burn's CPU device).
-    host: Option<HostConv>,
-    use_host: bool,
+    /// The fused host version of the block (burn's CPU device), with its PReLU slopes.
+    host: Option<(HostConv, Option<Vec<f32>>)>,
 }
 
 impl ConvBlock {
@@ -46,14 +46,12 @@ impl ConvBlock {
         gated: bool,
         device: &Device,
     ) -> Result<Self> {
-        let prelu = if gated {
-            Some(upload(
+        let alpha = if gated {
+            Some(
                 ck.get(&format!("{prefix}.1.weight"), &[c_in])?
                     .values
                     .clone(),
-                [c_in],
-                device,
-            ))
+            )
         } else {
             None
         };
@@ -62,40 +60,46 @@ impl ConvBlock {
             &[c_out, c_in, KERNEL, KERNEL],
         )?;
         let b = ck.get(&format!("{prefix}.3.bias"), &[c_out])?;
-        let host = (*device == Device::flex())
-            .then(|| HostConv::new(w.values.clone(), b.values.clone(), c_in, c_out, KERNEL));
+        let host = (*device == Device::flex()).then(|| {
+            (
+                HostConv::new(&w.values, &b.values, c_in, c_out),
+                alpha.clone(),
+            )
+        });
         Ok(Self {
-            prelu,
+            prelu: alpha.map(|a| upload(a, [c_in], device)),
             weight: upload(w.values.clone(), [c_out, c_in, KERNEL, KERNEL], device),
             bias: upload(b.values.clone(), [c_out], device),
             host,
-            use_host: false,
         })
     }
 
-    fn forward(&self, x: Tensor<4>) -> Result<Tensor<4>> {
+    /// The fused host block on the channel-wise concatenation of `inputs`, each `(values, C_k)`
+    /// with `C_k` row-major `h × w` planes. Only for blocks loaded on the CPU device.
+    fn forward_host(&self, inputs: &[(&[f32], usize)], h: usize, w: usize) -> Vec<f32> {
+        let (conv, alpha) = self.host.as_ref().expect("host block");
+        let planes: Vec<&[f32]> = inputs
+            .iter()
+            .flat_map(|&(v, c)| v[..c * h * w].chunks(h * w))
+            .collect();
+        conv.forward(&PaddedInput::new(&planes, h, w, alpha.as_deref()))
+    }
+
+    /// The block on the channel-wise concatenation of `inputs` (each `[B, C_k, H, W]`) with
+    /// burn's operations.
+    fn forward(&self, inputs: Vec<Tensor<4>>) -> Tensor<4> {
+        let x = Tensor::cat(inputs, 1);
         let x = match &self.prelu {
             Some(alpha) => prelu(instance_norm(x), alpha.clone()),
             None => x,
         };
-        if let Some(host) = self.host.as_ref().filter(|_| self.use_host) {
-            let [b, c, h, w] = x.dims();
-            let device = x.device();
-            let values = download(x)?;
-            let mut out = Vec::with_capacity(b * self.bias.dims()[0] * h * w);
-            for s in 0..b {
-                out.extend(host.forward(&values[s * c * h * w..(s + 1) * c * h * w], h, w));
-            }
-            let c_out = out.len() / (b * h * w);
-            return Ok(upload(out, [b, c_out, h, w], &device));
-        }
         let pad = KERNEL / 2;
-        Ok(conv2d(
+        conv2d(
             x,
             self.weight.clone(),
             Some(self.bias.clone()),
             ConvOptions::new([1, 1], [pad, pad], [1, 1], 1),
-        ))
+        )
     }
 }
 
@@ -155,25 +159,27 @@ impl Unet {
         Ok(Self { down, up })
     }
 
-    /// Run the convolutions as im2col + faer GEMM on the host (CPU device only; a no-op
-    /// elsewhere). Off by default: measured slower than burn-flex's convolution on this
-    /// machine (see the crate's bench example).
-    pub fn with_host_conv(mut self) -> Self {
+    /// Run the blocks with burn's own operations instead of the fused host kernel (a no-op off
+    /// the CPU device, where burn's are always used); for comparisons.
+    pub fn with_burn_conv(mut self) -> Self {
         for b in self.down.iter_mut().chain(self.up.iter_mut()) {
-            b.use_host = b.host.is_some();
+            b.host = None;
         }
         self
     }
 
     /// `x`: `[B, 3, H, W]` with H, W multiples of [`SIZE_DIVISOR`] → `[B, 129, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Result<Tensor<4>> {
+        if self.down.iter().chain(&self.up).all(|b| b.host.is_some()) {
+            return self.forward_host(x);
+        }
         let mut skips = Vec::with_capacity(self.down.len());
         let mut f = x;
         for (i, block) in self.down.iter().enumerate() {
             if i > 0 {
                 f = avg_pool2d(f, AvgPoolOptions::new([2, 2]).with_stride([2, 2]));
             }
-            f = block.forward(f)?;
+            f = block.forward(vec![f]);
             skips.push(f.clone());
         }
         // skips = [d0 (16, 1/1), d1 (32, 1/2), d2 (64, 1/4), d3 (64, 1/8), d4 (64, 1/16)]
@@ -187,8 +193,40 @@ impl Unet {
                     .with_output_size([2 * h, 2 * w]),
             );
             let hor = skips.pop().expect("one skip per up block");
-            f = block.forward(Tensor::cat(vec![up, hor], 1))?;
+            f = block.forward(vec![up, hor]);
         }
         Ok(f)
+    }
+
+    /// [`Unet::forward`] on the host (burn's CPU device): the same operations on row-major
+    /// planes, with each conv block fused (see `conv_cpu`), one sample at a time.
+    fn forward_host(&self, x: Tensor<4>) -> Result<Tensor<4>> {
+        let [b, _, h0, w0] = x.dims();
+        let device = x.device();
+        let input = download(x)?;
+        let per_sample = input.len() / b.max(1);
+        let mut out = Vec::with_capacity(b * UP[3] * h0 * w0);
+        for sample in input.chunks(per_sample) {
+            let (mut h, mut w) = (h0, w0);
+            let mut f = self.down[0].forward_host(&[(sample, 3)], h, w);
+            let mut skips = Vec::with_capacity(self.down.len());
+            for block in &self.down[1..] {
+                let c = f.len() / (h * w);
+                let pooled = avg_pool2(&f, c, h, w);
+                skips.push((f, h, w));
+                (h, w) = (h / 2, w / 2);
+                f = block.forward_host(&[(&pooled, c)], h, w);
+            }
+            for block in &self.up {
+                let c = f.len() / (h * w);
+                let up = upsample2(&f, c, h, w);
+                let (hor, hh, hw) = skips.pop().expect("one skip per up block");
+                (h, w) = (hh, hw);
+                f = block.forward_host(&[(&up, c), (&hor, hor.len() / (h * w))], h, w);
+            }
+            out.extend(f);
+        }
+        let c = out.len() / (b * h0 * w0);
+        Ok(upload(out, [b, c, h0, w0], &device))
     }
 }
