@@ -32,6 +32,9 @@ pub(crate) fn download<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
 pub(crate) struct Linear {
     w_in_out: Tensor<2>,
     bias: Option<Tensor<2>>,
+    /// On burn's CPU device: `W` as row-major `[in, out]` and the bias, for a faer GEMM
+    /// (multi-threaded, AVX-512 where the host has it; burn-flex's matmul measured ~2× slower).
+    host: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl Linear {
@@ -49,9 +52,16 @@ impl Linear {
                 t[i * n_out + o] = weight_out_in[o * n_in + i];
             }
         }
+        let host = (*device == Device::flex()).then(|| {
+            (
+                t.clone(),
+                bias.map_or_else(|| vec![0.0; n_out], <[f32]>::to_vec),
+            )
+        });
         Self {
             w_in_out: upload(t, [n_in, n_out], device),
             bias: bias.map(|b| upload(b.to_vec(), [1, n_out], device)),
+            host,
         }
     }
 
@@ -81,11 +91,39 @@ impl Linear {
 
     /// `x`: `[n, in]` -> `[n, out]`.
     pub(crate) fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        if self.host.is_some()
+            && let Ok(values) = x.clone().into_data().try_into_vec::<f32>()
+            && let Some(y) = self.forward_host(&values)
+        {
+            let n = x.dims()[0];
+            let n_out = y.len() / n.max(1);
+            return upload(y, [n, n_out], &x.device());
+        }
         let y = x.matmul(self.w_in_out.clone());
         match &self.bias {
             Some(b) => y + b.clone(),
             None => y,
         }
+    }
+}
+
+impl Linear {
+    /// The layer on row-major `[n, in]` host values (CPU device only; `None` elsewhere), as a
+    /// faer GEMM: `y = b + x W`.
+    pub(crate) fn forward_host(&self, x: &[f32]) -> Option<Vec<f32>> {
+        let (w, b) = self.host.as_ref()?;
+        let (n_out, n_in) = (b.len(), w.len() / b.len());
+        let n = x.len() / n_in;
+        let mut y: Vec<f32> = b.iter().copied().cycle().take(n * n_out).collect();
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
+            faer::Accum::Add,
+            faer::MatRef::from_row_major_slice(x, n, n_in),
+            faer::MatRef::from_row_major_slice(w, n_in, n_out),
+            1.0,
+            faer::Par::rayon(0),
+        );
+        Some(y)
     }
 }
 
@@ -95,6 +133,8 @@ impl Linear {
 pub(crate) struct LayerNorm {
     gamma: Tensor<2>,
     beta: Tensor<2>,
+    /// `(γ, β)` on the host, for the host kernels of the CPU device.
+    pub(crate) host: (Vec<f32>, Vec<f32>),
 }
 
 impl LayerNorm {
@@ -104,6 +144,7 @@ impl LayerNorm {
         Ok(Self {
             gamma: upload(g.values.clone(), [1, dim], device),
             beta: upload(b.values.clone(), [1, dim], device),
+            host: (g.values.clone(), b.values.clone()),
         })
     }
 

@@ -15,8 +15,9 @@
 use burn::tensor::activation::{gelu, softmax};
 use burn::tensor::{Device, Tensor};
 
+use super::{attention_cpu, host_ops};
 use crate::error::Result;
-use crate::nn::{LayerNorm, Linear, upload};
+use crate::nn::{LayerNorm, Linear, download, upload};
 use crate::weights::Checkpoint;
 
 /// Descriptor dimension inside LightGlue.
@@ -84,6 +85,11 @@ fn apply_rotary(enc: &Encoding, t: Tensor<3>) -> Tensor<3> {
     t.clone() * enc.cos.clone() + rotate_half(t) * enc.sin.clone()
 }
 
+/// Whether attention runs on the host kernels (burn's CPU device).
+fn on_host(x: &Tensor<2>) -> bool {
+    x.device() == Device::flex()
+}
+
 /// `[n, 256]` → `[4, n, 64]`.
 fn split_heads(x: Tensor<2>) -> Tensor<3> {
     let [n, _] = x.dims();
@@ -120,6 +126,22 @@ impl Ffn {
         })
     }
 
+    /// [`Ffn::residual`] on row-major host values (CPU device only).
+    fn residual_host(&self, x: &[f32], message: &[f32]) -> Vec<f32> {
+        let mut cat = Vec::with_capacity(2 * x.len());
+        for (a, b) in x.chunks(DIM).zip(message.chunks(DIM)) {
+            cat.extend_from_slice(a);
+            cat.extend_from_slice(b);
+        }
+        let mut h = host_linear(&self.l0, &cat);
+        host_ops::layer_norm_gelu(&mut h, &self.norm.host.0, &self.norm.host.1);
+        let mut y = host_linear(&self.l3, &h);
+        for (o, &v) in y.iter_mut().zip(x) {
+            *o += v;
+        }
+        y
+    }
+
     /// `x + FFN([x, message])`.
     fn residual(&self, x: Tensor<2>, message: Tensor<2>) -> Tensor<2> {
         let h = self.l0.forward(Tensor::cat(vec![x.clone(), message], 1));
@@ -147,8 +169,14 @@ impl SelfBlock {
         })
     }
 
-    pub(crate) fn forward(&self, x: Tensor<2>, enc: &Encoding) -> Tensor<2> {
+    pub(crate) fn forward(&self, x: Tensor<2>, enc: &Encoding) -> Result<Tensor<2>> {
         let [n, _] = x.dims();
+        if on_host(&x) {
+            let device = x.device();
+            let (cos, sin) = (download(enc.cos.clone())?, download(enc.sin.clone())?);
+            let y = self.forward_host(&download(x)?, n, (&cos, &sin));
+            return Ok(upload(y, [n, DIM], &device));
+        }
         let qkv = self.wqkv.forward(x.clone());
         let q = split_heads(qkv.clone().slice([0..n, 0..DIM]));
         let k = split_heads(qkv.clone().slice([0..n, DIM..2 * DIM]));
@@ -156,10 +184,31 @@ impl SelfBlock {
         let q = apply_rotary(enc, q);
         let k = apply_rotary(enc, k);
         let scale = (HEAD_DIM as f64).powf(-0.5);
-        let attn = softmax(q.matmul(k.swap_dims(1, 2)) * scale, 2);
-        let message = self.out_proj.forward(merge_heads(attn.matmul(v)));
-        self.ffn.residual(x, message)
+        let heads = softmax(q.matmul(k.swap_dims(1, 2)) * scale, 2).matmul(v);
+        let message = self.out_proj.forward(merge_heads(heads));
+        Ok(self.ffn.residual(x, message))
     }
+}
+
+impl SelfBlock {
+    /// [`SelfBlock::forward`] on row-major `[n, 256]` host values, with the encoding's
+    /// `(cos, sin)` as `[n, 64]` (CPU device only).
+    fn forward_host(&self, x: &[f32], n: usize, rotary: (&[f32], &[f32])) -> Vec<f32> {
+        let qkv = host_linear(&self.wqkv, x);
+        let q = host_ops::split_heads(&qkv, n, 3 * DIM, 0, 1.0, Some(rotary));
+        let k = host_ops::split_heads(&qkv, n, 3 * DIM, DIM, 1.0, Some(rotary));
+        let v = host_ops::split_heads(&qkv, n, 3 * DIM, 2 * DIM, 1.0, None);
+        let scale = (HEAD_DIM as f32).powf(-0.5);
+        let heads = attention_cpu::self_attention(&q, &k, &v, (HEADS, n, HEAD_DIM), scale);
+        let message = host_linear(&self.out_proj, &host_ops::merge_heads(&heads, n));
+        self.ffn.residual_host(x, &message)
+    }
+}
+
+/// A linear layer of a block loaded on the CPU device (which keeps host weights).
+fn host_linear(l: &Linear, x: &[f32]) -> Vec<f32> {
+    l.forward_host(x)
+        .expect("layers on the CPU device keep host weights")
 }
 
 /// Reorder `Wqkv` rows from PyTorch's `(head, dim, {q,k,v})` layout (row `h·192 + d·3 + c`) to
@@ -199,18 +248,42 @@ impl CrossBlock {
         })
     }
 
-    pub(crate) fn forward(&self, x0: Tensor<2>, x1: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    pub(crate) fn forward(&self, x0: Tensor<2>, x1: Tensor<2>) -> Result<(Tensor<2>, Tensor<2>)> {
+        if on_host(&x0) {
+            let ([n, _], [m, _], device) = (x0.dims(), x1.dims(), x0.device());
+            let (y0, y1) = self.forward_host(&download(x0)?, n, &download(x1)?, m);
+            return Ok((upload(y0, [n, DIM], &device), upload(y1, [m, DIM], &device)));
+        }
         let s = (HEAD_DIM as f64).powf(-0.25);
         let qk0 = split_heads(self.to_qk.forward(x0.clone())) * s;
         let qk1 = split_heads(self.to_qk.forward(x1.clone())) * s;
         let v0 = split_heads(self.to_v.forward(x0.clone()));
         let v1 = split_heads(self.to_v.forward(x1.clone()));
-        let sim = qk0.matmul(qk1.swap_dims(1, 2)); // [4, m, n]
+        let sim = qk0.matmul(qk1.swap_dims(1, 2)); // [4, n, m]
         let m0 = softmax(sim.clone(), 2).matmul(v1);
         let m1 = softmax(sim.swap_dims(1, 2), 2).matmul(v0);
         let m0 = self.to_out.forward(merge_heads(m0));
         let m1 = self.to_out.forward(merge_heads(m1));
-        (self.ffn.residual(x0, m0), self.ffn.residual(x1, m1))
+        Ok((self.ffn.residual(x0, m0), self.ffn.residual(x1, m1)))
+    }
+}
+
+impl CrossBlock {
+    /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`.
+    fn forward_host(&self, x0: &[f32], n: usize, x1: &[f32], m: usize) -> (Vec<f32>, Vec<f32>) {
+        let s = (HEAD_DIM as f32).powf(-0.25);
+        let heads = |x: &[f32], rows: usize, l: &Linear, scale: f32| {
+            host_ops::split_heads(&host_linear(l, x), rows, DIM, 0, scale, None)
+        };
+        let (a, b) = (heads(x0, n, &self.to_qk, s), heads(x1, m, &self.to_qk, s));
+        let (v0, v1) = (heads(x0, n, &self.to_v, 1.0), heads(x1, m, &self.to_v, 1.0));
+        let (m0, m1) = attention_cpu::cross_attention(&a, &b, &v0, &v1, (HEADS, n, m, HEAD_DIM));
+        let m0 = host_linear(&self.to_out, &host_ops::merge_heads(&m0, n));
+        let m1 = host_linear(&self.to_out, &host_ops::merge_heads(&m1, m));
+        (
+            self.ffn.residual_host(x0, &m0),
+            self.ffn.residual_host(x1, &m1),
+        )
     }
 }
 

@@ -11,6 +11,8 @@
 //! * The assignment head of the last layer run gives the matches ([`assign`]).
 
 pub mod assign;
+mod attention_cpu;
+mod host_ops;
 pub mod layers;
 
 use std::path::Path;
@@ -231,9 +233,9 @@ impl LightGlue {
                 break;
             }
             let layer = &self.layers[i];
-            let x0 = layer.self_attn.forward(d0, &e0);
-            let x1 = layer.self_attn.forward(d1, &e1);
-            (d0, d1) = layer.cross_attn.forward(x0, x1);
+            let x0 = layer.self_attn.forward(d0, &e0)?;
+            let x1 = layer.self_attn.forward(d1, &e1)?;
+            (d0, d1) = layer.cross_attn.forward(x0, x1)?;
             if i == N_LAYERS - 1 {
                 continue;
             }

@@ -1,0 +1,395 @@
+//! LightGlue's attention on the host (burn's CPU device), one head at a time: the similarity as
+//! one faer GEMM, the softmax in place with rayon, the weighted sum as a second GEMM, with the
+//! softmax's normalisation applied to the (small) result rather than to the matrix.
+//!
+//! Inputs are row-major `[heads, n, d]` (burn's layout after `split_heads`).
+//! * self: `out_h = softmax_rows(s · Q_h K_hᵀ) V_h`;
+//! * cross: `S_h = A_h B_hᵀ`, `m₀_h = softmax_rows(S_h) V1_h`, `m₁_h = softmax_rows(S_hᵀ) V0_h`.
+//!
+//! Softmax is `exp(x − max) / Σ exp(x − max)` with the max over the same row (or column), as
+//! PyTorch computes it.
+
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+/// Rows per rayon task in the softmax passes.
+const ROWS_PER_TASK: usize = 32;
+
+fn heads_of<'a>(
+    x: &'a [f32],
+    heads: usize,
+    n: usize,
+    d: usize,
+) -> impl Iterator<Item = MatRef<'a, f32>> {
+    debug_assert_eq!(x.len(), heads * n * d);
+    x.chunks(n * d)
+        .map(move |h| MatRef::from_row_major_slice(h, n, d))
+}
+
+/// `dst = lhs · rhsᵀ` (row-major `n × m`).
+fn gemm_nt(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+    let (n, m) = (lhs.nrows(), rhs.nrows());
+    let dst = MatMut::from_row_major_slice_mut(dst, n, m);
+    faer::linalg::matmul::matmul(
+        dst,
+        Accum::Replace,
+        lhs,
+        rhs.transpose(),
+        1.0,
+        Par::rayon(0),
+    );
+}
+
+/// `dst = lhs · rhs`, `lhs` given as a row-major `n × k` slice or its transpose.
+fn gemm(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+    let dst = MatMut::from_row_major_slice_mut(dst, lhs.nrows(), rhs.ncols());
+    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::rayon(0));
+}
+
+/// Lanes of the explicit partial sums and maxima (one AVX-512 register of f32).
+const LANES: usize = 16;
+
+/// `e^x` for f32 with Cephes' `expf` polynomial: `x = k·ln 2 + r`, `|r| ≤ ln 2 / 2`,
+/// `e^r = 1 + r + r²·P(r)`, `e^x = 2^k·e^r`; relative error ≈ 1e-7 (2 ulp). Inputs below −87
+/// give 0 (the true value, < 1.7e-38, would be a subnormal, which is slow on x86 and
+/// negligible next to a softmax denominator ≥ 1). Branch-free, so loops over it vectorise.
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const C1: f32 = 0.693_359_4;
+    const C2: f32 = -2.121_944_4e-4;
+    // Round to nearest with the 1.5·2²³ trick (no libm call, vectorises without SSE4.1).
+    const MAGIC: f32 = 12_582_912.0;
+    let xc = x.max(-87.0);
+    let k = (xc * LOG2E + MAGIC) - MAGIC;
+    let r = xc - k * C1 - k * C2;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let er = 1.0 + r + r * r * p;
+    let two_k = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    if x < -87.0 { 0.0 } else { er * two_k }
+}
+
+#[inline(always)]
+fn max_of(v: &[f32]) -> f32 {
+    let mut m = [f32::NEG_INFINITY; LANES];
+    let mut it = v.chunks_exact(LANES);
+    for c in &mut it {
+        for (a, &x) in m.iter_mut().zip(c) {
+            *a = if x > *a { x } else { *a };
+        }
+    }
+    let tail = it
+        .remainder()
+        .iter()
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
+    m.iter().copied().fold(tail, f32::max)
+}
+
+/// `row ← exp(scale·(row − max))`; returns the sum.
+#[inline(always)]
+fn exp_row(row: &mut [f32], max: f32, scale: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut it = row.chunks_exact_mut(LANES);
+    for c in &mut it {
+        for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+            *v = exp_f32(scale * (*v - max));
+            *a += *v;
+        }
+    }
+    let mut sum = 0.0f32;
+    for v in it.into_remainder() {
+        *v = exp_f32(scale * (*v - max));
+        sum += *v;
+    }
+    acc.iter().sum::<f32>() + sum
+}
+
+/// The softmax passes below run under `pulp::Arch::dispatch`, which compiles their
+/// `with_simd` bodies (and the `#[inline(always)]` helpers) with the host's widest f32 SIMD.
+/// Plain indexed loops only: an iterator adapter that LLVM does not inline would be compiled
+/// without those target features.
+struct ExpRows<'a> {
+    chunk: &'a mut [f32],
+    cols: usize,
+    scale: f32,
+}
+
+impl pulp::WithSimd for ExpRows<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
+        let mut sums = Vec::with_capacity(self.chunk.len() / self.cols);
+        for row in self.chunk.chunks_mut(self.cols) {
+            let max = max_of(row);
+            sums.push(exp_row(row, max, self.scale));
+        }
+        sums
+    }
+}
+
+/// Column maxima of a block of rows.
+struct ColumnMax<'a> {
+    chunk: &'a [f32],
+    cols: usize,
+}
+
+impl pulp::WithSimd for ColumnMax<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
+        let cols = self.cols;
+        let mut m = vec![f32::NEG_INFINITY; cols];
+        for row in self.chunk.chunks(cols) {
+            for j in 0..cols {
+                m[j] = if row[j] > m[j] { row[j] } else { m[j] };
+            }
+        }
+        m
+    }
+}
+
+/// `dst = exp(src − max)` per column for a block of rows; returns the block's column sums.
+struct ExpColumns<'a> {
+    dst: &'a mut [f32],
+    src: &'a [f32],
+    max: &'a [f32],
+}
+
+impl pulp::WithSimd for ExpColumns<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
+        let cols = self.max.len();
+        let mut sum = vec![0.0f32; cols];
+        for (drow, row) in self.dst.chunks_mut(cols).zip(self.src.chunks(cols)) {
+            for j in 0..cols {
+                let e = exp_f32(row[j] - self.max[j]);
+                drow[j] = e;
+                sum[j] += e;
+            }
+        }
+        sum
+    }
+}
+
+/// In place, each row `r` of the row-major `rows × cols` matrix `s` becomes
+/// `exp(scale·(r − max r))`; returns the row sums.
+fn exp_rows(s: &mut [f32], cols: usize, scale: f32) -> Vec<f32> {
+    s.par_chunks_mut(cols * ROWS_PER_TASK)
+        .flat_map_iter(|chunk| pulp::Arch::new().dispatch(ExpRows { chunk, cols, scale }))
+        .collect()
+}
+
+/// Element-wise combination of per-block column vectors.
+fn combine(mut a: Vec<f32>, b: Vec<f32>, f: impl Fn(f32, f32) -> f32) -> Vec<f32> {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x = f(*x, y);
+    }
+    a
+}
+
+/// `dst` = `exp(s − colmax)` column-wise for the row-major `rows × cols` matrix `s`; returns the
+/// column sums.
+fn exp_columns(s: &[f32], dst: &mut [f32], cols: usize) -> Vec<f32> {
+    let max = s
+        .par_chunks(cols * ROWS_PER_TASK)
+        .map(|chunk| pulp::Arch::new().dispatch(ColumnMax { chunk, cols }))
+        .reduce(
+            || vec![f32::NEG_INFINITY; cols],
+            |a, b| combine(a, b, f32::max),
+        );
+    dst.par_chunks_mut(cols * ROWS_PER_TASK)
+        .zip(s.par_chunks(cols * ROWS_PER_TASK))
+        .map(|(dst, src)| {
+            pulp::Arch::new().dispatch(ExpColumns {
+                dst,
+                src,
+                max: &max,
+            })
+        })
+        .reduce(|| vec![0.0f32; cols], |a, b| combine(a, b, |x, y| x + y))
+}
+
+/// Divide row `r` of the row-major `out` (`d` columns) by `sums[r]`.
+fn normalise_rows(out: &mut [f32], d: usize, sums: &[f32]) {
+    for (row, &s) in out.chunks_mut(d).zip(sums) {
+        let inv = 1.0 / s;
+        for v in row {
+            *v *= inv;
+        }
+    }
+}
+
+/// Self-attention: `q`, `k`, `v` `[heads, n, d]` → `[heads, n, d]`.
+pub(crate) fn self_attention(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    (heads, n, d): (usize, usize, usize),
+    scale: f32,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; heads * n * d];
+    let mut s = vec![0.0f32; n * n];
+    for (((qh, kh), vh), oh) in heads_of(q, heads, n, d)
+        .zip(heads_of(k, heads, n, d))
+        .zip(heads_of(v, heads, n, d))
+        .zip(out.chunks_mut(n * d))
+    {
+        gemm_nt(&mut s, qh, kh);
+        let sums = exp_rows(&mut s, n, scale);
+        gemm(oh, MatRef::from_row_major_slice(&s, n, n), vh);
+        normalise_rows(oh, d, &sums);
+    }
+    out
+}
+
+/// Cross-attention of `a` (`[heads, n, d]`, image 0) and `b` (`[heads, m, d]`, image 1) with
+/// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`. The similarity is used
+/// unscaled (the callers scale `a` and `b`).
+pub(crate) fn cross_attention(
+    a: &[f32],
+    b: &[f32],
+    v0: &[f32],
+    v1: &[f32],
+    (heads, n, m, d): (usize, usize, usize, usize),
+) -> (Vec<f32>, Vec<f32>) {
+    let (mut m0, mut m1) = (vec![0.0f32; heads * n * d], vec![0.0f32; heads * m * d]);
+    let (mut s, mut e) = (vec![0.0f32; n * m], vec![0.0f32; n * m]);
+    for (((((ah, bh), v0h), v1h), m0h), m1h) in heads_of(a, heads, n, d)
+        .zip(heads_of(b, heads, m, d))
+        .zip(heads_of(v0, heads, n, d))
+        .zip(heads_of(v1, heads, m, d))
+        .zip(m0.chunks_mut(n * d))
+        .zip(m1.chunks_mut(m * d))
+    {
+        gemm_nt(&mut s, ah, bh);
+        let col_sums = exp_columns(&s, &mut e, m);
+        gemm(m1h, MatRef::from_row_major_slice(&e, n, m).transpose(), v0h);
+        normalise_rows(m1h, d, &col_sums);
+        let row_sums = exp_rows(&mut s, m, 1.0);
+        gemm(m0h, MatRef::from_row_major_slice(&s, n, m), v1h);
+        normalise_rows(m0h, d, &row_sums);
+    }
+    (m0, m1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo(len: usize, seed: u64) -> Vec<f32> {
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..len)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((x >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 4.0
+            })
+            .collect()
+    }
+
+    /// `softmax_rows(scale · A Bᵀ) V` straight from the definition, in f64.
+    fn reference(
+        a: &[f32],
+        b: &[f32],
+        v: &[f32],
+        n: usize,
+        m: usize,
+        d: usize,
+        scale: f64,
+    ) -> Vec<f64> {
+        let mut out = vec![0.0f64; n * d];
+        for i in 0..n {
+            let s: Vec<f64> = (0..m)
+                .map(|j| {
+                    scale
+                        * (0..d)
+                            .map(|t| f64::from(a[i * d + t]) * f64::from(b[j * d + t]))
+                            .sum::<f64>()
+                })
+                .collect();
+            let max = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let z: f64 = s.iter().map(|x| (x - max).exp()).sum();
+            for j in 0..m {
+                let p = (s[j] - max).exp() / z;
+                for t in 0..d {
+                    out[i * d + t] += p * f64::from(v[j * d + t]);
+                }
+            }
+        }
+        out
+    }
+
+    fn assert_close(got: &[f32], want: &[f64]) {
+        for (k, (&g, &w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (f64::from(g) - w).abs() < 1e-5 * (1.0 + w.abs()),
+                "{k}: {g} vs {w}"
+            );
+        }
+    }
+
+    /// Both attentions against the definition, with more rows than one softmax task and
+    /// different point counts in the two images.
+    /// The polynomial `exp` against libm over the range softmax uses, and its underflow rule.
+    #[test]
+    fn exp_is_within_two_ulp_of_libm() {
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 + 87.0 * 1.01 * i as f32 / 200_000.0;
+            let (got, want) = (f64::from(exp_f32(x)), f64::from(x).exp());
+            worst = worst.max((got - want).abs() / want);
+        }
+        assert!(worst < 2.5e-7, "max relative error {worst:e}");
+        assert_eq!(exp_f32(-88.0), 0.0);
+        assert_eq!(exp_f32(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp_f32(0.0), 1.0);
+    }
+
+    #[test]
+    fn attention_equals_the_definition() {
+        let (heads, n, m, d) = (2usize, 70usize, 45usize, 8usize);
+        let (q, k, v) = (
+            pseudo(heads * n * d, 1),
+            pseudo(heads * n * d, 2),
+            pseudo(heads * n * d, 3),
+        );
+        let out = self_attention(&q, &k, &v, (heads, n, d), 0.35);
+        for h in 0..heads {
+            let r = |x: &[f32]| x[h * n * d..(h + 1) * n * d].to_vec();
+            assert_close(
+                &out[h * n * d..(h + 1) * n * d],
+                &reference(&r(&q), &r(&k), &r(&v), n, n, d, 0.35),
+            );
+        }
+        let (b, v1) = (pseudo(heads * m * d, 4), pseudo(heads * m * d, 5));
+        let (m0, m1) = cross_attention(&q, &b, &v, &v1, (heads, n, m, d));
+        for h in 0..heads {
+            let (ah, vh) = (
+                &q[h * n * d..(h + 1) * n * d],
+                &v[h * n * d..(h + 1) * n * d],
+            );
+            let (bh, v1h) = (
+                &b[h * m * d..(h + 1) * m * d],
+                &v1[h * m * d..(h + 1) * m * d],
+            );
+            assert_close(
+                &m0[h * n * d..(h + 1) * n * d],
+                &reference(ah, bh, v1h, n, m, d, 1.0),
+            );
+            assert_close(
+                &m1[h * m * d..(h + 1) * m * d],
+                &reference(bh, ah, vh, m, n, d, 1.0),
+            );
+        }
+    }
+}
