@@ -54,7 +54,7 @@ const LANES: usize = 16;
 /// give 0 (the true value, < 1.7e-38, would be a subnormal, which is slow on x86 and
 /// negligible next to a softmax denominator ≥ 1). Branch-free, so loops over it vectorise.
 #[inline(always)]
-fn exp_f32(x: f32) -> f32 {
+pub(crate) fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const C1: f32 = 0.693_359_4;
     const C2: f32 = -2.121_944_4e-4;

@@ -3,6 +3,9 @@
 //! They let a whole block run with one download and one upload; the math is the one stated
 //! in `layers.rs`.
 
+use rayon::prelude::*;
+
+use super::attention_cpu::exp_f32;
 use super::layers::{DIM, HEAD_DIM, HEADS};
 
 /// Columns `[offset, offset + 256)` of the row-major `[n, stride]` matrix `x` as
@@ -59,16 +62,41 @@ pub(crate) fn merge_heads(x: &[f32], n: usize) -> Vec<f32> {
 }
 
 /// In place per row of `d` values: `y = (x − mean) / sqrt(var + 1e-5) · γ + β`, biased
-/// variance (PyTorch's `LayerNorm`), followed by the exact GELU `y·Φ(y)`.
+/// variance (PyTorch's `LayerNorm`), followed by the exact GELU `y·Φ(y)`. Rows in parallel;
+/// each block of rows under `pulp` dispatch so the erf vectorises.
 pub(crate) fn layer_norm_gelu(x: &mut [f32], gamma: &[f32], beta: &[f32]) {
     let d = gamma.len();
-    for row in x.chunks_mut(d) {
-        let mean = row.iter().sum::<f32>() / d as f32;
-        let var = row.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-        let inv = 1.0 / (var + 1e-5).sqrt();
-        for ((v, &g), &b) in row.iter_mut().zip(gamma).zip(beta) {
-            let y = (*v - mean) * inv * g + b;
-            *v = 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2));
+    x.par_chunks_mut(d * 16).for_each(|rows| {
+        pulp::Arch::new().dispatch(NormGelu { rows, gamma, beta });
+    });
+}
+
+struct NormGelu<'a> {
+    rows: &'a mut [f32],
+    gamma: &'a [f32],
+    beta: &'a [f32],
+}
+
+impl pulp::WithSimd for NormGelu<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let d = self.gamma.len();
+        for row in self.rows.chunks_mut(d) {
+            let mut mean = 0.0f32;
+            for &v in row.iter() {
+                mean += v;
+            }
+            mean /= d as f32;
+            let mut var = 0.0f32;
+            for &v in row.iter() {
+                var += (v - mean) * (v - mean);
+            }
+            let inv = 1.0 / (var / d as f32 + 1e-5).sqrt();
+            for ((v, &g), &b) in row.iter_mut().zip(self.gamma).zip(self.beta) {
+                let y = (*v - mean) * inv * g + b;
+                *v = 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2));
+            }
         }
     }
 }
@@ -83,7 +111,7 @@ pub(crate) fn erf(x: f32) -> f32 {
     let p = ((((1.061_405_4 * t - 1.453_152) * t + 1.421_413_8) * t - 0.284_496_72) * t
         + 0.254_829_6)
         * t;
-    (1.0 - p * (-a * a).exp()).copysign(x)
+    (1.0 - p * exp_f32(-a * a)).copysign(x)
 }
 
 #[cfg(test)]
