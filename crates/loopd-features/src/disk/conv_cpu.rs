@@ -40,13 +40,28 @@ pub(crate) struct PaddedInput {
 
 impl PaddedInput {
     /// Padded row length.
-    fn wp(&self) -> usize {
+    pub(crate) fn wp(&self) -> usize {
         self.w + 2 * PAD
     }
 
     /// Values per padded plane.
-    fn plane(&self) -> usize {
+    pub(crate) fn plane(&self) -> usize {
         (self.h + 2 * PAD) * self.wp()
+    }
+
+    /// Map size `(h, w)` without padding.
+    pub(crate) fn size(&self) -> (usize, usize) {
+        (self.h, self.w)
+    }
+
+    /// Number of channels.
+    pub(crate) fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// The padded planes, `plane()` values each, plus slack at the end.
+    pub(crate) fn data(&self) -> &[f32] {
+        &self.data
     }
 
     /// Build from per-channel planes (`h·w` values each, row-major), applying `norm` when given:

@@ -14,6 +14,7 @@ mod conv_cpu;
 pub mod detect;
 mod resample_cpu;
 pub mod unet;
+mod winograd_cpu;
 
 use std::path::Path;
 

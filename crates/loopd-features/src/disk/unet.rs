@@ -13,6 +13,7 @@ use burn::tensor::{Device, Tensor, activation::prelu};
 
 use super::conv_cpu::{HostConv, PaddedInput};
 use super::resample_cpu::{avg_pool2, upsample2};
+use super::winograd_cpu::WinogradConv;
 use crate::error::Result;
 use crate::nn::{download, upload};
 use crate::weights::Checkpoint;
@@ -26,6 +27,21 @@ pub const UP: [usize; 4] = [64, 64, 64, 129];
 /// Input height and width must be multiples of this (four 2× downsamplings).
 pub const SIZE_DIVISOR: usize = 16;
 
+/// Input channels from which a block's convolution runs as Winograd F(2×2, 5×5) on the host
+/// (2.8× fewer multiplications; with DISK's 3 input channels the transforms would dominate).
+const WINOGRAD_MIN_CHANNELS: usize = 16;
+
+/// A conv block's host kernels (burn's CPU device).
+#[derive(Debug, Clone)]
+struct HostBlock {
+    /// Shifted-GEMM convolution (any map size).
+    direct: HostConv,
+    /// Winograd convolution, used on even map sizes.
+    winograd: Option<WinogradConv>,
+    /// PReLU slopes, absent in the first block.
+    alpha: Option<Vec<f32>>,
+}
+
 /// Norm → PReLU → 5×5 conv.
 #[derive(Debug, Clone)]
 struct ConvBlock {
@@ -33,8 +49,8 @@ struct ConvBlock {
     prelu: Option<Tensor<1>>,
     weight: Tensor<4>,
     bias: Tensor<1>,
-    /// The fused host version of the block (burn's CPU device), with its PReLU slopes.
-    host: Option<(HostConv, Option<Vec<f32>>)>,
+    /// The fused host version of the block (burn's CPU device).
+    host: Option<HostBlock>,
 }
 
 impl ConvBlock {
@@ -60,11 +76,11 @@ impl ConvBlock {
             &[c_out, c_in, KERNEL, KERNEL],
         )?;
         let b = ck.get(&format!("{prefix}.3.bias"), &[c_out])?;
-        let host = (*device == Device::flex()).then(|| {
-            (
-                HostConv::new(&w.values, &b.values, c_in, c_out),
-                alpha.clone(),
-            )
+        let host = (*device == Device::flex()).then(|| HostBlock {
+            direct: HostConv::new(&w.values, &b.values, c_in, c_out),
+            winograd: (c_in >= WINOGRAD_MIN_CHANNELS)
+                .then(|| WinogradConv::new(&w.values, &b.values, c_in, c_out)),
+            alpha: alpha.clone(),
         });
         Ok(Self {
             prelu: alpha.map(|a| upload(a, [c_in], device)),
@@ -77,12 +93,16 @@ impl ConvBlock {
     /// The fused host block on the channel-wise concatenation of `inputs`, each `(values, C_k)`
     /// with `C_k` row-major `h × w` planes. Only for blocks loaded on the CPU device.
     fn forward_host(&self, inputs: &[(&[f32], usize)], h: usize, w: usize) -> Vec<f32> {
-        let (conv, alpha) = self.host.as_ref().expect("host block");
+        let host = self.host.as_ref().expect("host block");
         let planes: Vec<&[f32]> = inputs
             .iter()
             .flat_map(|&(v, c)| v[..c * h * w].chunks(h * w))
             .collect();
-        conv.forward(&PaddedInput::new(&planes, h, w, alpha.as_deref()))
+        let x = PaddedInput::new(&planes, h, w, host.alpha.as_deref());
+        match &host.winograd {
+            Some(wino) if h.is_multiple_of(2) && w.is_multiple_of(2) => wino.forward(&x),
+            _ => host.direct.forward(&x),
+        }
     }
 
     /// The block on the channel-wise concatenation of `inputs` (each `[B, C_k, H, W]`) with
