@@ -69,6 +69,35 @@ impl DiskConfig {
 /// Model name recorded in [`ModelId`].
 pub const MODEL_NAME: &str = "disk-depth";
 
+/// The descriptor channels of the U-Net's output, `[128, Hp·Wp]`.
+enum DescriptorMap {
+    /// Row-major host values of the whole output (`[129, Hp·Wp]`; the first 128 rows), and `Hp·Wp`.
+    Host(Vec<f32>, usize),
+    /// On the model's device.
+    Device(Box<Tensor<2>>),
+}
+
+impl DescriptorMap {
+    /// Columns `idx` (flat padded pixel indices) as row-major `[128, n]`.
+    fn columns(self, idx: &[i64], device: &Device) -> Result<Vec<f32>> {
+        match self {
+            Self::Host(values, plane) => {
+                let mut cols = Vec::with_capacity(DESCRIPTOR_DIM * idx.len());
+                for c in 0..DESCRIPTOR_DIM {
+                    let row = &values[c * plane..(c + 1) * plane];
+                    cols.extend(idx.iter().map(|&i| row[i as usize]));
+                }
+                Ok(cols)
+            }
+            Self::Device(map) => {
+                let n = idx.len();
+                let idx = Tensor::<1, Int>::from_data(TensorData::new(idx.to_vec(), [n]), device);
+                download((*map).select(1, idx))
+            }
+        }
+    }
+}
+
 /// DISK with its weights on one device.
 #[derive(Debug, Clone)]
 pub struct Disk {
@@ -116,8 +145,8 @@ impl Disk {
     }
 
     /// Dense maps of a padded image: returns (logits `[H·W]` cropped to the image, descriptor
-    /// map `[128, Hp·Wp]` on the device, padded width `Wp`).
-    fn dense(&self, image: &RgbF32) -> Result<(Vec<f32>, Tensor<2>, usize)> {
+    /// map `[128, Hp·Wp]`, padded width `Wp`).
+    fn dense(&self, image: &RgbF32) -> Result<(Vec<f32>, DescriptorMap, usize)> {
         let (w, h) = (image.width, image.height);
         if w == 0 || h == 0 || image.chw.len() != 3 * w * h {
             return Err(FeaturesError::InvalidInput(format!(
@@ -134,17 +163,27 @@ impl Disk {
                 padded[c * hp * wp + y * wp..c * hp * wp + y * wp + w].copy_from_slice(src);
             }
         }
+        let crop = |plane: &[f32]| {
+            let mut logits = Vec::with_capacity(w * h);
+            for y in 0..h {
+                logits.extend_from_slice(&plane[y * wp..y * wp + w]);
+            }
+            logits
+        };
+        if self.unet.is_host() {
+            // The CPU device's U-Net ends on the host: no round trip through a tensor.
+            let out = self.unet.forward_host_values(&padded, hp, wp);
+            let logits = crop(&out[DESCRIPTOR_DIM * hp * wp..]);
+            return Ok((logits, DescriptorMap::Host(out, hp * wp), wp));
+        }
         let x = upload(padded, [1, 3, hp, wp], &self.device);
         let out = self.unet.forward(x)?.reshape([DESCRIPTOR_DIM + 1, hp * wp]);
         let logits_padded = download(
             out.clone()
                 .slice([DESCRIPTOR_DIM..DESCRIPTOR_DIM + 1, 0..hp * wp]),
         )?;
-        let mut logits = Vec::with_capacity(w * h);
-        for y in 0..h {
-            logits.extend_from_slice(&logits_padded[y * wp..y * wp + w]);
-        }
-        Ok((logits, out.slice([0..DESCRIPTOR_DIM, 0..hp * wp]), wp))
+        let map = DescriptorMap::Device(Box::new(out.slice([0..DESCRIPTOR_DIM, 0..hp * wp])));
+        Ok((crop(&logits_padded), map, wp))
     }
 
     /// The detection logits of an image, row-major `height × width` (before NMS).
@@ -174,9 +213,8 @@ impl Disk {
         let descriptors = if n == 0 {
             Vec::new()
         } else {
-            let idx = Tensor::<1, Int>::from_data(TensorData::new(padded_index, [n]), &self.device);
-            // [128, n] → host, then transpose to [n, 128] and normalise.
-            let cols = download(desc_map.select(1, idx))?;
+            // [128, n] on the host, then transpose to [n, 128] and normalise.
+            let cols = desc_map.columns(&padded_index, &self.device)?;
             let mut d = vec![0.0f32; n * DESCRIPTOR_DIM];
             for k in 0..n {
                 let mut sq = 0.0f32;

@@ -190,7 +190,7 @@ impl Unet {
 
     /// `x`: `[B, 3, H, W]` with H, W multiples of [`SIZE_DIVISOR`] → `[B, 129, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Result<Tensor<4>> {
-        if self.down.iter().chain(&self.up).all(|b| b.host.is_some()) {
+        if self.is_host() {
             return self.forward_host(x);
         }
         let mut skips = Vec::with_capacity(self.down.len());
@@ -218,35 +218,46 @@ impl Unet {
         Ok(f)
     }
 
-    /// [`Unet::forward`] on the host (burn's CPU device): the same operations on row-major
-    /// planes, with each conv block fused (see `conv_cpu`), one sample at a time.
+    /// Whether the blocks run on the host kernels (loaded on burn's CPU device).
+    pub(crate) fn is_host(&self) -> bool {
+        self.down.iter().chain(&self.up).all(|b| b.host.is_some())
+    }
+
+    /// [`Unet::forward`] on the host (burn's CPU device).
     fn forward_host(&self, x: Tensor<4>) -> Result<Tensor<4>> {
-        let [b, _, h0, w0] = x.dims();
+        let [b, _, h, w] = x.dims();
         let device = x.device();
         let input = download(x)?;
         let per_sample = input.len() / b.max(1);
-        let mut out = Vec::with_capacity(b * UP[3] * h0 * w0);
+        let mut out = Vec::with_capacity(b * UP[3] * h * w);
         for sample in input.chunks(per_sample) {
-            let (mut h, mut w) = (h0, w0);
-            let mut f = self.down[0].forward_host(&[(sample, 3)], h, w);
-            let mut skips = Vec::with_capacity(self.down.len());
-            for block in &self.down[1..] {
-                let c = f.len() / (h * w);
-                let pooled = avg_pool2(&f, c, h, w);
-                skips.push((f, h, w));
-                (h, w) = (h / 2, w / 2);
-                f = block.forward_host(&[(&pooled, c)], h, w);
-            }
-            for block in &self.up {
-                let c = f.len() / (h * w);
-                let up = upsample2(&f, c, h, w);
-                let (hor, hh, hw) = skips.pop().expect("one skip per up block");
-                (h, w) = (hh, hw);
-                f = block.forward_host(&[(&up, c), (&hor, hor.len() / (h * w))], h, w);
-            }
-            out.extend(f);
+            out.extend(self.forward_host_values(sample, h, w));
         }
-        let c = out.len() / (b * h0 * w0);
-        Ok(upload(out, [b, c, h0, w0], &device))
+        let c = out.len() / (b * h * w);
+        Ok(upload(out, [b, c, h, w], &device))
+    }
+
+    /// One sample on the host: `[3, h, w]` row-major → `[129, h, w]` row-major, with the same
+    /// operations as [`Unet::forward`] on row-major planes and each conv block fused (see
+    /// `conv_cpu`, `winograd_cpu`). Only for a U-Net loaded on the CPU device.
+    pub(crate) fn forward_host_values(&self, sample: &[f32], h0: usize, w0: usize) -> Vec<f32> {
+        let (mut h, mut w) = (h0, w0);
+        let mut f = self.down[0].forward_host(&[(sample, 3)], h, w);
+        let mut skips = Vec::with_capacity(self.down.len());
+        for block in &self.down[1..] {
+            let c = f.len() / (h * w);
+            let pooled = avg_pool2(&f, c, h, w);
+            skips.push((f, h, w));
+            (h, w) = (h / 2, w / 2);
+            f = block.forward_host(&[(&pooled, c)], h, w);
+        }
+        for block in &self.up {
+            let c = f.len() / (h * w);
+            let up = upsample2(&f, c, h, w);
+            let (hor, hh, hw) = skips.pop().expect("one skip per up block");
+            (h, w) = (hh, hw);
+            f = block.forward_host(&[(&up, c), (&hor, hor.len() / (h * w))], h, w);
+        }
+        f
     }
 }
