@@ -41,6 +41,13 @@ impl Assignment {
         download(sigmoid(self.matchability.forward(x)))
     }
 
+    /// Matchability logits `z` of row-major host descriptors `[n, 256]` (CPU device only).
+    pub(crate) fn matchability_logits_host(&self, x: &[f32]) -> Vec<f32> {
+        self.matchability
+            .forward_host(x)
+            .expect("host tokens come with host weights")
+    }
+
     /// The inner `m × n` log-assignment matrix, row-major on the host.
     pub(crate) fn log_scores(&self, x0: Tensor<2>, x1: Tensor<2>) -> Result<Vec<f32>> {
         let s = (DIM as f64).powf(-0.25);

@@ -17,7 +17,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::{attention_cpu, host_ops};
 use crate::error::Result;
-use crate::nn::{LayerNorm, Linear, download, upload};
+use crate::nn::{LayerNorm, Linear, upload};
 use crate::weights::Checkpoint;
 
 /// Descriptor dimension inside LightGlue.
@@ -83,11 +83,6 @@ fn rotate_half(x: Tensor<3>) -> Tensor<3> {
 
 fn apply_rotary(enc: &Encoding, t: Tensor<3>) -> Tensor<3> {
     t.clone() * enc.cos.clone() + rotate_half(t) * enc.sin.clone()
-}
-
-/// Whether attention runs on the host kernels (burn's CPU device).
-fn on_host(x: &Tensor<2>) -> bool {
-    x.device() == Device::flex()
 }
 
 /// `[n, 256]` → `[4, n, 64]`.
@@ -171,12 +166,6 @@ impl SelfBlock {
 
     pub(crate) fn forward(&self, x: Tensor<2>, enc: &Encoding) -> Result<Tensor<2>> {
         let [n, _] = x.dims();
-        if on_host(&x) {
-            let device = x.device();
-            let (cos, sin) = (download(enc.cos.clone())?, download(enc.sin.clone())?);
-            let y = self.forward_host(&download(x)?, n, (&cos, &sin));
-            return Ok(upload(y, [n, DIM], &device));
-        }
         let qkv = self.wqkv.forward(x.clone());
         let q = split_heads(qkv.clone().slice([0..n, 0..DIM]));
         let k = split_heads(qkv.clone().slice([0..n, DIM..2 * DIM]));
@@ -193,7 +182,7 @@ impl SelfBlock {
 impl SelfBlock {
     /// [`SelfBlock::forward`] on row-major `[n, 256]` host values, with the encoding's
     /// `(cos, sin)` as `[n, 64]` (CPU device only).
-    fn forward_host(&self, x: &[f32], n: usize, rotary: (&[f32], &[f32])) -> Vec<f32> {
+    pub(crate) fn forward_host(&self, x: &[f32], n: usize, rotary: (&[f32], &[f32])) -> Vec<f32> {
         let qkv = host_linear(&self.wqkv, x);
         let q = host_ops::split_heads(&qkv, n, 3 * DIM, 0, 1.0, Some(rotary));
         let k = host_ops::split_heads(&qkv, n, 3 * DIM, DIM, 1.0, Some(rotary));
@@ -249,11 +238,6 @@ impl CrossBlock {
     }
 
     pub(crate) fn forward(&self, x0: Tensor<2>, x1: Tensor<2>) -> Result<(Tensor<2>, Tensor<2>)> {
-        if on_host(&x0) {
-            let ([n, _], [m, _], device) = (x0.dims(), x1.dims(), x0.device());
-            let (y0, y1) = self.forward_host(&download(x0)?, n, &download(x1)?, m);
-            return Ok((upload(y0, [n, DIM], &device), upload(y1, [m, DIM], &device)));
-        }
         let s = (HEAD_DIM as f64).powf(-0.25);
         let qk0 = split_heads(self.to_qk.forward(x0.clone())) * s;
         let qk1 = split_heads(self.to_qk.forward(x1.clone())) * s;
@@ -270,7 +254,13 @@ impl CrossBlock {
 
 impl CrossBlock {
     /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`.
-    fn forward_host(&self, x0: &[f32], n: usize, x1: &[f32], m: usize) -> (Vec<f32>, Vec<f32>) {
+    pub(crate) fn forward_host(
+        &self,
+        x0: &[f32],
+        n: usize,
+        x1: &[f32],
+        m: usize,
+    ) -> (Vec<f32>, Vec<f32>) {
         let s = (HEAD_DIM as f32).powf(-0.25);
         let heads = |x: &[f32], rows: usize, l: &Linear, scale: f32| {
             host_ops::split_heads(&host_linear(l, x), rows, DIM, 0, scale, None)

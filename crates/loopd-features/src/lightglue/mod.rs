@@ -14,20 +14,21 @@ pub mod assign;
 mod attention_cpu;
 mod host_ops;
 pub mod layers;
+mod tokens;
 
 use std::path::Path;
 
-use burn::tensor::activation::sigmoid;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::disk::DESCRIPTOR_DIM;
 use crate::error::{FeaturesError, Result};
 use crate::features::FeatureSet;
-use crate::nn::{Linear, download, upload};
+use crate::nn::{Linear, upload};
 use crate::weights::{self, Checkpoint, ModelsDir};
 use assign::{Assignment, filter_matches};
 use layers::{CrossBlock, DIM, Encoding, PosEnc, SelfBlock, upload_kpts};
+use tokens::Tokens;
 
 /// Number of transformer layers.
 pub const N_LAYERS: usize = 9;
@@ -220,8 +221,10 @@ impl LightGlue {
                 ..Default::default()
             });
         }
-        let (mut d0, mut e0) = self.prepare(&a, 0)?;
-        let (mut d1, mut e1) = self.prepare(&b, 1)?;
+        let (x0, e0) = self.prepare(&a, 0)?;
+        let (x1, e1) = self.prepare(&b, 1)?;
+        let mut d0 = Tokens::new(x0, e0, &self.device)?;
+        let mut d1 = Tokens::new(x1, e1, &self.device)?;
         let mut ind0: Vec<usize> = (0..m).collect();
         let mut ind1: Vec<usize> = (0..n).collect();
         let early_stop = config.depth_confidence > 0.0;
@@ -233,17 +236,17 @@ impl LightGlue {
                 break;
             }
             let layer = &self.layers[i];
-            let x0 = layer.self_attn.forward(d0, &e0)?;
-            let x1 = layer.self_attn.forward(d1, &e1)?;
-            (d0, d1) = layer.cross_attn.forward(x0, x1)?;
+            let x0 = d0.self_block(&layer.self_attn)?;
+            let x1 = d1.self_block(&layer.self_attn)?;
+            (d0, d1) = Tokens::cross_block(x0, x1, &layer.cross_attn)?;
             if i == N_LAYERS - 1 {
                 continue;
             }
             let th = self.thresholds[i];
             let (mut c0, mut c1) = (None, None);
             if early_stop {
-                let t0 = download(sigmoid(self.token_confidence[i].forward(d0.clone())))?;
-                let t1 = download(sigmoid(self.token_confidence[i].forward(d1.clone())))?;
+                let t0 = d0.confidence(&self.token_confidence[i])?;
+                let t1 = d1.confidence(&self.token_confidence[i])?;
                 let unconfident = t0.iter().chain(&t1).filter(|&&c| c < th).count();
                 let ratio = 1.0f32 - unconfident as f32 / (m + n) as f32;
                 if ratio > config.depth_confidence {
@@ -253,10 +256,9 @@ impl LightGlue {
             }
             if pruning {
                 let min_matchability = 1.0f32 - config.width_confidence;
-                let s0 = self.assignment[i].matchability(d0.clone())?;
-                (d0, e0) = self.prune(
+                let s0 = d0.matchability(&self.assignment[i])?;
+                d0 = self.prune(
                     d0,
-                    e0,
                     &mut ind0,
                     &s0,
                     c0.as_deref(),
@@ -264,10 +266,9 @@ impl LightGlue {
                     min_matchability,
                     &mut prune0,
                 );
-                let s1 = self.assignment[i].matchability(d1.clone())?;
-                (d1, e1) = self.prune(
+                let s1 = d1.matchability(&self.assignment[i])?;
+                d1 = self.prune(
                     d1,
-                    e1,
                     &mut ind1,
                     &s1,
                     c1.as_deref(),
@@ -287,7 +288,8 @@ impl LightGlue {
             });
         }
         let (k0, k1) = (ind0.len(), ind1.len());
-        let p = self.assignment[last].log_scores(d0, d1)?;
+        let p = self.assignment[last]
+            .log_scores(d0.into_tensor(&self.device), d1.into_tensor(&self.device))?;
         let found = filter_matches(&p, k0, k1, config.filter_threshold);
         let pairs = found
             .iter()
@@ -307,15 +309,15 @@ impl LightGlue {
     #[allow(clippy::too_many_arguments)]
     fn prune(
         &self,
-        desc: Tensor<2>,
-        enc: Encoding,
+        tokens: Tokens,
         ind: &mut Vec<usize>,
         matchability: &[f32],
         confidence: Option<&[f32]>,
         th: f32,
         min_matchability: f32,
         prune_count: &mut [u8],
-    ) -> (Tensor<2>, Encoding) {
+    ) -> Tokens {
+        let n = ind.len();
         let keep: Vec<usize> = (0..ind.len())
             .filter(|&k| {
                 matchability[k] > min_matchability || confidence.is_some_and(|c| c[k] <= th)
@@ -325,12 +327,10 @@ impl LightGlue {
         for &g in ind.iter() {
             prune_count[g] = prune_count[g].saturating_add(1);
         }
-        if keep.is_empty() || keep.len() == desc.dims()[0] {
+        if keep.is_empty() || keep.len() == n {
             // Nothing pruned, or everything: the loop stops at the next layer before using them.
-            return (desc, enc);
+            return tokens;
         }
-        let idx: Vec<i64> = keep.iter().map(|&k| k as i64).collect();
-        let t = Tensor::<1, Int>::from_data(TensorData::new(idx, [keep.len()]), &self.device);
-        (desc.select(0, t.clone()), enc.select(t))
+        tokens.select(&keep, &self.device)
     }
 }

@@ -1,0 +1,193 @@
+//! One image's point tokens between LightGlue's layers: burn tensors on a device, or row-major
+//! host values on burn's CPU device, where every layer (blocks, confidences, pruning) then runs
+//! on the host kernels without a tensor round trip per block.
+
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+use super::assign::Assignment;
+use super::layers::{CrossBlock, DIM, Encoding, HEAD_DIM, SelfBlock};
+use crate::error::Result;
+use crate::nn::{Linear, download, upload};
+
+/// Descriptors `[n, 256]` and their rotary encoding (`cos`, `sin`: `[n, 64]`).
+// Two values per match, moved once per layer: boxing the larger variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
+pub(crate) enum Tokens {
+    Device {
+        x: Tensor<2>,
+        enc: Encoding,
+    },
+    Host {
+        x: Vec<f32>,
+        cos: Vec<f32>,
+        sin: Vec<f32>,
+    },
+}
+
+/// `σ(v)` element-wise.
+fn sigmoid_host(v: Vec<f32>) -> Vec<f32> {
+    v.into_iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect()
+}
+
+impl Tokens {
+    /// Tokens on `device`, moved to the host when it is the CPU device.
+    pub(crate) fn new(x: Tensor<2>, enc: Encoding, device: &Device) -> Result<Self> {
+        if *device == Device::flex() {
+            return Ok(Self::Host {
+                x: download(x)?,
+                cos: download(enc.cos)?,
+                sin: download(enc.sin)?,
+            });
+        }
+        Ok(Self::Device { x, enc })
+    }
+
+    fn rows(&self) -> usize {
+        match self {
+            Self::Device { x, .. } => x.dims()[0],
+            Self::Host { x, .. } => x.len() / DIM,
+        }
+    }
+
+    /// The self-attention block.
+    pub(crate) fn self_block(self, block: &SelfBlock) -> Result<Self> {
+        let n = self.rows();
+        Ok(match self {
+            Self::Device { x, enc } => Self::Device {
+                x: block.forward(x, &enc)?,
+                enc,
+            },
+            Self::Host { x, cos, sin } => Self::Host {
+                x: block.forward_host(&x, n, (&cos, &sin)),
+                cos,
+                sin,
+            },
+        })
+    }
+
+    /// The cross-attention block of the two images.
+    pub(crate) fn cross_block(a: Self, b: Self, block: &CrossBlock) -> Result<(Self, Self)> {
+        let (n, m) = (a.rows(), b.rows());
+        Ok(match (a, b) {
+            (
+                Self::Host {
+                    x: x0,
+                    cos: c0,
+                    sin: s0,
+                },
+                Self::Host {
+                    x: x1,
+                    cos: c1,
+                    sin: s1,
+                },
+            ) => {
+                let (y0, y1) = block.forward_host(&x0, n, &x1, m);
+                (
+                    Self::Host {
+                        x: y0,
+                        cos: c0,
+                        sin: s0,
+                    },
+                    Self::Host {
+                        x: y1,
+                        cos: c1,
+                        sin: s1,
+                    },
+                )
+            }
+            (a, b) => {
+                // Both images' tokens live on one device; a host side (never made together
+                // with a device side) would be moved to it.
+                let device = match (&a, &b) {
+                    (Self::Device { x, .. }, _) | (_, Self::Device { x, .. }) => x.device(),
+                    _ => unreachable!("the both-host case is handled above"),
+                };
+                let (a, b) = (a.into_device(&device)?, b.into_device(&device)?);
+                let (Self::Device { x: x0, enc: e0 }, Self::Device { x: x1, enc: e1 }) = (a, b)
+                else {
+                    unreachable!("into_device returns device tokens")
+                };
+                let (y0, y1) = block.forward(x0, x1)?;
+                (
+                    Self::Device { x: y0, enc: e0 },
+                    Self::Device { x: y1, enc: e1 },
+                )
+            }
+        })
+    }
+
+    /// `σ(linear(x))` per point (token confidence), on the host.
+    pub(crate) fn confidence(&self, linear: &Linear) -> Result<Vec<f32>> {
+        match self {
+            Self::Device { x, .. } => download(sigmoid(linear.forward(x.clone()))),
+            Self::Host { x, .. } => Ok(sigmoid_host(
+                linear
+                    .forward_host(x)
+                    .expect("host tokens come with host weights"),
+            )),
+        }
+    }
+
+    /// Matchability `σ(z)` per point, on the host.
+    pub(crate) fn matchability(&self, assignment: &Assignment) -> Result<Vec<f32>> {
+        match self {
+            Self::Device { x, .. } => assignment.matchability(x.clone()),
+            Self::Host { x, .. } => Ok(sigmoid_host(assignment.matchability_logits_host(x))),
+        }
+    }
+
+    /// Keep the rows `keep` (point pruning).
+    pub(crate) fn select(self, keep: &[usize], device: &Device) -> Self {
+        match self {
+            Self::Device { x, enc } => {
+                let idx: Vec<i64> = keep.iter().map(|&k| k as i64).collect();
+                let t = Tensor::<1, Int>::from_data(TensorData::new(idx, [keep.len()]), device);
+                Self::Device {
+                    x: x.select(0, t.clone()),
+                    enc: enc.select(t),
+                }
+            }
+            Self::Host { x, cos, sin } => {
+                let rows = |v: &[f32], d: usize| -> Vec<f32> {
+                    keep.iter()
+                        .flat_map(|&k| v[k * d..(k + 1) * d].iter().copied())
+                        .collect()
+                };
+                Self::Host {
+                    x: rows(&x, DIM),
+                    cos: rows(&cos, HEAD_DIM),
+                    sin: rows(&sin, HEAD_DIM),
+                }
+            }
+        }
+    }
+
+    /// The descriptors as a tensor on `device`.
+    pub(crate) fn into_tensor(self, device: &Device) -> Tensor<2> {
+        match self {
+            Self::Device { x, .. } => x,
+            Self::Host { x, .. } => {
+                let n = x.len() / DIM;
+                upload(x, [n, DIM], device)
+            }
+        }
+    }
+
+    /// The tokens as tensors on `device`.
+    fn into_device(self, device: &Device) -> Result<Self> {
+        Ok(match self {
+            Self::Device { .. } => self,
+            Self::Host { x, cos, sin } => {
+                let n = x.len() / DIM;
+                Self::Device {
+                    x: upload(x, [n, DIM], device),
+                    enc: Encoding {
+                        cos: upload(cos, [1, n, HEAD_DIM], device),
+                        sin: upload(sin, [1, n, HEAD_DIM], device),
+                    },
+                }
+            }
+        })
+    }
+}
