@@ -103,6 +103,23 @@ impl PaddedInput {
     }
 }
 
+/// `c_out` output planes of `plane` values each, computed in parallel: the output channels are
+/// split evenly across rayon's threads, and `fill(o0, out)` writes the contiguous planes
+/// `o0..o0 + out.len() / plane` (each thread walks the whole map for its channels).
+pub(crate) fn by_output_channels(
+    c_out: usize,
+    plane: usize,
+    fill: impl Fn(usize, &mut [f32]) + Sync,
+) -> Vec<f32> {
+    let threads = rayon::current_num_threads().clamp(1, c_out);
+    let per = c_out.div_ceil(threads);
+    let mut out = vec![0.0f32; c_out * plane];
+    out.par_chunks_mut(per * plane)
+        .enumerate()
+        .for_each(|(chunk, out)| fill(chunk * per, out));
+    out
+}
+
 /// Mean and `1 / sqrt(var + 1e-5)` of one plane, accumulated in f64 (PyTorch reduces in f32
 /// with cascade sums; f64 is at least as close to the exact value, which both approximate).
 fn instance_stats(v: &[f32]) -> (f32, f32) {
@@ -155,51 +172,44 @@ impl HostConv {
         let (h, w, wp, plane) = (input.h, input.w, input.wp(), input.plane());
         let (c_in, c_out) = (self.c_in, self.c_out);
         let rows_per_block = (BLOCK_COLUMNS / wp).clamp(1, h);
-        let threads = rayon::current_num_threads().clamp(1, c_out);
-        let per = c_out.div_ceil(threads);
-        let mut out = vec![0.0f32; c_out * h * w];
-        out.par_chunks_mut(per * h * w)
-            .enumerate()
-            .for_each(|(chunk, out)| {
-                let o0 = chunk * per;
-                let m = out.len() / (h * w);
-                let mut block = vec![0.0f32; m * rows_per_block * wp];
-                let mut y0 = 0;
-                while y0 < h {
-                    let rows = rows_per_block.min(h - y0);
-                    let n = rows * wp;
-                    let mut dst = MatMut::from_row_major_slice_mut(&mut block[..m * n], m, n);
-                    for t in 0..K * K {
-                        let (i, j) = (t / K, t % K);
-                        let offset = (y0 + i) * wp + j;
-                        let lhs = MatRef::from_row_major_slice(
-                            &self.taps[t * c_out * c_in + o0 * c_in..][..m * c_in],
-                            m,
-                            c_in,
-                        );
-                        let rhs = MatRef::from_row_major_slice_with_stride(
-                            &input.data[offset..offset + (c_in - 1) * plane + n],
-                            c_in,
-                            n,
-                            plane,
-                        );
-                        let accum = if t == 0 { Accum::Replace } else { Accum::Add };
-                        faer::linalg::matmul::matmul(dst.as_mut(), accum, lhs, rhs, 1.0, Par::Seq);
-                    }
-                    for o in 0..m {
-                        let b = self.bias[o0 + o];
-                        for r in 0..rows {
-                            let src = &block[o * n + r * wp..o * n + r * wp + w];
-                            let dst = &mut out[(o * h + y0 + r) * w..(o * h + y0 + r + 1) * w];
-                            for (d, &s) in dst.iter_mut().zip(src) {
-                                *d = s + b;
-                            }
+        by_output_channels(c_out, h * w, |o0, out| {
+            let m = out.len() / (h * w);
+            let mut block = vec![0.0f32; m * rows_per_block * wp];
+            let mut y0 = 0;
+            while y0 < h {
+                let rows = rows_per_block.min(h - y0);
+                let n = rows * wp;
+                let mut dst = MatMut::from_row_major_slice_mut(&mut block[..m * n], m, n);
+                for t in 0..K * K {
+                    let (i, j) = (t / K, t % K);
+                    let offset = (y0 + i) * wp + j;
+                    let lhs = MatRef::from_row_major_slice(
+                        &self.taps[t * c_out * c_in + o0 * c_in..][..m * c_in],
+                        m,
+                        c_in,
+                    );
+                    let rhs = MatRef::from_row_major_slice_with_stride(
+                        &input.data[offset..offset + (c_in - 1) * plane + n],
+                        c_in,
+                        n,
+                        plane,
+                    );
+                    let accum = if t == 0 { Accum::Replace } else { Accum::Add };
+                    faer::linalg::matmul::matmul(dst.as_mut(), accum, lhs, rhs, 1.0, Par::Seq);
+                }
+                for o in 0..m {
+                    let b = self.bias[o0 + o];
+                    for r in 0..rows {
+                        let src = &block[o * n + r * wp..o * n + r * wp + w];
+                        let dst = &mut out[(o * h + y0 + r) * w..(o * h + y0 + r + 1) * w];
+                        for (d, &s) in dst.iter_mut().zip(src) {
+                            *d = s + b;
                         }
                     }
-                    y0 += rows;
                 }
-            });
-        out
+                y0 += rows;
+            }
+        })
     }
 }
 

@@ -24,9 +24,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use faer::{Accum, MatMut, MatRef, Par};
-use rayon::prelude::*;
 
-use super::conv_cpu::{K, PaddedInput};
+use super::conv_cpu::{K, PaddedInput, by_output_channels};
 
 /// Output tile size.
 const M: usize = 2;
@@ -178,66 +177,52 @@ impl WinogradConv {
         );
         assert_eq!(input.channels(), self.c_in, "conv input channels");
         let (c_in, c_out) = (self.c_in, self.c_out);
-        let threads = rayon::current_num_threads().clamp(1, c_out);
-        let per = c_out.div_ceil(threads);
-        let mut out = vec![0.0f32; c_out * h * w];
-        out.par_chunks_mut(per * h * w)
-            .enumerate()
-            .for_each(|(chunk, out)| {
-                let o0 = chunk * per;
-                let m = out.len() / (h * w);
-                let mut v = vec![0.0f32; XI * c_in * BLOCK_TILES];
-                let mut prod = vec![0.0f32; XI * m * BLOCK_TILES];
-                let (tiles_y, tiles_x) = (h / M, w / M);
-                for ty in 0..tiles_y {
-                    let mut tx0 = 0;
-                    while tx0 < tiles_x {
-                        let nt = BLOCK_TILES.min(tiles_x - tx0);
-                        let v = &mut v[..];
-                        pulp::Arch::new().dispatch(InputTransform {
-                            conv: self,
-                            input,
-                            tile: (ty, tx0, nt),
-                            v,
-                        });
-                        for xi in 0..XI {
-                            let lhs = MatRef::from_row_major_slice(
-                                &self.u[xi * c_out * c_in + o0 * c_in..][..m * c_in],
-                                m,
-                                c_in,
-                            );
-                            let rhs = MatRef::from_row_major_slice(
-                                &v[xi * c_in * nt..][..c_in * nt],
-                                c_in,
-                                nt,
-                            );
-                            let dst = MatMut::from_row_major_slice_mut(
-                                &mut prod[xi * m * nt..][..m * nt],
-                                m,
-                                nt,
-                            );
-                            faer::linalg::matmul::matmul(
-                                dst,
-                                Accum::Replace,
-                                lhs,
-                                rhs,
-                                1.0,
-                                Par::Seq,
-                            );
-                        }
-                        pulp::Arch::new().dispatch(OutputTransform {
-                            conv: self,
-                            prod: &prod,
-                            shape: (m, nt, o0),
-                            tile: (ty, tx0),
-                            size: (h, w),
-                            out: &mut *out,
-                        });
-                        tx0 += nt;
+        by_output_channels(c_out, h * w, |o0, out| {
+            let m = out.len() / (h * w);
+            let mut v = vec![0.0f32; XI * c_in * BLOCK_TILES];
+            let mut prod = vec![0.0f32; XI * m * BLOCK_TILES];
+            let (tiles_y, tiles_x) = (h / M, w / M);
+            for ty in 0..tiles_y {
+                let mut tx0 = 0;
+                while tx0 < tiles_x {
+                    let nt = BLOCK_TILES.min(tiles_x - tx0);
+                    let v = &mut v[..];
+                    pulp::Arch::new().dispatch(InputTransform {
+                        conv: self,
+                        input,
+                        tile: (ty, tx0, nt),
+                        v,
+                    });
+                    for xi in 0..XI {
+                        let lhs = MatRef::from_row_major_slice(
+                            &self.u[xi * c_out * c_in + o0 * c_in..][..m * c_in],
+                            m,
+                            c_in,
+                        );
+                        let rhs = MatRef::from_row_major_slice(
+                            &v[xi * c_in * nt..][..c_in * nt],
+                            c_in,
+                            nt,
+                        );
+                        let dst = MatMut::from_row_major_slice_mut(
+                            &mut prod[xi * m * nt..][..m * nt],
+                            m,
+                            nt,
+                        );
+                        faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
                     }
+                    pulp::Arch::new().dispatch(OutputTransform {
+                        conv: self,
+                        prod: &prod,
+                        shape: (m, nt, o0),
+                        tile: (ty, tx0),
+                        size: (h, w),
+                        out: &mut *out,
+                    });
+                    tx0 += nt;
                 }
-            });
-        out
+            }
+        })
     }
 
     /// `v[ξ][c][t] = (Bᵀ d_{c,t} B)[ξ]` for the tiles `tx0..tx0 + nt` of tile row `ty`.
