@@ -199,6 +199,7 @@ fn main() {
         match_all_keypoints: env("MATCH_ALL", 0) == 1,
         neighbours: env("NEIGH", 1),
         inlier_px: env("INLIER_PX", 0.0),
+        refine_px: env("REFINE_PX", 0.0),
         inlier_ratio: env("RATIO", VerifyParams::default().inlier_ratio),
         max_reprojection_px: env("GATE", VerifyParams::default().max_reprojection_px),
         ..VerifyParams::default()
@@ -303,7 +304,7 @@ fn main() {
         let (li, fi) = lifted(i, &mut feats);
         let (lj, fj) = lifted(j, &mut feats);
         let raw = m.pairs((&fi).into(), (&fj).into()).expect("match").len();
-        let v = verify_lifted(&fi, &li, &fj, &lj, &cam, &m, &p).expect("verify");
+        let v = verify_lifted(&fi, &li, &fj, &lj, (&cam, &cam), &m, &p).expect("verify");
         accepted += v.accepted as usize;
         // The ground-truth model's support on the 3-D pairs (all keypoints matched, both lifted).
         let gt = pose(j).inverse().compose(&pose(i));

@@ -14,11 +14,18 @@
 //!    `(P_i in camera i, P_j in camera j)`.
 //! 3. **RANSAC + Umeyama Sim(3)** (`loopd_geometry::ransac_sim3`): `j_from_i` with
 //!    `P_j ≈ s·R·P_i + t`; the inlier test is scale-free (relative to the point's range).
-//! 4. **Accept** at `≥ min_inliers` (30) inliers. Every rejection names its stage.
+//! 4. **Refine** (`refine_px > 0`, not in DPV-SLAM): the RANSAC model is refined by its
+//!    reprojection error in both images and the inliers recounted in pixels
+//!    (`loopd_geometry::refine_sim3`, as ORB-SLAM's `OptimizeSim3`). Triangulated depth from a
+//!    small baseline is the least reliable part of a monocular loop, and a 3-D–3-D fit spreads
+//!    its error into the rotation; the keypoints do not have it.
+//! 5. **Accept** at `≥ min_inliers` (30) inliers. Every rejection names its stage.
 
 use loopd_features::{FeatureSet, MatchInput};
 use loopd_geometry::triangulate::{Pinhole, TriangulationParams, triangulate_hosted};
-use loopd_geometry::{InlierTest, RansacParams, SE3, Sim3, ransac_sim3};
+use loopd_geometry::{
+    InlierTest, PairObservation, RansacParams, RefineParams, SE3, Sim3, ransac_sim3, refine_sim3,
+};
 use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -64,6 +71,11 @@ pub struct VerifyParams {
     pub inlier_px: f64,
     /// Inliers needed to accept (DPV-SLAM: 30).
     pub min_inliers: usize,
+    /// Refine RANSAC's model by the reprojection error in both images, and count as inliers the
+    /// pairs within this many pixels in both (0: off, as DPV-SLAM; the inliers are RANSAC's).
+    /// loopd: 4. On TUM fr1_rpy with the client's odometry (`tools/bench-e2e.sh --modes run`,
+    /// 15-keyframe exclusion) the verified loops' rotation error fell from 10–27° to 0.4–3.7°.
+    pub refine_px: f64,
     /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
     /// only the lifted keypoints (`false`, DPV-SLAM).
     pub match_all_keypoints: bool,
@@ -88,6 +100,7 @@ impl Default for VerifyParams {
             inlier_ratio: 0.1,
             inlier_px: 0.0,
             min_inliers: 30,
+            refine_px: 4.0,
             match_all_keypoints: false,
             seed: 0,
         }
@@ -311,13 +324,15 @@ fn reject(lifted: (usize, usize), pairs: usize, reason: String) -> Verification 
 }
 
 /// Verifies query keyframe `i` against match keyframe `j` from their lifted points;
-/// `match_camera` is `j`'s (undistorted pinhole) camera, for the pixel inlier test.
+/// `cameras` are `(i's, j's)` undistorted pinhole cameras, for the pixel inlier test and the
+/// refinement.
+#[allow(clippy::too_many_arguments)]
 pub fn verify_lifted(
     query: &FeatureSet,
     qi: &LiftedPoints,
     matched: &FeatureSet,
     mj: &LiftedPoints,
-    match_camera: &Pinhole,
+    (query_camera, match_camera): (&Pinhole, &Pinhole),
     matcher: &dyn PairMatcher,
     p: &VerifyParams,
 ) -> Result<Verification> {
@@ -415,9 +430,40 @@ pub fn verify_lifted(
         seed: p.seed,
         ..RansacParams::default()
     };
-    let r =
+    let mut r =
         ransac_sim3(&src, &dst, &params).map_err(|e| Error::Internal(format!("RANSAC: {e}")))?;
+    if p.refine_px > 0.0
+        && let Some(m) = r.model
+    {
+        let obs: Vec<PairObservation> = pairs
+            .iter()
+            .map(|&[a, b]| {
+                let ka = query.keypoints[qi.keypoints[a as usize] as usize];
+                let kb = matched.keypoints[mj.keypoints[b as usize] as usize];
+                PairObservation {
+                    p_source: qi.points[a as usize],
+                    uv_source: Vector2::new(ka[0] as f64, ka[1] as f64),
+                    p_target: mj.points[b as usize],
+                    uv_target: Vector2::new(kb[0] as f64, kb[1] as f64),
+                }
+            })
+            .collect();
+        let rp = RefineParams {
+            inlier_px: p.refine_px,
+            huber_px: 0.5 * p.refine_px,
+            ..RefineParams::default()
+        };
+        let f = refine_sim3(&obs, query_camera, match_camera, &m, &r.inliers, &rp)
+            .map_err(|e| Error::Internal(format!("Sim(3) refinement: {e}")))?;
+        r.model = Some(f.model);
+        r.inliers = f.inliers;
+    }
     let inliers = r.inliers.iter().filter(|&&b| b).count();
+    let stage = if p.refine_px > 0.0 {
+        format!("Sim(3) refined by reprojection ({} px)", p.refine_px)
+    } else {
+        "RANSAC Sim(3)".to_string()
+    };
     match r.model {
         Some(m) if inliers >= p.min_inliers => Ok(Verification {
             accepted: true,
@@ -434,7 +480,7 @@ pub fn verify_lifted(
             lifted,
             pairs: pairs.len(),
             reason: format!(
-                "RANSAC Sim(3): {inliers} inliers of {} pairs (need {})",
+                "{stage}: {inliers} inliers of {} pairs (need {})",
                 pairs.len(),
                 p.min_inliers
             ),

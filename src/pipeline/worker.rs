@@ -688,7 +688,7 @@ fn verify_pair(
         &qi.points,
         &mj.features,
         &mj.points,
-        &mj.camera,
+        (&qi.camera, &mj.camera),
         &matcher,
         &sh.config.verification,
     )?;
@@ -806,7 +806,7 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             &qpoints,
             &mj.features,
             &mj.points,
-            &mj.camera,
+            (&pinhole(intr), &mj.camera),
             &matcher,
             &sh.config.verification,
         )?;

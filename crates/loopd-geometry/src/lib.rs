@@ -20,6 +20,7 @@ pub mod lie;
 pub mod pose_graph;
 pub mod quadrature;
 pub mod ransac;
+pub mod sim3_refine;
 pub mod sim3_w;
 pub mod so3;
 pub mod synthetic;
@@ -37,6 +38,7 @@ pub use pose_graph::{
 pub use ransac::{InlierTest, RansacParams, RansacResult, ransac_sim3};
 pub use se3::SE3;
 pub use sim3::{Matrix7, Sim3, Vector7};
+pub use sim3_refine::{PairObservation, RefineParams, Refined, refine_sim3};
 pub use triangulate::{
     HostedTrack, Pinhole, TriangulatedPoint, TriangulationParams, TriangulationReject,
     triangulate_hosted, triangulate_many,
