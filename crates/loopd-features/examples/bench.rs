@@ -4,7 +4,8 @@
 //! `cargo run --release -p loopd-features --example bench -- [--threads 2] [--reps 3] [--python PY]`
 //!
 //! Prints one table; ratios are Rust / PyTorch (< 1 = Rust faster) and Rust / roofline.
-//! The roofline is `FLOPs / R`, with `R` the rate of a 1024³ f32 faer matmul at the same thread count.
+//! The roofline is `FLOPs / R`, with `R` the rate of a 1024³ f32 faer matmul at the same thread count
+//! (the fastest of 9 runs, measured before and after the Rust cases; the higher rate is used).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -95,16 +96,22 @@ fn faer_rate(threads: usize) -> f64 {
     let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
     let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * 5 + j) % 11) as f32);
     let mut c = Mat::<f32>::zeros(n, n);
-    let (t, _) = time(5, || {
-        faer::linalg::matmul::matmul(
-            c.as_mut(),
-            Accum::Replace,
-            a.as_ref(),
-            b.as_ref(),
-            1.0,
-            Par::rayon(threads),
-        )
-    });
+    // The fastest of 9 runs: a roofline is the best the machine gives, and on a shared machine
+    // the median moves with the neighbours' load.
+    let t = (0..9)
+        .map(|_| {
+            let t = Instant::now();
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                Accum::Replace,
+                a.as_ref(),
+                b.as_ref(),
+                1.0,
+                Par::rayon(threads),
+            );
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
     2.0 * (n as f64).powi(3) / t
 }
 
@@ -140,7 +147,7 @@ fn main() -> anyhow::Result<()> {
     let dir = ModelsDir::resolve(None);
     let disk = Disk::from_models_dir(&dir, &device)?;
     let glue = LightGlue::from_models_dir(&dir, &device)?;
-    let rate = faer_rate(threads);
+    let rate_before = faer_rate(threads);
 
     let burn_conv = disk.clone().with_burn_conv();
     let mut rust_disk = Vec::new();
@@ -172,6 +179,7 @@ fn main() -> anyhow::Result<()> {
         ));
     }
     let rust_peak = peak_rss_mib();
+    let rate = rate_before.max(faer_rate(threads));
 
     let script = root.join("tools/reference/disk_lightglue/bench_reference.py");
     let mut cmd = Command::new(&python);

@@ -114,7 +114,11 @@ impl Linear {
         let (w, b) = self.host.as_ref()?;
         let (n_out, n_in) = (b.len(), w.len() / b.len());
         let n = x.len() / n_in;
-        let mut y: Vec<f32> = b.iter().copied().cycle().take(n * n_out).collect();
+        // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
+        let mut y: Vec<f32> = Vec::with_capacity(n * n_out);
+        for _ in 0..n {
+            y.extend_from_slice(b);
+        }
         faer::linalg::matmul::matmul(
             faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
             faer::Accum::Add,

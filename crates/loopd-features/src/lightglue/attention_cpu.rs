@@ -1,6 +1,9 @@
-//! LightGlue's attention on the host (burn's CPU device), one head at a time: the similarity as
-//! one faer GEMM, the softmax in place with rayon, the weighted sum as a second GEMM, with the
-//! softmax's normalisation applied to the (small) result rather than to the matrix.
+//! LightGlue's attention on the host (burn's CPU device): heads run in parallel, each with the
+//! similarity as one single-threaded faer GEMM, the softmax in place, the weighted sum as a
+//! second GEMM, and the softmax's normalisation applied to the (small) result rather than to the
+//! matrix. One task per head keeps a head's similarity matrix in one core's cache and costs one
+//! fork–join per block instead of one per GEMM and softmax pass (at 512 points a GEMM is only
+//! ~17 MFLOP).
 //!
 //! Inputs are row-major `[heads, n, d]` (burn's layout after `split_heads`).
 //! * self: `out_h = softmax_rows(s · Q_h K_hᵀ) V_h`;
@@ -11,9 +14,6 @@
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
-
-/// Rows per rayon task in the softmax passes.
-const ROWS_PER_TASK: usize = 32;
 
 fn heads_of<'a>(
     x: &'a [f32],
@@ -26,24 +26,18 @@ fn heads_of<'a>(
         .map(move |h| MatRef::from_row_major_slice(h, n, d))
 }
 
-/// `dst = lhs · rhsᵀ` (row-major `n × m`).
+/// `dst = lhs · rhsᵀ` (row-major `n × m`), on the calling thread.
 fn gemm_nt(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
     let (n, m) = (lhs.nrows(), rhs.nrows());
     let dst = MatMut::from_row_major_slice_mut(dst, n, m);
-    faer::linalg::matmul::matmul(
-        dst,
-        Accum::Replace,
-        lhs,
-        rhs.transpose(),
-        1.0,
-        Par::rayon(0),
-    );
+    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs.transpose(), 1.0, Par::Seq);
 }
 
-/// `dst = lhs · rhs`, `lhs` given as a row-major `n × k` slice or its transpose.
+/// `dst = lhs · rhs`, `lhs` given as a row-major `n × k` slice or its transpose, on the
+/// calling thread.
 fn gemm(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
     let dst = MatMut::from_row_major_slice_mut(dst, lhs.nrows(), rhs.ncols());
-    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::rayon(0));
+    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
 }
 
 /// Lanes of the explicit partial sums and maxima (one AVX-512 register of f32).
@@ -52,16 +46,19 @@ const LANES: usize = 16;
 /// `e^x` for f32 with Cephes' `expf` polynomial: `x = k·ln 2 + r`, `|r| ≤ ln 2 / 2`,
 /// `e^r = 1 + r + r²·P(r)`, `e^x = 2^k·e^r`; relative error ≈ 1e-7 (2 ulp). Inputs below −87
 /// give 0 (the true value, < 1.7e-38, would be a subnormal, which is slow on x86 and
-/// negligible next to a softmax denominator ≥ 1). Branch-free, so loops over it vectorise.
+/// negligible next to a softmax denominator ≥ 1); inputs above 88 give `e^88` (every caller
+/// passes `x ≤ 0`). Branch-free and without a float→int cast (Rust's saturating `as` is
+/// compiled to scalar code): `k` is rounded with the 1.5·2²³ trick, whose bit pattern holds
+/// `k` in its low mantissa bits, and `2^k` is built from those bits with integer adds.
 #[inline(always)]
 pub(crate) fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const C1: f32 = 0.693_359_4;
     const C2: f32 = -2.121_944_4e-4;
-    // Round to nearest with the 1.5·2²³ trick (no libm call, vectorises without SSE4.1).
     const MAGIC: f32 = 12_582_912.0;
-    let xc = x.max(-87.0);
-    let k = (xc * LOG2E + MAGIC) - MAGIC;
+    let xc = x.clamp(-87.0, 88.0);
+    let shifted = xc * LOG2E + MAGIC;
+    let k = shifted - MAGIC;
     let r = xc - k * C1 - k * C2;
     let mut p = 1.987_569_1e-4f32;
     p = p * r + 1.398_199_9e-3;
@@ -70,7 +67,12 @@ pub(crate) fn exp_f32(x: f32) -> f32 {
     p = p * r + 0.166_666_65;
     p = p * r + 0.5;
     let er = 1.0 + r + r * r * p;
-    let two_k = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    // bits(MAGIC + k) = bits(MAGIC) + k for |k| < 2²²; the biased exponent is k + 127.
+    let biased = shifted
+        .to_bits()
+        .wrapping_sub(MAGIC.to_bits())
+        .wrapping_add(127);
+    let two_k = f32::from_bits(biased << 23);
     if x < -87.0 { 0.0 } else { er * two_k }
 }
 
@@ -181,39 +183,23 @@ impl pulp::WithSimd for ExpColumns<'_> {
 /// In place, each row `r` of the row-major `rows × cols` matrix `s` becomes
 /// `exp(scale·(r − max r))`; returns the row sums.
 fn exp_rows(s: &mut [f32], cols: usize, scale: f32) -> Vec<f32> {
-    s.par_chunks_mut(cols * ROWS_PER_TASK)
-        .flat_map_iter(|chunk| pulp::Arch::new().dispatch(ExpRows { chunk, cols, scale }))
-        .collect()
-}
-
-/// Element-wise combination of per-block column vectors.
-fn combine(mut a: Vec<f32>, b: Vec<f32>, f: impl Fn(f32, f32) -> f32) -> Vec<f32> {
-    for (x, y) in a.iter_mut().zip(b) {
-        *x = f(*x, y);
-    }
-    a
+    pulp::Arch::new().dispatch(ExpRows {
+        chunk: s,
+        cols,
+        scale,
+    })
 }
 
 /// `dst` = `exp(s − colmax)` column-wise for the row-major `rows × cols` matrix `s`; returns the
 /// column sums.
 fn exp_columns(s: &[f32], dst: &mut [f32], cols: usize) -> Vec<f32> {
-    let max = s
-        .par_chunks(cols * ROWS_PER_TASK)
-        .map(|chunk| pulp::Arch::new().dispatch(ColumnMax { chunk, cols }))
-        .reduce(
-            || vec![f32::NEG_INFINITY; cols],
-            |a, b| combine(a, b, f32::max),
-        );
-    dst.par_chunks_mut(cols * ROWS_PER_TASK)
-        .zip(s.par_chunks(cols * ROWS_PER_TASK))
-        .map(|(dst, src)| {
-            pulp::Arch::new().dispatch(ExpColumns {
-                dst,
-                src,
-                max: &max,
-            })
-        })
-        .reduce(|| vec![0.0f32; cols], |a, b| combine(a, b, |x, y| x + y))
+    let arch = pulp::Arch::new();
+    let max = arch.dispatch(ColumnMax { chunk: s, cols });
+    arch.dispatch(ExpColumns {
+        dst,
+        src: s,
+        max: &max,
+    })
 }
 
 /// Divide row `r` of the row-major `out` (`d` columns) by `sums[r]`.
@@ -226,7 +212,7 @@ fn normalise_rows(out: &mut [f32], d: usize, sums: &[f32]) {
     }
 }
 
-/// Self-attention: `q`, `k`, `v` `[heads, n, d]` → `[heads, n, d]`.
+/// Self-attention: `q`, `k`, `v` `[heads, n, d]` → `[heads, n, d]`, heads in parallel.
 pub(crate) fn self_attention(
     q: &[f32],
     k: &[f32],
@@ -235,23 +221,25 @@ pub(crate) fn self_attention(
     scale: f32,
 ) -> Vec<f32> {
     let mut out = vec![0.0f32; heads * n * d];
-    let mut s = vec![0.0f32; n * n];
-    for (((qh, kh), vh), oh) in heads_of(q, heads, n, d)
+    let inputs: Vec<_> = heads_of(q, heads, n, d)
         .zip(heads_of(k, heads, n, d))
         .zip(heads_of(v, heads, n, d))
-        .zip(out.chunks_mut(n * d))
-    {
-        gemm_nt(&mut s, qh, kh);
-        let sums = exp_rows(&mut s, n, scale);
-        gemm(oh, MatRef::from_row_major_slice(&s, n, n), vh);
-        normalise_rows(oh, d, &sums);
-    }
+        .collect();
+    out.par_chunks_mut(n * d)
+        .zip(inputs)
+        .for_each(|(oh, ((qh, kh), vh))| {
+            let mut s = vec![0.0f32; n * n];
+            gemm_nt(&mut s, qh, kh);
+            let sums = exp_rows(&mut s, n, scale);
+            gemm(oh, MatRef::from_row_major_slice(&s, n, n), vh);
+            normalise_rows(oh, d, &sums);
+        });
     out
 }
 
 /// Cross-attention of `a` (`[heads, n, d]`, image 0) and `b` (`[heads, m, d]`, image 1) with
-/// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`. The similarity is used
-/// unscaled (the callers scale `a` and `b`).
+/// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`, heads in parallel. The
+/// similarity is used unscaled (the callers scale `a` and `b`).
 pub(crate) fn cross_attention(
     a: &[f32],
     b: &[f32],
@@ -260,22 +248,24 @@ pub(crate) fn cross_attention(
     (heads, n, m, d): (usize, usize, usize, usize),
 ) -> (Vec<f32>, Vec<f32>) {
     let (mut m0, mut m1) = (vec![0.0f32; heads * n * d], vec![0.0f32; heads * m * d]);
-    let (mut s, mut e) = (vec![0.0f32; n * m], vec![0.0f32; n * m]);
-    for (((((ah, bh), v0h), v1h), m0h), m1h) in heads_of(a, heads, n, d)
+    let inputs: Vec<_> = heads_of(a, heads, n, d)
         .zip(heads_of(b, heads, m, d))
         .zip(heads_of(v0, heads, n, d))
         .zip(heads_of(v1, heads, m, d))
-        .zip(m0.chunks_mut(n * d))
-        .zip(m1.chunks_mut(m * d))
-    {
-        gemm_nt(&mut s, ah, bh);
-        let col_sums = exp_columns(&s, &mut e, m);
-        gemm(m1h, MatRef::from_row_major_slice(&e, n, m).transpose(), v0h);
-        normalise_rows(m1h, d, &col_sums);
-        let row_sums = exp_rows(&mut s, m, 1.0);
-        gemm(m0h, MatRef::from_row_major_slice(&s, n, m), v1h);
-        normalise_rows(m0h, d, &row_sums);
-    }
+        .collect();
+    m0.par_chunks_mut(n * d)
+        .zip(m1.par_chunks_mut(m * d))
+        .zip(inputs)
+        .for_each(|((m0h, m1h), (((ah, bh), v0h), v1h))| {
+            let (mut s, mut e) = (vec![0.0f32; n * m], vec![0.0f32; n * m]);
+            gemm_nt(&mut s, ah, bh);
+            let col_sums = exp_columns(&s, &mut e, m);
+            gemm(m1h, MatRef::from_row_major_slice(&e, n, m).transpose(), v0h);
+            normalise_rows(m1h, d, &col_sums);
+            let row_sums = exp_rows(&mut s, m, 1.0);
+            gemm(m0h, MatRef::from_row_major_slice(&s, n, m), v1h);
+            normalise_rows(m0h, d, &row_sums);
+        });
     (m0, m1)
 }
 
@@ -353,6 +343,9 @@ mod tests {
         assert_eq!(exp_f32(-88.0), 0.0);
         assert_eq!(exp_f32(f32::NEG_INFINITY), 0.0);
         assert_eq!(exp_f32(0.0), 1.0);
+        assert_eq!(exp_f32(100.0), exp_f32(88.0));
+        assert!((f64::from(exp_f32(88.0)) / 88f64.exp() - 1.0).abs() < 2.5e-7);
+        assert!((f64::from(exp_f32(-86.9)) / f64::from(-86.9f32).exp() - 1.0).abs() < 2.5e-7);
     }
 
     #[test]

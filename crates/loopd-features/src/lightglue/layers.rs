@@ -180,18 +180,36 @@ impl SelfBlock {
 }
 
 impl SelfBlock {
-    /// [`SelfBlock::forward`] on row-major `[n, 256]` host values, with the encoding's
-    /// `(cos, sin)` as `[n, 64]` (CPU device only).
-    pub(crate) fn forward_host(&self, x: &[f32], n: usize, rotary: (&[f32], &[f32])) -> Vec<f32> {
-        let qkv = host_linear(&self.wqkv, x);
-        let q = host_ops::split_heads(&qkv, n, 3 * DIM, 0, 1.0, Some(rotary));
-        let k = host_ops::split_heads(&qkv, n, 3 * DIM, DIM, 1.0, Some(rotary));
-        let v = host_ops::split_heads(&qkv, n, 3 * DIM, 2 * DIM, 1.0, None);
+    /// [`SelfBlock::forward`] of both images on row-major host values `x0` `[n0, 256]` and `x1`
+    /// `[n1, 256]`, with their encodings' `(cos, sin)` as `[n, 64]` (CPU device only). The
+    /// linear layers and the FFN run once on the stacked rows; the attention per image.
+    pub(crate) fn forward_host_pair(
+        &self,
+        (x0, r0): (&[f32], (&[f32], &[f32])),
+        (x1, r1): (&[f32], (&[f32], &[f32])),
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (n0, n1) = (x0.len() / DIM, x1.len() / DIM);
+        let x = [x0, x1].concat();
+        let qkv = host_linear(&self.wqkv, &x);
+        let (qkv0, qkv1) = qkv.split_at(n0 * 3 * DIM);
         let scale = (HEAD_DIM as f32).powf(-0.5);
-        let heads = attention_cpu::self_attention(&q, &k, &v, (HEADS, n, HEAD_DIM), scale);
-        let message = host_linear(&self.out_proj, &host_ops::merge_heads(&heads, n));
-        self.ffn.residual_host(x, &message)
+        let attend = |qkv: &[f32], n: usize, rotary: (&[f32], &[f32])| {
+            let q = host_ops::split_heads(qkv, n, 3 * DIM, 0, 1.0, Some(rotary));
+            let k = host_ops::split_heads(qkv, n, 3 * DIM, DIM, 1.0, Some(rotary));
+            let v = host_ops::split_heads(qkv, n, 3 * DIM, 2 * DIM, 1.0, None);
+            let heads = attention_cpu::self_attention(&q, &k, &v, (HEADS, n, HEAD_DIM), scale);
+            host_ops::merge_heads(&heads, n)
+        };
+        let (h0, h1) = rayon::join(|| attend(qkv0, n0, r0), || attend(qkv1, n1, r1));
+        let message = host_linear(&self.out_proj, &[h0, h1].concat());
+        split_rows(self.ffn.residual_host(&x, &message), n0)
     }
+}
+
+/// Rows `[0, n0)` and the rest of a row-major `[·, 256]` matrix.
+fn split_rows(mut y: Vec<f32>, n0: usize) -> (Vec<f32>, Vec<f32>) {
+    let y1 = y.split_off(n0 * DIM);
+    (y, y1)
 }
 
 /// A linear layer of a block loaded on the CPU device (which keeps host weights).
@@ -253,7 +271,8 @@ impl CrossBlock {
 }
 
 impl CrossBlock {
-    /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`.
+    /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`. The
+    /// linear layers and the FFN run once on the stacked rows of both images.
     pub(crate) fn forward_host(
         &self,
         x0: &[f32],
@@ -262,18 +281,19 @@ impl CrossBlock {
         m: usize,
     ) -> (Vec<f32>, Vec<f32>) {
         let s = (HEAD_DIM as f32).powf(-0.25);
-        let heads = |x: &[f32], rows: usize, l: &Linear, scale: f32| {
-            host_ops::split_heads(&host_linear(l, x), rows, DIM, 0, scale, None)
+        let x = [x0, x1].concat();
+        let (qk, v) = (host_linear(&self.to_qk, &x), host_linear(&self.to_v, &x));
+        let heads = |y: &[f32], rows: usize, scale: f32| {
+            host_ops::split_heads(y, rows, DIM, 0, scale, None)
         };
-        let (a, b) = (heads(x0, n, &self.to_qk, s), heads(x1, m, &self.to_qk, s));
-        let (v0, v1) = (heads(x0, n, &self.to_v, 1.0), heads(x1, m, &self.to_v, 1.0));
+        let (qk0, qk1) = qk.split_at(n * DIM);
+        let (vv0, vv1) = v.split_at(n * DIM);
+        let (a, b) = (heads(qk0, n, s), heads(qk1, m, s));
+        let (v0, v1) = (heads(vv0, n, 1.0), heads(vv1, m, 1.0));
         let (m0, m1) = attention_cpu::cross_attention(&a, &b, &v0, &v1, (HEADS, n, m, HEAD_DIM));
-        let m0 = host_linear(&self.to_out, &host_ops::merge_heads(&m0, n));
-        let m1 = host_linear(&self.to_out, &host_ops::merge_heads(&m1, m));
-        (
-            self.ffn.residual_host(x0, &m0),
-            self.ffn.residual_host(x1, &m1),
-        )
+        let message = [host_ops::merge_heads(&m0, n), host_ops::merge_heads(&m1, m)].concat();
+        let message = host_linear(&self.to_out, &message);
+        split_rows(self.ffn.residual_host(&x, &message), n)
     }
 }
 

@@ -236,8 +236,7 @@ impl LightGlue {
                 break;
             }
             let layer = &self.layers[i];
-            let x0 = d0.self_block(&layer.self_attn)?;
-            let x1 = d1.self_block(&layer.self_attn)?;
+            let (x0, x1) = Tokens::self_blocks(d0, d1, &layer.self_attn)?;
             (d0, d1) = Tokens::cross_block(x0, x1, &layer.cross_attn)?;
             if i == N_LAYERS - 1 {
                 continue;

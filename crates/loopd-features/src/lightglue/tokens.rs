@@ -25,6 +25,9 @@ pub(crate) enum Tokens {
     },
 }
 
+/// Host tokens as `(x, (cos, sin))`.
+type HostView<'a> = (&'a [f32], (&'a [f32], &'a [f32]));
+
 /// `σ(v)` element-wise.
 fn sigmoid_host(v: Vec<f32>) -> Vec<f32> {
     v.into_iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect()
@@ -50,26 +53,16 @@ impl Tokens {
         }
     }
 
-    /// The self-attention block.
-    pub(crate) fn self_block(self, block: &SelfBlock) -> Result<Self> {
-        let n = self.rows();
-        Ok(match self {
-            Self::Device { x, enc } => Self::Device {
-                x: block.forward(x, &enc)?,
-                enc,
-            },
-            Self::Host { x, cos, sin } => Self::Host {
-                x: block.forward_host(&x, n, (&cos, &sin)),
-                cos,
-                sin,
-            },
-        })
-    }
-
-    /// The cross-attention block of the two images.
-    pub(crate) fn cross_block(a: Self, b: Self, block: &CrossBlock) -> Result<(Self, Self)> {
-        let (n, m) = (a.rows(), b.rows());
-        Ok(match (a, b) {
+    /// When both images' tokens are on the host, replaces their values with
+    /// `f((x₀, (cos₀, sin₀)), (x₁, (cos₁, sin₁)))` (encodings kept); otherwise gives them back.
+    // Both variants hold the same two tokens, moved once per layer (as the enum note above).
+    #[allow(clippy::result_large_err)]
+    fn map_host_pair(
+        a: Self,
+        b: Self,
+        f: impl FnOnce(HostView<'_>, HostView<'_>) -> (Vec<f32>, Vec<f32>),
+    ) -> std::result::Result<(Self, Self), (Self, Self)> {
+        match (a, b) {
             (
                 Self::Host {
                     x: x0,
@@ -82,39 +75,63 @@ impl Tokens {
                     sin: s1,
                 },
             ) => {
-                let (y0, y1) = block.forward_host(&x0, n, &x1, m);
-                (
-                    Self::Host {
-                        x: y0,
-                        cos: c0,
-                        sin: s0,
-                    },
-                    Self::Host {
-                        x: y1,
-                        cos: c1,
-                        sin: s1,
-                    },
-                )
+                let (y0, y1) = f((&x0, (&c0, &s0)), (&x1, (&c1, &s1)));
+                let host = |x, cos, sin| Self::Host { x, cos, sin };
+                Ok((host(y0, c0, s0), host(y1, c1, s1)))
             }
-            (a, b) => {
-                // Both images' tokens live on one device; a host side (never made together
-                // with a device side) would be moved to it.
-                let device = match (&a, &b) {
-                    (Self::Device { x, .. }, _) | (_, Self::Device { x, .. }) => x.device(),
-                    _ => unreachable!("the both-host case is handled above"),
-                };
-                let (a, b) = (a.into_device(&device)?, b.into_device(&device)?);
-                let (Self::Device { x: x0, enc: e0 }, Self::Device { x: x1, enc: e1 }) = (a, b)
-                else {
+            other => Err(other),
+        }
+    }
+
+    /// The self-attention block of each image (on the host: both in one pass).
+    pub(crate) fn self_blocks(a: Self, b: Self, block: &SelfBlock) -> Result<(Self, Self)> {
+        match Self::map_host_pair(a, b, |x0, x1| block.forward_host_pair(x0, x1)) {
+            Ok(pair) => Ok(pair),
+            Err((a, b)) => Ok((a.self_block(block)?, b.self_block(block)?)),
+        }
+    }
+
+    /// The self-attention block on device tokens (host tokens are moved to the device of
+    /// burn's CPU backend first; [`Tokens::self_blocks`] keeps them on the host).
+    fn self_block(self, block: &SelfBlock) -> Result<Self> {
+        let (x, enc) = match self {
+            Self::Device { x, enc } => (x, enc),
+            host => {
+                let Self::Device { x, enc } = host.into_device(&Device::flex())? else {
                     unreachable!("into_device returns device tokens")
                 };
-                let (y0, y1) = block.forward(x0, x1)?;
-                (
-                    Self::Device { x: y0, enc: e0 },
-                    Self::Device { x: y1, enc: e1 },
-                )
+                (x, enc)
             }
+        };
+        Ok(Self::Device {
+            x: block.forward(x, &enc)?,
+            enc,
         })
+    }
+
+    /// The cross-attention block of the two images.
+    pub(crate) fn cross_block(a: Self, b: Self, block: &CrossBlock) -> Result<(Self, Self)> {
+        let (n, m) = (a.rows(), b.rows());
+        let (a, b) = match Self::map_host_pair(a, b, |x0, x1| block.forward_host(x0.0, n, x1.0, m))
+        {
+            Ok(pair) => return Ok(pair),
+            Err(pair) => pair,
+        };
+        // Both images' tokens live on one device; a host side (never made together
+        // with a device side) would be moved to it.
+        let device = match (&a, &b) {
+            (Self::Device { x, .. }, _) | (_, Self::Device { x, .. }) => x.device(),
+            _ => unreachable!("the both-host case is handled above"),
+        };
+        let (a, b) = (a.into_device(&device)?, b.into_device(&device)?);
+        let (Self::Device { x: x0, enc: e0 }, Self::Device { x: x1, enc: e1 }) = (a, b) else {
+            unreachable!("into_device returns device tokens")
+        };
+        let (y0, y1) = block.forward(x0, x1)?;
+        Ok((
+            Self::Device { x: y0, enc: e0 },
+            Self::Device { x: y1, enc: e1 },
+        ))
     }
 
     /// `σ(linear(x))` per point (token confidence), on the host.
