@@ -3,10 +3,14 @@
 //! `cargo bench -p loopd-index --bench index_query` (or run the built binary). Environment:
 //! * `LOOPD_BENCH_MEM_GIB` (default 20): combos whose descriptors exceed it are skipped;
 //! * `LOOPD_BENCH_SIZES` (default `10000,100000,1000000`), `LOOPD_BENCH_DIMS` (default `512,12288`);
-//! * `LOOPD_BENCH_QUERIES` (default 20) single queries timed per combo, batch of 64 queries.
+//! * `LOOPD_BENCH_QUERIES` (default 20) single queries timed per combo, batch of 64 queries;
+//! * `LOOPD_BENCH_BLOCK_KIB`: the scan's block size ([`loopd_index::SearchOptions::block_bytes`]).
 //!
 //! Reference column: a straightforward single-threaded scalar scan (dot product per row, then a
-//! full sort), so the ratio shows what the blocked, threaded GEMM scan buys. Data are random unit
+//! full sort), so the ratio shows what the blocked, threaded GEMM scan buys. Floor column: the
+//! time the same threads take just to read the stored descriptor bytes once (a parallel sum of
+//! 64-bit words over a buffer of the same size): an exact scan cannot beat it, so it is what a
+//! latency goal has to be compared with. Data are random unit
 //! vectors (timing does not depend on the values). The NumPy reference (what AnyLoc's faiss
 //! `IndexFlatIP` does: `X @ q` + argpartition) is `tools/reference/index/numpy_flat_ip.py`; run it
 //! right after this binary on the same machine for the side-by-side ratio.
@@ -62,9 +66,9 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "| N | dim | storage | bytes/desc | index MiB | query ms (median) | scalar ref ms | ratio ours/ref | batch {batch} ms total | batch ms/query |"
+        "| N | dim | storage | bytes/desc | index MiB | query ms (median) | scalar ref ms | ratio ours/ref | read floor ms | ratio ours/floor | batch {batch} ms total | batch ms/query |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for &dim in &dims {
         for &n in &sizes {
             for precision in [Precision::F32, Precision::F16] {
@@ -72,7 +76,7 @@ fn main() {
                 let need_gib = (value_bytes + n * dim * 4 / 16) as f64 / (1u64 << 30) as f64;
                 if need_gib > mem_gib {
                     println!(
-                        "| {n} | {dim} | {precision:?} | {} | skipped: needs {need_gib:.1} GiB > limit {mem_gib} GiB | | | | | |",
+                        "| {n} | {dim} | {precision:?} | {} | skipped: needs {need_gib:.1} GiB > limit {mem_gib} GiB | | | | | | | |",
                         dim * precision.bytes_per_value() + 12
                     );
                     continue;
@@ -87,6 +91,15 @@ fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize
     let settings = DescriptorSettings::raw("bench", dim);
     let sid = settings.id();
     let mut index = FlatIndex::new(settings, precision);
+    if let Some(kib) = std::env::var("LOOPD_BENCH_BLOCK_KIB")
+        .ok()
+        .and_then(|s| s.parse::<usize>().ok())
+    {
+        index = index.with_options(loopd_index::SearchOptions {
+            block_bytes: kib * 1024,
+            ..Default::default()
+        });
+    }
     index.reserve(n);
     // Append in chunks of 16 MiB of f32 so the f16 case never holds an f32 copy of everything.
     let chunk = ((16usize << 20) / (4 * dim)).max(1);
@@ -138,12 +151,31 @@ fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize
         Some(r) => (format!("{r:.2}"), format!("{:.3}", ours / r)),
         None => ("-".into(), "-".into()),
     };
+    let floor = read_floor_ms(n * dim * precision.bytes_per_value(), nq);
     println!(
-        "| {n} | {dim} | {precision:?} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {batch_ms:.1} | {:.2} |",
+        "| {n} | {dim} | {precision:?} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {floor:.2} | {:.2} | {batch_ms:.1} | {:.2} |",
         index.bytes_per_descriptor(),
         index.heap_bytes() as f64 / (1u64 << 20) as f64,
+        ours / floor,
         batch_ms / batch as f64
     );
+}
+
+/// Median time (ms) for rayon's threads to read `bytes` once: a parallel wrapping sum of the
+/// 64-bit words of a buffer of that size, split in the same 512 KiB blocks as the index scan.
+fn read_floor_ms(bytes: usize, reps: usize) -> f64 {
+    let words: Vec<u64> = (0..bytes / 8).into_par_iter().map(|i| i as u64).collect();
+    let mut times = Vec::new();
+    for _ in 0..reps.max(3) {
+        let t = Instant::now();
+        let s = words
+            .par_chunks(64 * 1024)
+            .map(|c| c.iter().fold(0u64, |a, &w| a.wrapping_add(w)))
+            .reduce(|| 0, u64::wrapping_add);
+        std::hint::black_box(s);
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    median(times)
 }
 
 /// Single-threaded scalar reference: dot product per row, then selection of the top k. The rows
