@@ -432,6 +432,7 @@ pub fn verify_lifted(
     };
     let mut r =
         ransac_sim3(&src, &dst, &params).map_err(|e| Error::Internal(format!("RANSAC: {e}")))?;
+    let mut stage = "RANSAC Sim(3)".to_string();
     if p.refine_px > 0.0
         && let Some(m) = r.model
     {
@@ -457,13 +458,10 @@ pub fn verify_lifted(
             .map_err(|e| Error::Internal(format!("Sim(3) refinement: {e}")))?;
         r.model = Some(f.model);
         r.inliers = f.inliers;
+        r.num_inliers = f.num_inliers;
+        stage = format!("Sim(3) refined by reprojection ({} px)", p.refine_px);
     }
-    let inliers = r.inliers.iter().filter(|&&b| b).count();
-    let stage = if p.refine_px > 0.0 {
-        format!("Sim(3) refined by reprojection ({} px)", p.refine_px)
-    } else {
-        "RANSAC Sim(3)".to_string()
-    };
+    let inliers = r.num_inliers;
     match r.model {
         Some(m) if inliers >= p.min_inliers => Ok(Verification {
             accepted: true,

@@ -26,7 +26,9 @@
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 
 use crate::error::GeometryError;
+use crate::pose_graph::RobustKernel;
 use crate::sim3::{Matrix7, Sim3, Vector7};
+use crate::so3::hat;
 use crate::triangulate::Pinhole;
 
 /// One correspondence: camera-frame points and their keypoints in pixels (undistorted).
@@ -82,16 +84,12 @@ pub struct Refined {
     pub rms_px: f64,
 }
 
-fn skew(x: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -x.z, x.y, x.z, 0.0, -x.x, -x.y, x.x, 0.0)
-}
-
 /// `[I, −[x]ₓ, x]`: the derivative of `exp(δ)·x` at `δ = 0`.
 fn point_jacobian(x: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
     let mut j = SMatrix::<f64, 3, 7>::zeros();
     j.fixed_view_mut::<3, 3>(0, 0)
         .copy_from(&Matrix3::identity());
-    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(x)));
+    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-hat(x)));
     j.fixed_view_mut::<3, 1>(0, 6).copy_from(x);
     j
 }
@@ -128,21 +126,16 @@ fn linearise(
     Some([(ra, ja), (rb, jb)])
 }
 
-fn huber_weight(norm: f64, delta: f64) -> f64 {
-    if norm <= delta { 1.0 } else { delta / norm }
-}
-
-/// `ρ` of one pixel error: `½r²` inside the threshold, `δ(|r| − ½δ)` outside.
-fn huber_cost(norm: f64, delta: f64) -> f64 {
-    if norm <= delta {
-        0.5 * norm * norm
-    } else {
-        delta * (norm - 0.5 * delta)
-    }
+/// `ρ` of one pixel error `r`: `½r²` inside the threshold, `δ(|r| − ½δ)` outside (half the
+/// pose graph's Huber `ρ(r²)`, so gradients are `weight · r`).
+fn huber_cost(kernel: &RobustKernel, norm: f64) -> f64 {
+    0.5 * kernel.rho(norm * norm)
 }
 
 struct Problem<'a> {
     pairs: &'a [PairObservation],
+    /// Huber at `huber_px` on each image's pixel error.
+    huber: RobustKernel,
     cs: &'a Pinhole,
     ct: &'a Pinhole,
     p: &'a RefineParams,
@@ -154,13 +147,12 @@ impl Problem<'_> {
     /// 100 × the threshold (so a step cannot hide points behind the camera).
     fn cost(&self, s: &Sim3, active: &[bool]) -> f64 {
         let inv = s.inverse();
-        let behind = huber_cost(100.0 * self.p.huber_px, self.p.huber_px);
+        let behind = huber_cost(&self.huber, 100.0 * self.p.huber_px);
         let mut c = 0.0;
         for (o, _) in self.pairs.iter().zip(active).filter(|(_, a)| **a) {
             match residuals(s, &inv, o, self.cs, self.ct) {
                 Some((a, b)) => {
-                    c += huber_cost(a.norm(), self.p.huber_px)
-                        + huber_cost(b.norm(), self.p.huber_px)
+                    c += huber_cost(&self.huber, a.norm()) + huber_cost(&self.huber, b.norm())
                 }
                 None => c += 2.0 * behind,
             }
@@ -182,7 +174,7 @@ impl Problem<'_> {
                     continue;
                 };
                 for (r, j) in lin {
-                    let w = huber_weight(r.norm(), self.p.huber_px);
+                    let w = self.huber.weight(r.norm_squared());
                     h += j.transpose() * j * w;
                     g += j.transpose() * r * w;
                 }
@@ -277,6 +269,9 @@ pub fn refine_sim3(
     }
     let problem = Problem {
         pairs,
+        huber: RobustKernel::Huber {
+            scale: params.huber_px,
+        },
         cs: source_camera,
         ct: target_camera,
         p: params,

@@ -273,13 +273,8 @@ impl CrossBlock {
 impl CrossBlock {
     /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`. The
     /// linear layers and the FFN run once on the stacked rows of both images.
-    pub(crate) fn forward_host(
-        &self,
-        x0: &[f32],
-        n: usize,
-        x1: &[f32],
-        m: usize,
-    ) -> (Vec<f32>, Vec<f32>) {
+    pub(crate) fn forward_host(&self, x0: &[f32], x1: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let (n, m) = (x0.len() / DIM, x1.len() / DIM);
         let s = (HEAD_DIM as f32).powf(-0.25);
         let x = [x0, x1].concat();
         let (qk, v) = (host_linear(&self.to_qk, &x), host_linear(&self.to_v, &x));

@@ -46,13 +46,6 @@ impl Tokens {
         Ok(Self::Device { x, enc })
     }
 
-    fn rows(&self) -> usize {
-        match self {
-            Self::Device { x, .. } => x.dims()[0],
-            Self::Host { x, .. } => x.len() / DIM,
-        }
-    }
-
     /// When both images' tokens are on the host, replaces their values with
     /// `f((x₀, (cos₀, sin₀)), (x₁, (cos₁, sin₁)))` (encodings kept); otherwise gives them back.
     // Both variants hold the same two tokens, moved once per layer (as the enum note above).
@@ -111,9 +104,7 @@ impl Tokens {
 
     /// The cross-attention block of the two images.
     pub(crate) fn cross_block(a: Self, b: Self, block: &CrossBlock) -> Result<(Self, Self)> {
-        let (n, m) = (a.rows(), b.rows());
-        let (a, b) = match Self::map_host_pair(a, b, |x0, x1| block.forward_host(x0.0, n, x1.0, m))
-        {
+        let (a, b) = match Self::map_host_pair(a, b, |x0, x1| block.forward_host(x0.0, x1.0)) {
             Ok(pair) => return Ok(pair),
             Err(pair) => pair,
         };
