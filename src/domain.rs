@@ -284,7 +284,8 @@ pub struct LoopRecord {
     pub inliers: u32,
     /// Place-recognition similarity.
     pub similarity: f64,
-    /// `accepted`, `rejected` or `downweighted`.
+    /// `accepted`; `downweighted` or `outlier` (set by the pose graph); `rejected`; `place` (the
+    /// two-view check found the same place, but there is no metric transform: not in the graph).
     pub status: String,
     /// Why it was rejected.
     pub reason: String,
@@ -327,6 +328,8 @@ pub struct PlaceHit {
     pub score: f64,
     /// Geometric verification ran and accepted it.
     pub verified: bool,
+    /// No metric transform, but the two-view check found the same place.
+    pub same_place: bool,
     /// keyframe_from_query when verified.
     pub keyframe_from_query: Option<Sim3Pose>,
     /// RANSAC inliers.
@@ -384,4 +387,6 @@ pub struct MapInfo {
     pub sessions: Vec<MapSession>,
     /// Accepted loops between different sessions.
     pub inter_session_loops: u64,
+    /// Verified places (loop status `place`) between different sessions.
+    pub inter_session_places: u64,
 }

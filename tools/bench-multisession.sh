@@ -5,14 +5,18 @@
 # ground_truth_vprbench.csv).
 #
 # Usage: tools/bench-multisession.sh [--backend disk-vlad|bovw|anyloc] [--vocabulary FILE]
-#                                    [--config FILE.toml] [--every N] [--out DIR]
+#                                    [--config FILE.toml] [--every N] [--out DIR] [--poses-step M]
 # (--every N streams every N-th frame of each traversal; default 4, i.e. 50 + 50 keyframes.)
 #
-# Poses along the path are not known. Literal identity odometry gives every keyframe the same
-# pose, so no keypoint can be triangulated (zero baseline) and verification could never accept a
-# loop; this script therefore sends frame order as a constant 1 m forward step per frame (the
-# weakest motion prior that gives a baseline). ATE is not computed. Intrinsics are unknown too:
-# fx = fy = 0.87·width (a 60° horizontal field of view), principal point at the centre.
+# Poses along the path are not known: every keyframe is sent with the identity pose (only the frame
+# order is known). No keypoint can then be triangulated (zero baseline), so no Sim(3) is
+# ever estimated; a candidate is verified by the two-view place check instead
+# (`[pipeline.verification] two_view_min_inliers`: LightGlue on all keypoints, RANSAC fundamental
+# matrix) and recorded with status `place`: the same place, with no metric transform, so it does
+# not align the sessions and ATE is not computed. Intrinsics are unknown too: fx = fy = 0.87·width
+# (a 60° horizontal field of view), principal point at the centre (the fundamental matrix does not
+# use them). `--poses-step M` sends a constant M-metre forward step per frame instead (the
+# weakest motion prior with a baseline; triangulation with such fake poses fails anyway).
 #
 # Binaries from ${CARGO_TARGET_DIR:-target}/release; needs curl and jq. Vocabulary default:
 # ~/.cache/loopd/vocab/<backend>.{safetensors,bin} (note: the bench's default disk-vlad and bovw
@@ -26,6 +30,7 @@ VOCAB=""
 CONFIG=""
 OUT="$ROOT/target/multisession"
 EVERY=4
+STEP=0
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --backend) BACKEND="$2"; shift 2 ;;
@@ -33,7 +38,8 @@ while [[ $# -gt 0 ]]; do
     --config) CONFIG="$(realpath "$2")"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
     --every) EVERY="$2"; shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+    --poses-step) STEP="$2"; shift 2 ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -51,8 +57,8 @@ while i<len(f):
   if m in (0xC0,0xC2): print(struct.unpack('>H',f[i+7:i+9])[0],struct.unpack('>H',f[i+5:i+7])[0]);break
   i+=2+l" "$d/Image000.jpg")
   awk -v w="$w" -v h="$h" 'BEGIN{printf "%.3f %.3f %.3f %.3f\n", 0.87*w, 0.87*w, (w-1)/2, (h-1)/2}' > "$OUT/$s.calib"
-  # Timestamps of a folder dataset are frame indices; a 1 m forward step per frame.
-  awk 'BEGIN{for(i=0;i<200;i++) printf "%d 0 0 %d 0 0 0 1\n", i, i}' > "$OUT/$s.poses.tum"
+  # Timestamps of a folder dataset are frame indices; identity poses (or STEP m forward per frame).
+  awk -v step="$STEP" 'BEGIN{for(i=0;i<200;i++) printf "%d 0 0 %g 0 0 0 1\n", i, step*i}' > "$OUT/$s.poses.tum"
 done
 args=(serve --data-dir "$OUT/data" --grpc-addr 127.0.0.1:0 --http-addr 127.0.0.1:0 --backend "$BACKEND" --vocabulary "$VOCAB")
 [[ -n "$CONFIG" ]] && args+=(--config "$CONFIG")
@@ -79,10 +85,12 @@ curl -sf "http://$http/metrics" > "$OUT/metrics.txt"
 # Precision of the inter-session loops (query = night_right frame, match = day_left frame).
 jq -r --arg day "$day" '.loops[] | select(.match_session_id == $day) | "\(.query_keyframe_id) \(.match_keyframe_id) \(.status) \(.inliers) \(.similarity)"' "$OUT/loops.json" > "$OUT/inter.txt"
 awk -F, '/^[0-9]/ {print $1" "$2}' "$GP/ground_truth_vprbench.csv" > "$OUT/gt.txt"
-awk 'NR==FNR {gt[$1]=" "substr($0, index($0," ")+1)" "; next}
-     { ok = index(gt[$1], " "$2" ") > 0; st=$3; n[st]++; if (ok) t[st]++ ;
-       printf "%s night %d -> day %d: %s (inliers %d, similarity %.3f)\n", (ok?"TRUE ":"FALSE"), $1, $2, st, $4, $5 }
-     END { for (s in n) printf "%s: %d loops, %d true (precision %.2f)\n", s, n[s], t[s], t[s]/n[s] }' \
+# TRUE: within the ground truth's ±2 frames; NEAR: not, but within one keyframe (±EVERY frames).
+awk -v every="$EVERY" 'NR==FNR {gt[$1]=" "substr($0, index($0," ")+1)" "; next}
+     { ok = index(gt[$1], " "$2" ") > 0; d = $1 - $2; if (d < 0) d = -d; near = !ok && d <= every;
+       st=$3; n[st]++; if (ok) t[st]++; if (near) a[st]++;
+       printf "%s night %d -> day %d: %s (inliers %d, similarity %.3f)\n", (ok?"TRUE ":(near?"NEAR ":"FALSE")), $1, $2, st, $4, $5 }
+     END { for (s in n) printf "%s: %d loops, %d true (precision %.2f), %d more within one keyframe (precision %.2f)\n", s, n[s], t[s], t[s]/n[s], a[s], (t[s]+a[s])/n[s] }' \
   "$OUT/gt.txt" "$OUT/inter.txt" | tee "$OUT/summary.txt"
 jq -c '{inter_session_loops, sessions: [.sessions[] | {name, aligned, reference_session_id}]}' "$OUT/map.json" | tee -a "$OUT/summary.txt"
 echo "wall time ${secs} s; outputs in $OUT" | tee -a "$OUT/summary.txt"

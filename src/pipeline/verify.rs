@@ -20,11 +20,22 @@
 //!    small baseline is the least reliable part of a monocular loop, and a 3-D–3-D fit spreads
 //!    its error into the rotation; the keypoints do not have it.
 //! 5. **Accept** at `≥ min_inliers` (30) inliers. Every rejection names its stage.
+//!
+//! **Two-view place check** (`two_view_min_inliers > 0`, not in DPV-SLAM): when steps 1–2 give
+//! too few 3-D points for a Sim(3) — no depth, and poses without baseline (a client without
+//! odometry sends identity poses) — every keypoint of `i` and `j` is matched by LightGlue and a
+//! fundamental matrix is fitted by RANSAC ([`loopd_geometry::ransac_fundamental`]). At
+//! `≥ two_view_min_inliers` inliers within `two_view_px` (Sampson distance) the pair is a
+//! verified *place*: the same scene seen twice, but with no metric transform, so it is recorded
+//! (status `place`) and not added to the pose graph. The check says two views overlap, not that
+//! they are the closest pair: with forward motion a keyframe a few metres back sees most of the
+//! later view too (on Gardens Point such neighbours had more inliers than the true place).
 
 use loopd_features::{FeatureSet, MatchInput};
 use loopd_geometry::triangulate::{Pinhole, TriangulationParams, triangulate_hosted};
 use loopd_geometry::{
-    InlierTest, PairObservation, RansacParams, RefineParams, SE3, Sim3, ransac_sim3, refine_sim3,
+    FundamentalParams, InlierTest, PairObservation, RansacParams, RefineParams, SE3, Sim3,
+    ransac_fundamental, ransac_sim3, refine_sim3,
 };
 use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -79,6 +90,14 @@ pub struct VerifyParams {
     /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
     /// only the lifted keypoints (`false`, DPV-SLAM).
     pub match_all_keypoints: bool,
+    /// Two-view place check when no Sim(3) can be estimated (too few 3-D points or pairs): the
+    /// fundamental-matrix inliers that make the pair a verified place (0: off). loopd: 30, as
+    /// DPV-SLAM's Sim(3) inliers. On Gardens Point with identity poses (tools/bench-multisession.sh,
+    /// docs/bench/multisession-gardens-point.md) the same place gave 12–150 inliers, a different
+    /// place at most 19, and 35–143 the neighbouring keyframe, 4 frames off.
+    pub two_view_min_inliers: usize,
+    /// Inlier distance of the two-view check, pixels (Sampson distance).
+    pub two_view_px: f64,
     /// RANSAC seed.
     pub seed: u64,
 }
@@ -102,6 +121,8 @@ impl Default for VerifyParams {
             min_inliers: 30,
             refine_px: 4.0,
             match_all_keypoints: false,
+            two_view_min_inliers: 30,
+            two_view_px: 2.0,
             seed: 0,
         }
     }
@@ -183,6 +204,83 @@ pub struct Verification {
     pub pairs: usize,
     /// Empty when accepted, else the stage and numbers that refused it.
     pub reason: String,
+    /// Refused before RANSAC for lack of 3-D points or pairs: no metric model could be tried
+    /// (the case the two-view place check is for).
+    pub no_metric_model: bool,
+}
+
+/// Outcome of the two-view place check.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TwoViewCheck {
+    /// A verified place?
+    pub accepted: bool,
+    /// LightGlue matches between all keypoints of the two keyframes.
+    pub matches: usize,
+    /// Fundamental-matrix inliers among them.
+    pub inliers: usize,
+}
+
+impl TwoViewCheck {
+    /// What the check found, for a loop's reason.
+    pub fn describe(&self, p: &VerifyParams) -> String {
+        format!(
+            "two-view check: {} of {} LightGlue matches fit one fundamental matrix within {} px (need {})",
+            self.inliers, self.matches, p.two_view_px, p.two_view_min_inliers
+        )
+    }
+}
+
+/// The two-view place check for a verification `v` that found no metric model, when the check is
+/// on (`two_view_min_inliers > 0`); `None` otherwise.
+pub fn two_view_fallback(
+    v: &Verification,
+    query: &FeatureSet,
+    matched: &FeatureSet,
+    matcher: &dyn PairMatcher,
+    p: &VerifyParams,
+) -> Result<Option<TwoViewCheck>> {
+    if v.accepted || !v.no_metric_model || p.two_view_min_inliers == 0 {
+        return Ok(None);
+    }
+    verify_two_view(query, matched, matcher, p).map(Some)
+}
+
+/// The two-view place check (see the module docs): LightGlue on every keypoint of both
+/// keyframes, then RANSAC for a fundamental matrix on the undistorted pixels.
+pub fn verify_two_view(
+    query: &FeatureSet,
+    matched: &FeatureSet,
+    matcher: &dyn PairMatcher,
+    p: &VerifyParams,
+) -> Result<TwoViewCheck> {
+    let pairs = matcher.pairs(query.into(), matched.into())?;
+    let mut out = TwoViewCheck {
+        accepted: false,
+        matches: pairs.len(),
+        inliers: 0,
+    };
+    if pairs.len() < 8 {
+        return Ok(out);
+    }
+    let px = |k: [f32; 2]| Vector2::new(k[0] as f64, k[1] as f64);
+    let x1: Vec<Vector2<f64>> = pairs
+        .iter()
+        .map(|[a, _]| px(query.keypoints[*a as usize]))
+        .collect();
+    let x2: Vec<Vector2<f64>> = pairs
+        .iter()
+        .map(|[_, b]| px(matched.keypoints[*b as usize]))
+        .collect();
+    let params = FundamentalParams {
+        max_px: p.two_view_px,
+        seed: p.seed,
+        ..FundamentalParams::default()
+    };
+    let r = ransac_fundamental(&x1, &x2, &params)
+        .map_err(|e| Error::Internal(format!("fundamental-matrix RANSAC: {e}")))?;
+    out.inliers = r.num_inliers;
+    out.accepted = p.two_view_min_inliers > 0 && r.num_inliers >= p.two_view_min_inliers;
+    Ok(out)
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -320,6 +418,7 @@ fn reject(lifted: (usize, usize), pairs: usize, reason: String) -> Verification 
         lifted,
         pairs,
         reason,
+        no_metric_model: true,
     }
 }
 
@@ -470,6 +569,7 @@ pub fn verify_lifted(
             lifted,
             pairs: pairs.len(),
             reason: String::new(),
+            no_metric_model: false,
         }),
         m => Ok(Verification {
             accepted: false,
@@ -482,6 +582,7 @@ pub fn verify_lifted(
                 pairs.len(),
                 p.min_inliers
             ),
+            no_metric_model: false,
         }),
     }
 }

@@ -14,7 +14,9 @@ use loopd_geometry::triangulate::Pinhole;
 use super::candidates::{AcceptedLoop, Candidate, SelectionParams, suppressed};
 use super::place::{PlaceDescriptor, PlaceIndex, PlaceKey};
 use super::threshold::Verdict;
-use super::verify::{HostDepth, LiftedPoints, PairMatcher, Triplet, lift, verify_lifted};
+use super::verify::{
+    HostDepth, LiftedPoints, PairMatcher, Triplet, lift, two_view_fallback, verify_lifted,
+};
 use super::{SelectionState, Shared, convert, lock, session_graph_inputs};
 use crate::domain::{Depth, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
 use crate::error::{Error, Result};
@@ -511,6 +513,12 @@ fn query(
             sh.events
                 .publish(&l.session_id.clone(), Event::LoopClosed(l));
             sh.request_optimisation(&info.map);
+        } else if l.status == "place" {
+            tracing::info!(
+                session = %sid, query = l.query_keyframe_id, matched = %l.match_session_id,
+                match_keyframe = l.match_keyframe_id, inliers = l.inliers, similarity = l.similarity,
+                "place recognised (two-view check; no metric transform, not in the pose graph)"
+            );
         } else {
             tracing::debug!(session = %sid, query = l.query_keyframe_id, reason = %l.reason, "loop rejected");
         }
@@ -692,11 +700,33 @@ fn verify_pair(
         &matcher,
         &sh.config.verification,
     )?;
+    let p = &sh.config.verification;
+    // No 3-D geometry to fit a Sim(3) to (no depth, no baseline): the two-view place check.
+    let two_view = two_view_fallback(&v, &qi.features, &mj.features, &matcher, p)?;
     sh.observe("verify", t.elapsed().as_secs_f64());
     tracing::debug!(
         session = %sid, query = query_id, matched = cand.keyframe_id, lifted = ?v.lifted,
-        pairs = v.pairs, inliers = v.inliers, accepted = v.accepted, "verification"
+        pairs = v.pairs, inliers = v.inliers, accepted = v.accepted, two_view = ?two_view,
+        "verification"
     );
+    let (status, inliers, reason) = match two_view {
+        None if v.accepted => ("accepted", v.inliers, v.reason),
+        None => ("rejected", v.inliers, v.reason),
+        Some(c) if c.accepted => (
+            "place",
+            c.inliers,
+            format!(
+                "same place, no metric transform: {}; {}",
+                v.reason,
+                c.describe(p)
+            ),
+        ),
+        Some(c) => (
+            "rejected",
+            c.inliers,
+            format!("{}; {}", v.reason, c.describe(p)),
+        ),
+    };
     Ok(LoopRecord {
         id: 0,
         session_id: sid.to_string(),
@@ -704,10 +734,10 @@ fn verify_pair(
         match_session_id: cand.session_id.clone(),
         match_keyframe_id: cand.keyframe_id,
         match_from_query: v.match_from_query.as_ref().map(convert::sim3_pose),
-        inliers: v.inliers as u32,
+        inliers: inliers as u32,
         similarity: cand.score,
-        status: if v.accepted { "accepted" } else { "rejected" }.into(),
-        reason: v.reason,
+        status: status.into(),
+        reason,
     })
 }
 
@@ -756,6 +786,7 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             keyframe_id: h.key.keyframe_id,
             score: h.score,
             verified: false,
+            same_place: false,
             keyframe_from_query: None,
             inliers: 0,
             reason: String::new(),
@@ -813,13 +844,19 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
         hit.verified = v.accepted;
         hit.inliers = v.inliers as u32;
         hit.keyframe_from_query = v.match_from_query.as_ref().map(convert::sim3_pose);
+        let p = &sh.config.verification;
+        let reason = match two_view_fallback(&v, &f, &mj.features, &matcher, p)? {
+            Some(c) => {
+                hit.same_place = c.accepted;
+                hit.inliers = c.inliers as u32;
+                format!("{}; {}", v.reason, c.describe(p))
+            }
+            None => v.reason,
+        };
         hit.reason = if req.depth.is_empty() && !v.accepted {
-            format!(
-                "{} (send the query's sparse depth to lift it to 3-D)",
-                v.reason
-            )
+            format!("{reason} (send the query's sparse depth to lift it to 3-D)")
         } else {
-            v.reason
+            reason
         };
     }
     Ok(out)

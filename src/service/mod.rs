@@ -390,11 +390,15 @@ impl Service {
                 .into_iter()
                 .map(|a| (a.session_id.clone(), a))
                 .collect();
-            let loops = store.map_loops(&name, &["accepted", "downweighted"])?;
-            let inter = loops
-                .iter()
-                .filter(|l| l.session_id != l.match_session_id)
-                .count() as u64;
+            let inter_of = |status: &[&str]| -> Result<u64> {
+                Ok(store
+                    .map_loops(&name, status)?
+                    .iter()
+                    .filter(|l| l.session_id != l.match_session_id)
+                    .count() as u64)
+            };
+            let inter = inter_of(&["accepted", "downweighted"])?;
+            let places = inter_of(&["place"])?;
             let references: std::collections::HashSet<&str> = aligns
                 .values()
                 .map(|a| a.reference_session_id.as_str())
@@ -425,6 +429,7 @@ impl Service {
                 map: name,
                 sessions: out,
                 inter_session_loops: inter,
+                inter_session_places: places,
             })
         })
         .await

@@ -302,14 +302,16 @@ async fn perceptual_aliasing_does_not_corrupt_the_trajectory() {
         .filter(|l| l.query_keyframe_id >= 100_000 && l.match_keyframe_id < 100_000)
         .collect();
     // Identical images pass verification: the false loops reach the pose graph...
+    let in_graph =
+        |l: &pb::Loop| ["accepted", "outlier", "downweighted"].contains(&l.status.as_str());
     assert!(
-        aliased.iter().any(|l| l.status != "rejected"),
-        "no aliased loop passed verification, the test tests nothing: {loops:#?}"
+        aliased.iter().any(|l| in_graph(l)),
+        "no aliased loop reached the pose graph, the test tests nothing: {loops:#?}"
     );
-    // ...which must refuse them.
+    // ...which must refuse them (a `place`, from the two-view check, never enters it).
     for l in &aliased {
         assert!(
-            l.status == "rejected" || l.status == "outlier" || l.status == "downweighted",
+            ["rejected", "outlier", "downweighted", "place"].contains(&l.status.as_str()),
             "aliased loop kept as accepted: {l:?}"
         );
     }
@@ -629,5 +631,152 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
             h.keyframe_id
         );
     }
+    server.shutdown().await;
+}
+
+/// A Gardens Point keyframe: image `k` of `traversal`, identity pose (no odometry).
+fn gardens_point_keyframe(session: &str, traversal: &str, k: u64) -> pb::Keyframe {
+    let path = shared_data().join(format!("gardens_point_walking/{traversal}/Image{k:03}.jpg"));
+    pb::Keyframe {
+        session_id: session.to_string(),
+        keyframe_id: k,
+        timestamp: k as f64,
+        image: std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+        world_from_camera: Some(loopd::api::grpc::convert::pose_out(&loopd::domain::Pose {
+            translation: [0.0; 3],
+            rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        })),
+        depth: None,
+        applied_revision: 0,
+    }
+}
+
+/// Two sessions without odometry (identity poses) and without depth: nothing can be
+/// triangulated, so no Sim(3) exists, but the two-view check (LightGlue + RANSAC fundamental
+/// matrix) still recognises the shared places. Gardens Point day_left and day_right walk the same
+/// path on either side of it, aligned frame by frame; every 20th frame is a keyframe, so a true
+/// place has the same frame index (the dataset's tolerance is ±2 frames).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_without_odometry_recognise_shared_places_by_the_two_view_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("two-view.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+[pipeline]
+backend = "disk-vlad"
+vocabulary = "{}"
+temporal_exclusion = 10
+consecutive_hits = 1
+suppression_radius = 0.0
+[pipeline.threshold]
+mode = "fixed"
+fixed = 0.0
+[pipeline.verification]
+disk_max_side = 480
+two_view_min_inliers = 30
+"#,
+            test_vocabulary().display()
+        ),
+    )
+    .unwrap();
+    let mut cfg = config(&dir.path().join("data"));
+    cfg.pipeline = loopd::config::Config::load(Some(&file))
+        .expect("test config parses")
+        .pipeline;
+    let server = loopd::server::start(&cfg).await.expect("start");
+    let mut client = grpc(server.grpc_addr).await;
+    let intrinsics = pb::CameraIntrinsics {
+        fx: 835.0,
+        fy: 835.0,
+        cx: 479.5,
+        cy: 269.5,
+        distortion: Vec::new(),
+        width: 960,
+        height: 540,
+    };
+    let mut ids = Vec::new();
+    for name in ["day_left", "day_right"] {
+        let s = client
+            .create_session(pb::CreateSessionRequest {
+                name: name.into(),
+                intrinsics: Some(intrinsics.clone()),
+                map: "gardens".into(),
+            })
+            .await
+            .expect("create session")
+            .into_inner();
+        ids.push(s.id);
+    }
+    let frames: Vec<u64> = (0..200).step_by(20).collect();
+    let n = frames.len() as u64;
+    for (sid, traversal) in ids.iter().zip(["day_left", "day_right"]) {
+        let kfs = frames
+            .iter()
+            .map(|&k| gardens_point_keyframe(sid, traversal, k))
+            .collect();
+        stream(&mut client, kfs).await;
+    }
+    for sid in &ids {
+        wait_for(&mut client, sid, 1800, "the queries", |s| {
+            s.idle && s.queried + 1 >= n
+        })
+        .await;
+    }
+    // Both directions: day_left's later keyframes may be queried after day_right's are stored.
+    let loops = list_loops(&mut client, &ids[1]).await;
+    let name = |s: &str| if s == ids[0] { "day_left" } else { "day_right" };
+    for l in &loops {
+        eprintln!(
+            "{} {} -> {} {}: {} ({} inliers, similarity {:.3}) {}",
+            name(&l.session_id),
+            l.query_keyframe_id,
+            name(&l.match_session_id),
+            l.match_keyframe_id,
+            l.status,
+            l.inliers,
+            l.similarity,
+            l.reason
+        );
+    }
+    // Without 3-D points no loop is metric, and none may enter the pose graph.
+    assert!(
+        loops
+            .iter()
+            .all(|l| l.status == "place" || l.status == "rejected"),
+        "{loops:#?}"
+    );
+    let places: Vec<&pb::Loop> = loops.iter().filter(|l| l.status == "place").collect();
+    // Every verified place is the same place (precision 1), and most shared places are found.
+    for l in &places {
+        assert_ne!(l.match_session_id, l.session_id);
+        assert!(l.match_from_query.is_none(), "{l:?}");
+        assert!(
+            l.query_keyframe_id.abs_diff(l.match_keyframe_id) <= 2,
+            "false place: {} {} -> {} ({} inliers)",
+            name(&l.session_id),
+            l.query_keyframe_id,
+            l.match_keyframe_id,
+            l.inliers
+        );
+    }
+    assert!(
+        places.len() * 2 >= loops.len().max(1) && places.len() >= 4,
+        "only {} of {} candidates recognised as places",
+        places.len(),
+        loops.len()
+    );
+    let map = client
+        .get_map(pb::GetMapRequest {
+            map: "gardens".into(),
+        })
+        .await
+        .expect("get map")
+        .into_inner();
+    assert_eq!(map.inter_session_places, places.len() as u64, "{map:?}");
+    assert_eq!(map.inter_session_loops, 0, "{map:?}");
+    // No metric transform: the sessions stay unaligned.
+    assert!(map.sessions.iter().all(|s| !s.aligned), "{map:?}");
     server.shutdown().await;
 }

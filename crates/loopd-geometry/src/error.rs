@@ -8,6 +8,14 @@ pub enum GeometryError {
     /// Umeyama needs at least 3 correspondences.
     #[error("need at least 3 point pairs, got {0}")]
     TooFewPoints(usize),
+    /// An estimator needs more correspondences than it was given.
+    #[error("need at least {need} correspondences, got {got}")]
+    TooFewCorrespondences {
+        /// Minimum the estimator needs.
+        need: usize,
+        /// Number given.
+        got: usize,
+    },
     /// The two point sets differ in length.
     #[error("point sets differ in length: {source_len} source vs {target_len} target points")]
     LengthMismatch {

@@ -25,6 +25,7 @@ pub mod sim3_w;
 pub mod so3;
 pub mod synthetic;
 pub mod triangulate;
+pub mod two_view;
 pub mod umeyama;
 
 mod se3;
@@ -43,4 +44,5 @@ pub use triangulate::{
     HostedTrack, Pinhole, TriangulatedPoint, TriangulationParams, TriangulationReject,
     triangulate_hosted, triangulate_many,
 };
+pub use two_view::{FundamentalParams, FundamentalResult, ransac_fundamental};
 pub use umeyama::umeyama;

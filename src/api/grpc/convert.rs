@@ -254,6 +254,7 @@ pub fn map_out(m: &domain::MapInfo) -> pb::Map {
             })
             .collect(),
         inter_session_loops: m.inter_session_loops,
+        inter_session_places: m.inter_session_places,
     }
 }
 
@@ -304,6 +305,7 @@ pub fn place_hits_out(hits: &[domain::PlaceHit]) -> pb::QueryPlaceResponse {
                 keyframe_id: h.keyframe_id,
                 score: h.score,
                 verified: h.verified,
+                same_place: h.same_place,
                 keyframe_from_query: h.keyframe_from_query.as_ref().map(sim3_out),
                 inliers: h.inliers,
                 reason: h.reason.clone(),
