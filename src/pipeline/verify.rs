@@ -91,10 +91,10 @@ pub struct VerifyParams {
     /// only the lifted keypoints (`false`, DPV-SLAM).
     pub match_all_keypoints: bool,
     /// Two-view place check when no Sim(3) can be estimated (too few 3-D points or pairs): the
-    /// fundamental-matrix inliers that make the pair a verified place (0: off). loopd: 30, as
-    /// DPV-SLAM's Sim(3) inliers. On Gardens Point with identity poses (tools/bench-multisession.sh,
-    /// docs/bench/multisession-gardens-point.md) the same place gave 12–150 inliers, a different
-    /// place at most 19, and 35–143 the neighbouring keyframe, 4 frames off.
+    /// fundamental-matrix inliers that make the pair a verified place (0: off). loopd: 40. On
+    /// Gardens Point with identity poses (tools/bench-multisession.sh,
+    /// docs/bench/multisession-gardens-point.md) pairs of different places reached 30 inliers
+    /// (1 of 154; 30 is DPV-SLAM's Sim(3) count), the same place 12–150.
     pub two_view_min_inliers: usize,
     /// Inlier distance of the two-view check, pixels (Sampson distance).
     pub two_view_px: f64,
@@ -121,7 +121,7 @@ impl Default for VerifyParams {
             min_inliers: 30,
             refine_px: 4.0,
             match_all_keypoints: false,
-            two_view_min_inliers: 30,
+            two_view_min_inliers: 40,
             two_view_px: 2.0,
             seed: 0,
         }

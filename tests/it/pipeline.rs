@@ -675,7 +675,7 @@ mode = "fixed"
 fixed = 0.0
 [pipeline.verification]
 disk_max_side = 480
-two_view_min_inliers = 30
+two_view_min_inliers = 40
 "#,
             test_vocabulary().display()
         ),
@@ -748,7 +748,7 @@ two_view_min_inliers = 30
         "{loops:#?}"
     );
     let places: Vec<&pb::Loop> = loops.iter().filter(|l| l.status == "place").collect();
-    // Every verified place is the same place (precision 1), and most shared places are found.
+    // Every verified place is the same place (precision 1), and many shared places are found.
     for l in &places {
         assert_ne!(l.match_session_id, l.session_id);
         assert!(l.match_from_query.is_none(), "{l:?}");
@@ -762,7 +762,7 @@ two_view_min_inliers = 30
         );
     }
     assert!(
-        places.len() * 2 >= loops.len().max(1) && places.len() >= 4,
+        places.len() * 3 >= loops.len().max(1) && places.len() >= 4,
         "only {} of {} candidates recognised as places",
         places.len(),
         loops.len()
