@@ -215,12 +215,30 @@ impl Config {
     }
 
     fn from_tables(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
-        toml::Value::Table(table)
+        let c: Self = toml::Value::Table(table)
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Parse {
                 origin: origin.to_string(),
                 message: e.to_string(),
-            })
+            })?;
+        c.check().map_err(|message| ConfigError::Parse {
+            origin: origin.to_string(),
+            message,
+        })?;
+        Ok(c)
+    }
+
+    /// Values that parse but would make every verification fail later.
+    fn check(&self) -> Result<(), String> {
+        let v = &self.pipeline.verification;
+        if v.two_view_min_inliers > 0 && !(v.two_view_px.is_finite() && v.two_view_px > 0.0) {
+            return Err(format!(
+                "pipeline.verification.two_view_px = {} must be a positive number of pixels \
+                 (or set two_view_min_inliers = 0 to turn the two-view check off)",
+                v.two_view_px
+            ));
+        }
+        Ok(())
     }
 
     /// Defaults, overlaid by `file` if given.
@@ -324,6 +342,23 @@ mod tests {
             Config::resolve(&o).unwrap().server.http_addr,
             "127.0.0.1:1".parse().unwrap()
         );
+    }
+
+    #[test]
+    fn a_two_view_distance_that_cannot_work_is_an_error_naming_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[pipeline.verification]\ntwo_view_px = 0.0\n").unwrap();
+        let err = Config::load(Some(&path)).unwrap_err().to_string();
+        assert!(err.contains("two_view_px"), "{err}");
+        assert!(err.contains("c.toml"), "{err}");
+        // Off, the distance is not used.
+        std::fs::write(
+            &path,
+            "[pipeline.verification]\ntwo_view_px = 0.0\ntwo_view_min_inliers = 0\n",
+        )
+        .unwrap();
+        assert!(Config::load(Some(&path)).is_ok());
     }
 
     #[test]
