@@ -10,7 +10,9 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use loopd_geometry::SE3;
 use loopd_proto::v1 as pb;
+use loopd_proto::v1::loop_closure_client::LoopClosureClient;
 use tokio::sync::mpsc;
+use tonic::transport::Channel;
 
 use crate::dataset;
 use crate::link;
@@ -49,6 +51,12 @@ pub struct RunArgs {
     /// Write the trajectory of every frame (after corrections) here, TUM format.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// After the last keyframe is acknowledged, wait up to this many seconds for the server's
+    /// pipeline to finish (every keyframe queried, no optimisation pending) and apply its final
+    /// trajectory revision before writing `--out`; 0 writes the odometry's trajectory at once,
+    /// without the loops the server closes after the stream ends.
+    #[arg(long, default_value_t = 600)]
+    pub settle_secs: u64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -102,6 +110,26 @@ fn keyframe_message(
     })
 }
 
+/// What the odometry has applied of the server's trajectory revisions.
+#[derive(Debug, Default)]
+struct Applied {
+    /// The newest revision applied (0: none).
+    revision: u64,
+    /// Per keyframe id, the absolute server scale last applied.
+    scales: std::collections::HashMap<u64, f64>,
+}
+
+impl Applied {
+    /// Applies revision `t` unless a newer one has been applied already.
+    fn apply(&mut self, runner: &mut VoRunner, t: &pb::Trajectory) {
+        if t.revision <= self.revision {
+            return;
+        }
+        runner.apply_corrections(&corrections(t, &mut self.scales));
+        self.revision = t.revision;
+    }
+}
+
 /// Server poses of a trajectory revision as odometry corrections.
 ///
 /// The server's scale of a keyframe is absolute (relative to the units the keyframe was first
@@ -129,6 +157,53 @@ fn corrections(
             })
         })
         .collect()
+}
+
+/// Polls the server until the session's pipeline is idle with every keyframe but the newest
+/// queried (the newest is not old enough to be queried), or `deadline` passes (`None`).
+async fn settle(
+    client: &mut LoopClosureClient<Channel>,
+    session_id: &str,
+    deadline: Duration,
+    quiet: bool,
+) -> anyhow::Result<Option<pb::PipelineStatus>> {
+    let start = std::time::Instant::now();
+    let spinner = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new_spinner()
+    };
+    spinner.enable_steady_tick(Duration::from_millis(200));
+    let result = loop {
+        let status = client
+            .get_pipeline_status(pb::GetPipelineStatusRequest {
+                session_id: session_id.to_string(),
+            })
+            .await
+            .map_err(|status| link::LinkError::Refused {
+                call: "GetPipelineStatus",
+                status,
+            })?
+            .into_inner();
+        if status.idle && (status.backend == "none" || status.queried + 1 >= status.keyframes) {
+            break Some(status);
+        }
+        if start.elapsed() >= deadline {
+            break None;
+        }
+        spinner.set_message(format!(
+            "waiting for the server's pipeline: {}/{} keyframes queried, {} verifications, \
+             {} loops, revision {}",
+            status.queried,
+            status.keyframes,
+            status.verifications,
+            status.loops_accepted,
+            status.revision
+        ));
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
+    spinner.finish_and_clear();
+    Ok(result)
 }
 
 /// Runs the command.
@@ -169,8 +244,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
 
     let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight.max(1));
     let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
-    let (corr_tx, corr_rx) = std_mpsc::channel::<(u64, Vec<KeyframeCorrection>)>();
-    let mut applied_scales = std::collections::HashMap::new();
+    let (corr_tx, corr_rx) = std_mpsc::channel::<pb::Trajectory>();
     let config = LinkConfig {
         session_id: session.id.clone(),
         max_in_flight: args.max_in_flight.max(1),
@@ -182,42 +256,44 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     let sid = session.id.clone();
     let vo_bar = bar.clone();
     let seed = args.seed;
-    let vo = std::thread::spawn(
-        move || -> anyhow::Result<Vec<(f64, nalgebra::Isometry3<f64>)>> {
-            let mut runner = VoRunner::new(
-                ds,
-                VoConfig {
-                    seed,
-                    ..VoConfig::default()
-                },
-            )?;
-            // The trajectory revision whose corrections the odometry has applied.
-            let mut applied_revision = 0u64;
-            let send = |runner: &mut VoRunner, applied_revision: u64| -> anyhow::Result<()> {
-                for k in runner.take_stable_keyframes() {
-                    if kf_tx
-                        .blocking_send(keyframe_message(&sid, &k, width, height, applied_revision)?)
-                        .is_err()
-                    {
-                        anyhow::bail!("the link to the server closed");
-                    }
+    let vo = std::thread::spawn(move || -> anyhow::Result<(VoRunner, Applied)> {
+        let mut runner = VoRunner::new(
+            ds,
+            VoConfig {
+                seed,
+                ..VoConfig::default()
+            },
+        )?;
+        let mut applied = Applied::default();
+        let send = |runner: &mut VoRunner, applied_revision: u64| -> anyhow::Result<()> {
+            for k in runner.take_stable_keyframes() {
+                if kf_tx
+                    .blocking_send(keyframe_message(&sid, &k, width, height, applied_revision)?)
+                    .is_err()
+                {
+                    anyhow::bail!("the link to the server closed");
                 }
-                Ok(())
-            };
-            while runner.step()?.is_some() {
-                while let Ok((revision, c)) = corr_rx.try_recv() {
-                    runner.apply_corrections(&c);
-                    applied_revision = revision;
-                }
-                send(&mut runner, applied_revision)?;
-                vo_bar.inc(1);
             }
-            let trajectory = runner.finish();
-            send(&mut runner, applied_revision)?;
-            Ok(trajectory)
-        },
-    );
+            Ok(())
+        };
+        while runner.step()?.is_some() {
+            while let Ok(t) = corr_rx.try_recv() {
+                applied.apply(&mut runner, &t);
+            }
+            send(&mut runner, applied.revision)?;
+            vo_bar.inc(1);
+        }
+        runner.finish();
+        // Revisions that arrived during the last frames move the keyframes before they go out.
+        while let Ok(t) = corr_rx.try_recv() {
+            applied.apply(&mut runner, &t);
+        }
+        send(&mut runner, applied.revision)?;
+        Ok((runner, applied))
+    });
 
+    // The newest revision streamed: it may arrive after the odometry thread stopped listening.
+    let mut latest: Option<pb::Trajectory> = None;
     while let Some(ev) = ev_rx.recv().await {
         match ev {
             LinkEvent::Acked { .. } => {}
@@ -238,7 +314,8 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                     t.revision,
                     t.poses.len()
                 ));
-                let _ = corr_tx.send((t.revision, corrections(&t, &mut applied_scales)));
+                let _ = corr_tx.send(t.clone());
+                latest = Some(t);
             }
             LinkEvent::Reconnecting {
                 reason,
@@ -248,11 +325,46 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
             )),
         }
     }
-    let trajectory = vo
+    let (mut runner, mut applied) = vo
         .join()
         .map_err(|_| anyhow::anyhow!("the odometry thread panicked"))??;
     let stats = link_task.await??;
     bar.finish_and_clear();
+    if let Some(t) = &latest {
+        applied.apply(&mut runner, t);
+    }
+    if args.settle_secs > 0 {
+        let deadline = Duration::from_secs(args.settle_secs);
+        match settle(&mut client, &session.id, deadline, args.quiet).await? {
+            Some(status) => {
+                let t = client
+                    .get_trajectory(pb::GetTrajectoryRequest {
+                        session_id: session.id.clone(),
+                    })
+                    .await
+                    .map_err(|status| link::LinkError::Refused {
+                        call: "GetTrajectory",
+                        status,
+                    })?
+                    .into_inner();
+                if t.revision > applied.revision {
+                    eprintln!(
+                        "final trajectory revision {} ({} loops accepted): applying {} corrected poses",
+                        t.revision,
+                        status.loops_accepted,
+                        t.poses.len()
+                    );
+                    applied.apply(&mut runner, &t);
+                }
+            }
+            None => eprintln!(
+                "the server's pipeline was still busy after {} s (raise --settle-secs); \
+                 the trajectory has the corrections of revision {} only",
+                args.settle_secs, applied.revision
+            ),
+        }
+    }
+    let trajectory = runner.trajectory();
     eprintln!(
         "{} frames tracked; {} keyframes acknowledged, {} rejected, {} reconnects",
         trajectory.len(),
@@ -270,4 +382,50 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn revision(revision: u64, scales: &[(u64, f64)]) -> pb::Trajectory {
+        pb::Trajectory {
+            session_id: "s".into(),
+            revision,
+            poses: scales
+                .iter()
+                .map(|&(keyframe_id, scale)| pb::KeyframePose {
+                    keyframe_id,
+                    world_from_camera: Some(pb::Pose {
+                        qw: 1.0,
+                        ..Default::default()
+                    }),
+                    scale,
+                    ..Default::default()
+                })
+                .collect(),
+        }
+    }
+
+    /// The server's scales are absolute; the odometry has applied earlier ones, so each revision
+    /// hands over the ratio to the last applied: 2, then 2 again (ratio 1), then 3 (ratio 1.5),
+    /// and a keyframe seen for the first time gets its absolute scale.
+    #[test]
+    fn corrections_hand_over_the_ratio_to_the_scale_already_applied() {
+        let mut applied = std::collections::HashMap::new();
+        let s = |t: &pb::Trajectory, a: &mut std::collections::HashMap<u64, f64>| {
+            corrections(t, a)
+                .iter()
+                .map(|c| (c.frame_id, c.scale))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(s(&revision(1, &[(4, 2.0)]), &mut applied), vec![(4, 2.0)]);
+        assert_eq!(s(&revision(2, &[(4, 2.0)]), &mut applied), vec![(4, 1.0)]);
+        assert_eq!(
+            s(&revision(3, &[(4, 3.0), (9, 0.5)]), &mut applied),
+            vec![(4, 1.5), (9, 0.5)]
+        );
+        // Scale 0 (unset) reads as the absolute scale 1: back from 0.5 is a ratio of 2.
+        assert_eq!(s(&revision(4, &[(9, 0.0)]), &mut applied), vec![(9, 2.0)]);
+    }
 }
