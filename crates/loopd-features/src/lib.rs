@@ -23,6 +23,7 @@ pub mod disk;
 pub mod draw;
 pub mod error;
 pub mod features;
+pub mod host_kernels;
 pub mod image_input;
 pub mod lightglue;
 mod nn;

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use loopd_place::dinov2::{DinoV2, Facet, PosEmbedInterpolation};
+use loopd_place::dinov2::{BlockKernels, DinoV2, Facet, PosEmbedInterpolation};
 use loopd_place::weights::{HostTensor, WeightMap, read_safetensors_metadata};
 
 fn fixture(name: &str) -> PathBuf {
@@ -55,12 +55,12 @@ fn to_vec(t: Tensor<3>) -> Vec<f32> {
 
 const CONFIGS: [&str; 3] = ["vit_tiny_gelu", "vit_tiny_reg4", "vit_tiny_swiglu"];
 
-fn check_layout(file_suffix: &str) {
+fn check_layout(file_suffix: &str, kernels: BlockKernels) {
     let device = Device::flex();
     for name in CONFIGS {
         let r = load_ref(name);
         let path = fixture(&format!("dinov2/{name}_{file_suffix}"));
-        let model = DinoV2::load(&path, Some(r.heads), &device).expect("load");
+        let model = DinoV2::load_with(&path, Some(r.heads), &device, kernels).expect("load");
         for facet in [Facet::Query, Facet::Key, Facet::Value, Facet::Token] {
             let got = to_vec(
                 model
@@ -71,7 +71,7 @@ fn check_layout(file_suffix: &str) {
             let e = rel_err(&got, want);
             assert!(
                 e <= 1e-4,
-                "{name} {file_suffix} {}: relative error {e}",
+                "{name} {file_suffix} {kernels:?} {}: relative error {e}",
                 facet.name()
             );
         }
@@ -81,18 +81,51 @@ fn check_layout(file_suffix: &str) {
                 .expect("forward"),
         );
         let e = rel_err(&got, &r.tensors.get("x_norm").expect("x_norm").data);
-        assert!(e <= 1e-4, "{name} {file_suffix} x_norm: relative error {e}");
+        assert!(
+            e <= 1e-4,
+            "{name} {file_suffix} {kernels:?} x_norm: relative error {e}"
+        );
     }
 }
 
+/// On burn's CPU device the blocks run as host kernels (faer GEMMs, fused row passes).
 #[test]
 fn official_pth_layout_matches_official_model() {
-    check_layout("official.pth");
+    check_layout("official.pth", BlockKernels::Auto);
 }
 
 #[test]
 fn hugging_face_layout_matches_official_model() {
-    check_layout("hf.safetensors");
+    check_layout("hf.safetensors", BlockKernels::Auto);
+}
+
+/// The same model in burn's own operations (what the wgpu and cuda devices run).
+#[test]
+fn burn_operations_match_official_model() {
+    check_layout("official.pth", BlockKernels::Burn);
+}
+
+/// The host kernels run a batch image by image: each image of a batch of two gets the features
+/// it gets alone (and the second image differs from the first, so a mix-up would show).
+#[test]
+fn a_batch_of_two_images_gives_each_image_its_own_features() {
+    let device = Device::flex();
+    let r = load_ref("vit_tiny_reg4");
+    let path = fixture("dinov2/vit_tiny_reg4_official.pth");
+    let model = DinoV2::load(&path, Some(r.heads), &device).expect("load");
+    let a = pixels(&r, &device);
+    let b = a.clone().flip([3]);
+    let both = Tensor::cat(vec![a.clone(), b.clone()], 0);
+    let got = to_vec(model.patch_facet(both, r.layer, Facet::Value).unwrap());
+    let alone_a = to_vec(model.patch_facet(a, r.layer, Facet::Value).unwrap());
+    let alone_b = to_vec(model.patch_facet(b, r.layer, Facet::Value).unwrap());
+    let half = got.len() / 2;
+    assert!(
+        rel_err(&alone_a, &alone_b) > 1e-2,
+        "the two images must differ"
+    );
+    assert!(rel_err(&got[..half], &alone_a) <= 1e-6);
+    assert!(rel_err(&got[half..], &alone_b) <= 1e-6);
 }
 
 #[test]

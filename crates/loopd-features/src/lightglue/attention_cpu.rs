@@ -51,7 +51,7 @@ const LANES: usize = 16;
 /// compiled to scalar code): `k` is rounded with the 1.5·2²³ trick, whose bit pattern holds
 /// `k` in its low mantissa bits, and `2^k` is built from those bits with integer adds.
 #[inline(always)]
-pub(crate) fn exp_f32(x: f32) -> f32 {
+pub fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const C1: f32 = 0.693_359_4;
     const C2: f32 = -2.121_944_4e-4;
@@ -213,7 +213,7 @@ fn normalise_rows(out: &mut [f32], d: usize, sums: &[f32]) {
 }
 
 /// Self-attention: `q`, `k`, `v` `[heads, n, d]` → `[heads, n, d]`, heads in parallel.
-pub(crate) fn self_attention(
+pub fn self_attention(
     q: &[f32],
     k: &[f32],
     v: &[f32],
@@ -228,14 +228,26 @@ pub(crate) fn self_attention(
     out.par_chunks_mut(n * d)
         .zip(inputs)
         .for_each(|(oh, ((qh, kh), vh))| {
-            let mut s = vec![0.0f32; n * n];
-            gemm_nt(&mut s, qh, kh);
-            let sums = exp_rows(&mut s, n, scale);
-            gemm(oh, MatRef::from_row_major_slice(&s, n, n), vh);
-            normalise_rows(oh, d, &sums);
+            // Blocks of query rows: a block's similarity rows stay in a core's cache between
+            // the two GEMMs and the softmax (the softmax is per row, so the blocks are
+            // independent), and long sequences give more tasks than heads.
+            oh.par_chunks_mut(SELF_ROWS * d)
+                .enumerate()
+                .for_each(|(bi, ob)| {
+                    let rows = ob.len() / d;
+                    let qb = qh.subrows(bi * SELF_ROWS, rows);
+                    let mut s = vec![0.0f32; rows * n];
+                    gemm_nt(&mut s, qb, kh);
+                    let sums = exp_rows(&mut s, n, scale);
+                    gemm(ob, MatRef::from_row_major_slice(&s, rows, n), vh);
+                    normalise_rows(ob, d, &sums);
+                });
         });
     out
 }
+
+/// Query rows per task of [`self_attention`] (a 128 × 2048 f32 block of similarities is 1 MiB).
+const SELF_ROWS: usize = 128;
 
 /// Cross-attention of `a` (`[heads, n, d]`, image 0) and `b` (`[heads, m, d]`, image 1) with
 /// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`, heads in parallel. The
@@ -348,9 +360,10 @@ mod tests {
         assert!((f64::from(exp_f32(-86.9)) / f64::from(-86.9f32).exp() - 1.0).abs() < 2.5e-7);
     }
 
+    /// n = 300 query rows: three blocks of `SELF_ROWS`, the last one partial.
     #[test]
     fn attention_equals_the_definition() {
-        let (heads, n, m, d) = (2usize, 70usize, 45usize, 8usize);
+        let (heads, n, m, d) = (2usize, 300usize, 45usize, 8usize);
         let (q, k, v) = (
             pseudo(heads * n * d, 1),
             pseudo(heads * n * d, 2),

@@ -101,11 +101,33 @@ impl pulp::WithSimd for NormGelu<'_> {
     }
 }
 
+/// In place, the exact GELU `x·Φ(x) = x/2·(1 + erf(x/√2))` of every value, in parallel blocks,
+/// each under `pulp` dispatch so the erf vectorises.
+pub fn gelu(x: &mut [f32]) {
+    x.par_chunks_mut(4096).for_each(|chunk| {
+        pulp::Arch::new().dispatch(Gelu { chunk });
+    });
+}
+
+struct Gelu<'a> {
+    chunk: &'a mut [f32],
+}
+
+impl pulp::WithSimd for Gelu<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        for v in self.chunk.iter_mut() {
+            *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
+}
+
 /// `erf` as PyTorch's vectorised CPU kernel computes it (Abramowitz & Stegun 7.1.26:
 /// `erf(x) = sign(x)·(1 − t·P(t)·e^{−x²})`, `t = 1 / (1 + 0.3275911·|x|)`; absolute error
 /// ≤ 1.5e-7).
 #[inline(always)]
-pub(crate) fn erf(x: f32) -> f32 {
+pub fn erf(x: f32) -> f32 {
     let a = x.abs();
     let t = 1.0 / (1.0 + 0.327_591_1 * a);
     let p = ((((1.061_405_4 * t - 1.453_152) * t + 1.421_413_8) * t - 0.284_496_72) * t

@@ -11,8 +11,8 @@
 //! * The assignment head of the last layer run gives the matches ([`assign`]).
 
 pub mod assign;
-mod attention_cpu;
-mod host_ops;
+pub(crate) mod attention_cpu;
+pub(crate) mod host_ops;
 pub mod layers;
 mod tokens;
 

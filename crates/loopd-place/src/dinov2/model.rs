@@ -6,6 +6,10 @@
 //! softmax attention with scale `1/√(C/heads)`. `attn.qkv` produces `[q | k | v]`, each the
 //! heads concatenated (`reshape(B, N, 3, heads, C/heads)` order); these are AnyLoc's
 //! "query", "key", "value" facets (bias included) and the block output is the "token" facet.
+//!
+//! On burn's CPU device (`flex`) the blocks run as host kernels ([`super::host`]: faer GEMMs on
+//! all threads, fused row passes) between one download and one upload; other devices, and
+//! [`BlockKernels::Burn`], run them as burn operations. Both are tested against PyTorch.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -17,6 +21,7 @@ use burn::tensor::ops::{AttentionModuleOptions, ConvOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::dinov2::config::{DinoV2Config, FfnKind, PosEmbedInterpolation};
+use crate::dinov2::host::HostBlockParams;
 use crate::dinov2::interp::{axis_ratio, bicubic_hwc};
 use crate::dinov2::load::{HostBlock, HostDinoV2, host_params, infer_config};
 use crate::error::{PlaceError, Result};
@@ -126,6 +131,21 @@ impl Block {
     }
 }
 
+/// The transformer blocks: burn tensors on the device, or host slices on burn's CPU device.
+enum Blocks {
+    Device(Vec<Block>),
+    Host(Vec<HostBlockParams>),
+}
+
+/// Which implementation of the blocks [`DinoV2::from_host_with`] builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BlockKernels {
+    /// Host kernels on `flex` (faer GEMMs, fused row passes), burn operations elsewhere.
+    Auto,
+    /// burn operations on every device (the reference the host kernels are tested against).
+    Burn,
+}
+
 /// A loaded DINOv2 ViT on one device.
 pub struct DinoV2 {
     config: DinoV2Config,
@@ -136,7 +156,7 @@ pub struct DinoV2 {
     register_tokens: Option<Tensor<3>>,
     pos_embed: HostTensor,
     pos_cache: Mutex<HashMap<(usize, usize), Tensor<3>>>,
-    blocks: Vec<Block>,
+    blocks: Blocks,
     norm: Norm,
 }
 
@@ -145,6 +165,16 @@ impl DinoV2 {
     /// inferring the architecture from the tensor shapes. `num_heads = None` means head
     /// dimension 64 (true of all released DINOv2 models).
     pub fn load(path: &Path, num_heads: Option<usize>, device: &Device) -> Result<Self> {
+        Self::load_with(path, num_heads, device, BlockKernels::Auto)
+    }
+
+    /// [`load`](Self::load) with a choice of block kernels.
+    pub fn load_with(
+        path: &Path,
+        num_heads: Option<usize>,
+        device: &Device,
+        kernels: BlockKernels,
+    ) -> Result<Self> {
         let mut w = WeightMap::from_file(path)?;
         w.strip_common_prefix("dinov2.");
         let config = infer_config(&w, num_heads)?;
@@ -155,7 +185,11 @@ impl DinoV2 {
             registers = config.num_register_tokens,
             "loaded DINOv2 weights"
         );
-        Self::from_weights(w, config, device)
+        Ok(Self::from_host_with(
+            host_params(w, config)?,
+            device,
+            kernels,
+        ))
     }
 
     /// Builds the model from a weight map and an explicit configuration.
@@ -163,9 +197,16 @@ impl DinoV2 {
         Ok(Self::from_host(host_params(w, config)?, device))
     }
 
-    /// Uploads host parameters to `device`.
+    /// Uploads host parameters to `device` (blocks as [`BlockKernels::Auto`]).
     pub fn from_host(h: HostDinoV2, device: &Device) -> Self {
+        Self::from_host_with(h, device, BlockKernels::Auto)
+    }
+
+    /// Uploads host parameters to `device`; on burn's CPU device with [`BlockKernels::Auto`]
+    /// the blocks stay on the host and run as [`super::host`]'s kernels.
+    pub fn from_host_with(h: HostDinoV2, device: &Device, kernels: BlockKernels) -> Self {
         let c = h.config.embed_dim;
+        let host = kernels == BlockKernels::Auto && *device == Device::flex();
         let r = h.config.num_register_tokens;
         let register_tokens =
             (r > 0).then(|| upload::<2>(h.register_tokens, device).reshape([1, r, c]));
@@ -176,11 +217,16 @@ impl DinoV2 {
             register_tokens,
             pos_embed: h.pos_embed,
             pos_cache: Mutex::new(HashMap::new()),
-            blocks: h
-                .blocks
-                .into_iter()
-                .map(|b| Block::new(b, device))
-                .collect(),
+            blocks: if host {
+                Blocks::Host(h.blocks.into_iter().map(HostBlockParams::new).collect())
+            } else {
+                Blocks::Device(
+                    h.blocks
+                        .into_iter()
+                        .map(|b| Block::new(b, device))
+                        .collect(),
+                )
+            },
             norm: Norm::new(h.norm, device),
             config: h.config,
             device: device.clone(),
@@ -329,18 +375,72 @@ impl DinoV2 {
                 self.config.depth
             )));
         }
-        let mut x = self.embed(pixels)?;
-        for block in &self.blocks[..layer] {
-            x = self.block_forward(block, x);
-        }
-        let block = &self.blocks[layer];
+        let x = self.embed(pixels)?;
         let c = self.config.embed_dim;
-        Ok(match facet {
-            Facet::Token => self.block_forward(block, x),
-            Facet::Query => self.qkv(block, x).narrow(2, 0, c),
-            Facet::Key => self.qkv(block, x).narrow(2, c, c),
-            Facet::Value => self.qkv(block, x).narrow(2, 2 * c, c),
+        let blocks = match &self.blocks {
+            Blocks::Host(blocks) => blocks,
+            Blocks::Device(blocks) => {
+                let mut x = x;
+                for block in &blocks[..layer] {
+                    x = self.block_forward(block, x);
+                }
+                let block = &blocks[layer];
+                return Ok(match facet {
+                    Facet::Token => self.block_forward(block, x),
+                    Facet::Query => self.qkv(block, x).narrow(2, 0, c),
+                    Facet::Key => self.qkv(block, x).narrow(2, c, c),
+                    Facet::Value => self.qkv(block, x).narrow(2, 2 * c, c),
+                });
+            }
+        };
+        self.on_host(x, |x, n| {
+            for block in &blocks[..layer] {
+                block.forward(x, &self.config);
+            }
+            let block = &blocks[layer];
+            let part = match facet {
+                Facet::Token => {
+                    block.forward(x, &self.config);
+                    return (std::mem::take(x), c);
+                }
+                Facet::Query => 0,
+                Facet::Key => 1,
+                Facet::Value => 2,
+            };
+            let qkv = block.qkv(x, &self.config);
+            let mut out = Vec::with_capacity(n * c);
+            for row in qkv.chunks(3 * c) {
+                out.extend_from_slice(&row[part * c..(part + 1) * c]);
+            }
+            (out, c)
         })
+    }
+
+    /// Runs `f` on each image's tokens `[n, C]` on the host and uploads its `[n, width]` results
+    /// as `[B, n, width]`.
+    fn on_host(
+        &self,
+        x: Tensor<3>,
+        f: impl Fn(&mut Vec<f32>, usize) -> (Vec<f32>, usize),
+    ) -> Result<Tensor<3>> {
+        let [b, n, c] = x.dims();
+        let data = x
+            .try_into_data()
+            .map_err(|e| PlaceError::Backend(format!("DINOv2 tokens: {e:?}")))?
+            .try_into_vec::<f32>()
+            .map_err(|e| PlaceError::Backend(format!("DINOv2 tokens: {e:?}")))?;
+        let mut out = Vec::new();
+        let mut width = c;
+        for image in data.chunks(n * c) {
+            let mut tokens = image.to_vec();
+            let (y, w) = f(&mut tokens, n);
+            width = w;
+            out.extend(y);
+        }
+        Ok(Tensor::from_data(
+            TensorData::new(out, [b, n, width]),
+            &self.device,
+        ))
     }
 
     /// Like [`forward_facet`](Self::forward_facet) but with CLS and register tokens dropped:
@@ -355,10 +455,22 @@ impl DinoV2 {
     /// All blocks and the final LayerNorm (`x_norm` of the official model, the
     /// `last_hidden_state` of transformers): `[B, 1 + R + N, C]`.
     pub fn forward_features(&self, pixels: Tensor<4>) -> Result<Tensor<3>> {
-        let mut x = self.embed(pixels)?;
-        for block in &self.blocks {
-            x = self.block_forward(block, x);
-        }
+        let x = self.embed(pixels)?;
+        let x = match &self.blocks {
+            Blocks::Host(blocks) => self.on_host(x, |x, _| {
+                for block in blocks {
+                    block.forward(x, &self.config);
+                }
+                (std::mem::take(x), self.config.embed_dim)
+            })?,
+            Blocks::Device(blocks) => {
+                let mut x = x;
+                for block in blocks {
+                    x = self.block_forward(block, x);
+                }
+                x
+            }
+        };
         Ok(self.norm.forward(x, self.config.layer_norm_eps))
     }
 }
