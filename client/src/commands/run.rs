@@ -52,7 +52,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// After the last keyframe is acknowledged, wait up to this many seconds for the server's
-    /// pipeline to finish (every keyframe queried, no optimisation pending) and apply its final
+    /// pipeline to finish (every queryable keyframe queried, no optimisation pending) and apply its final
     /// trajectory revision before writing `--out`; 0 writes the odometry's trajectory at once,
     /// without the loops the server closes after the stream ends.
     #[arg(long, default_value_t = 600)]
@@ -159,8 +159,10 @@ fn corrections(
         .collect()
 }
 
-/// Polls the server until the session's pipeline is idle with every keyframe but the newest
-/// queried (the newest is not old enough to be queried), or `deadline` passes (`None`).
+/// Polls the server until the session's pipeline is idle, or `deadline` passes (`None`). Called
+/// after every keyframe is acknowledged: the server queues a keyframe's work before its
+/// acknowledgement, so idle then means every queryable keyframe was queried (the newest
+/// `query_delay` never are) and no optimisation is pending.
 async fn settle(
     client: &mut LoopClosureClient<Channel>,
     session_id: &str,
@@ -185,7 +187,7 @@ async fn settle(
                 status,
             })?
             .into_inner();
-        if status.idle && (status.backend == "none" || status.queried + 1 >= status.keyframes) {
+        if status.idle {
             break Some(status);
         }
         if start.elapsed() >= deadline {
