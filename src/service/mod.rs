@@ -390,15 +390,15 @@ impl Service {
                 .into_iter()
                 .map(|a| (a.session_id.clone(), a))
                 .collect();
-            let inter_of = |status: &[&str]| -> Result<u64> {
-                Ok(store
-                    .map_loops(&name, status)?
-                    .iter()
-                    .filter(|l| l.session_id != l.match_session_id)
-                    .count() as u64)
-            };
-            let inter = inter_of(&["accepted", "downweighted"])?;
-            let places = inter_of(&["place"])?;
+            let (mut inter, mut places) = (0u64, 0u64);
+            for l in store.map_loops(&name, &["accepted", "downweighted", "place"])? {
+                if l.session_id != l.match_session_id {
+                    match l.status.as_str() {
+                        "place" => places += 1,
+                        _ => inter += 1,
+                    }
+                }
+            }
             let references: std::collections::HashSet<&str> = aligns
                 .values()
                 .map(|a| a.reference_session_id.as_str())

@@ -112,23 +112,29 @@ impl Linear {
     /// faer GEMM: `y = b + x W`.
     pub(crate) fn forward_host(&self, x: &[f32]) -> Option<Vec<f32>> {
         let (w, b) = self.host.as_ref()?;
-        let (n_out, n_in) = (b.len(), w.len() / b.len());
-        let n = x.len() / n_in;
-        // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
-        let mut y: Vec<f32> = Vec::with_capacity(n * n_out);
-        for _ in 0..n {
-            y.extend_from_slice(b);
-        }
-        faer::linalg::matmul::matmul(
-            faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
-            faer::Accum::Add,
-            faer::MatRef::from_row_major_slice(x, n, n_in),
-            faer::MatRef::from_row_major_slice(w, n_in, n_out),
-            1.0,
-            faer::Par::rayon(0),
-        );
-        Some(y)
+        Some(linear(x, w, b))
     }
+}
+
+/// `y = b + x W` on the host for row-major `x` `[n, in]`, `W` `[in, out]` and `b` `[out]`, as one
+/// faer GEMM on all rayon threads (the bias copied into every row first, then accumulated onto).
+pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+    let (n_out, n_in) = (b.len(), w.len() / b.len());
+    let n = x.len() / n_in;
+    // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
+    let mut y: Vec<f32> = Vec::with_capacity(n * n_out);
+    for _ in 0..n {
+        y.extend_from_slice(b);
+    }
+    faer::linalg::matmul::matmul(
+        faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
+        faer::Accum::Add,
+        faer::MatRef::from_row_major_slice(x, n, n_in),
+        faer::MatRef::from_row_major_slice(w, n_in, n_out),
+        1.0,
+        faer::Par::rayon(0),
+    );
+    y
 }
 
 /// Layer normalisation over the last axis with affine weight and bias, eps as PyTorch's 1e-5:

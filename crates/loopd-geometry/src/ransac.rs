@@ -107,6 +107,28 @@ fn is_inlier(test: &InlierTest, q: &Vector3<f64>, p: &Vector3<f64>) -> bool {
     }
 }
 
+/// RANSAC's adaptive stopping rule: the draws of `sample_size` points that include an
+/// all-inlier draw with probability `confidence` when a fraction `inlier_ratio` of the points
+/// are inliers, `⌈ln(1 − confidence) / ln(1 − w^sample_size)⌉`; 0 when every point is an inlier
+/// (any draw is clean), `max` when the formula gives no finite count.
+pub(crate) fn draws_needed(
+    inlier_ratio: f64,
+    sample_size: i32,
+    confidence: f64,
+    max: usize,
+) -> usize {
+    let miss = 1.0 - inlier_ratio.powi(sample_size);
+    if miss <= f64::EPSILON {
+        return 0;
+    }
+    let k = ((1.0 - confidence).ln() / miss.ln()).ceil();
+    if k.is_finite() && k >= 0.0 {
+        k as usize
+    } else {
+        max
+    }
+}
+
 fn count_inliers(
     model: &Sim3,
     src: &[Vector3<f64>],
@@ -224,18 +246,12 @@ pub fn ransac_sim3(
             best = Some(model);
             best_count = model_count;
             best_mask = model_mask;
-            let w = best_count as f64 / n as f64;
-            let miss = 1.0 - w * w * w;
-            if miss <= f64::EPSILON {
-                needed = it;
-            } else {
-                let k = ((1.0 - params.confidence).ln() / miss.ln()).ceil();
-                needed = if k.is_finite() && k >= 0.0 {
-                    k as usize
-                } else {
-                    params.iterations
-                };
-            }
+            needed = draws_needed(
+                best_count as f64 / n as f64,
+                3,
+                params.confidence,
+                params.iterations,
+            );
         }
     }
     if best_count < params.min_inliers {

@@ -32,6 +32,7 @@ use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::GeometryError;
+use crate::ransac::draws_needed;
 
 /// Fundamental-matrix RANSAC settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -253,13 +254,7 @@ pub fn ransac_fundamental(
         }
         best = Some(f_best);
         best_n = k_best;
-        let w = best_n as f64 / n as f64;
-        let miss = 1.0 - w.powi(8);
-        needed = if miss <= 0.0 {
-            0
-        } else {
-            ((1.0 - p.confidence).ln() / miss.ln()).ceil().max(1.0) as usize
-        };
+        needed = draws_needed(best_n as f64 / n as f64, 8, p.confidence, p.iterations);
     }
     if best.is_none() {
         best_mask.iter_mut().for_each(|m| *m = false);

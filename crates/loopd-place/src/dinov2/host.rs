@@ -9,7 +9,7 @@
 //! burn-flex runs the same block with a pass over memory per elementwise operation and a
 //! single-threaded matmul; here each row is normalised, activated and added in one pass.
 
-use loopd_features::host_kernels::{exp_f32, gelu, self_attention};
+use loopd_features::host_kernels::{exp_f32, gelu, linear, self_attention};
 use rayon::prelude::*;
 
 use crate::dinov2::config::{DinoV2Config, FfnKind};
@@ -29,28 +29,9 @@ impl HostLinear {
         }
     }
 
-    fn n_out(&self) -> usize {
-        self.b.len()
-    }
-
     /// `y = b + x·W` for row-major `x` `[n, in]`.
     fn forward(&self, x: &[f32]) -> Vec<f32> {
-        let n_out = self.n_out();
-        let n_in = self.w.len() / n_out;
-        let n = x.len() / n_in;
-        let mut y = Vec::with_capacity(n * n_out);
-        for _ in 0..n {
-            y.extend_from_slice(&self.b);
-        }
-        faer::linalg::matmul::matmul(
-            faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
-            faer::Accum::Add,
-            faer::MatRef::from_row_major_slice(x, n, n_in),
-            faer::MatRef::from_row_major_slice(&self.w, n_in, n_out),
-            1.0,
-            faer::Par::rayon(0),
-        );
-        y
+        linear(x, &self.w, &self.b)
     }
 }
 
