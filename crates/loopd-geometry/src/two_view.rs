@@ -256,12 +256,8 @@ pub fn ransac_fundamental(
         best_n = k_best;
         needed = draws_needed(best_n as f64 / n as f64, 8, p.confidence, p.iterations);
     }
-    if best.is_none() {
-        best_mask.iter_mut().for_each(|m| *m = false);
-    } else if let Some(f) = best {
-        // The mask of the kept model (the swaps above leave it in best_mask).
-        best_n = count_inliers(&f, x1, x2, p.max_px, &mut best_mask);
-    }
+    // `best_mask` is the kept model's mask (each swap above moves the mask of the model being
+    // kept into it), all false when no model was kept; `best_n` is its count.
     Ok(FundamentalResult {
         model: best,
         inliers: best_mask,
