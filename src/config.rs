@@ -39,6 +39,9 @@ pub struct PipelineConfig {
     pub device: String,
     /// Candidates per query.
     pub top_k: usize,
+    /// How the descriptor index scans a map: `full` (f32 GEMM over every row) or `int8`
+    /// (int8 codes with an error bound, f32 rescoring; the same exact answer).
+    pub index_scan: IndexScan,
     /// Temporal exclusion, keyframes.
     pub temporal_exclusion: usize,
     /// Newer keyframes needed before a keyframe is queried.
@@ -59,6 +62,25 @@ pub struct PipelineConfig {
     pub verification: crate::pipeline::verify::VerifyParams,
     /// `[pipeline.optimisation]`.
     pub optimisation: OptimisationConfig,
+}
+
+/// `pipeline.index_scan`: which [`loopd_index::Scan`] the place indices use.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum IndexScan {
+    /// [`loopd_index::Scan::Full`].
+    Full,
+    /// [`loopd_index::Scan::Int8Bounded`].
+    Int8,
+}
+
+impl From<IndexScan> for loopd_index::Scan {
+    fn from(s: IndexScan) -> Self {
+        match s {
+            IndexScan::Full => loopd_index::Scan::Full,
+            IndexScan::Int8 => loopd_index::Scan::Int8Bounded,
+        }
+    }
 }
 
 /// `[pipeline.threshold]`.
@@ -369,5 +391,27 @@ mod tests {
         let err = Config::load(Some(&path)).unwrap_err().to_string();
         assert!(err.contains("grpc_adr"), "{err}");
         assert!(err.contains("c.toml"), "{err}");
+    }
+
+    #[test]
+    fn index_scan_is_int8_by_default_and_a_bad_value_names_the_key() {
+        assert_eq!(
+            Config::defaults().unwrap().pipeline.index_scan,
+            IndexScan::Int8
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, "[pipeline]\nindex_scan = \"full\"\n").unwrap();
+        let c = Config::load(Some(&path)).unwrap();
+        assert_eq!(
+            loopd_index::Scan::from(c.pipeline.index_scan),
+            loopd_index::Scan::Full
+        );
+        std::fs::write(&path, "[pipeline]\nindex_scan = \"fast\"\n").unwrap();
+        let err = Config::load(Some(&path)).unwrap_err().to_string();
+        assert!(
+            err.contains("pipeline.index_scan") && err.contains("fast"),
+            "{err}"
+        );
     }
 }

@@ -26,8 +26,9 @@
 #   `--modes "run drift depth"` picks modes (default all three); `--quick` is `--modes "drift
 #          depth"`. `--depth` also sends TUM's depth images in the drift mode.
 #
-# Per run the script waits until `GET /v1/sessions/{id}/pipeline` is idle and has queried every
-# keyframe but the last (`queried + 1 >= keyframes`; backend `none` only needs idle), then fetches
+# Per run the script waits until `GET /v1/sessions/{id}/pipeline` is idle (the server queues a
+# keyframe's work before acknowledging it, so once the stream has ended, idle means every
+# queryable keyframe was queried, whatever `query_delay` is), then fetches
 # the trajectory (TUM and JSON), the loops, the pipeline counters and /metrics, computes
 # `loopd eval ate --align sim3`, `loopd eval loops` (false loops: > 0.10 m or > 10° from the
 # ground-truth relative pose) and the mean seconds per pipeline stage
@@ -194,13 +195,13 @@ session_id() {
   api /v1/sessions | jq -r --arg n "$1" '[.sessions[] | select(.name == $n)][0].id // empty'
 }
 
-# Polls the pipeline until idle and every keyframe but the last is queried; writes pipeline.json.
+# Polls the pipeline until idle (called after the stream's last acknowledgement); writes
+# pipeline.json.
 wait_pipeline() {
-  local sid="$1" backend="$2" dir="$3" start=$SECONDS p
+  local sid="$1" dir="$2" start=$SECONDS p
   while true; do
     p="$(api "/v1/sessions/$sid/pipeline")"
-    if jq -e --arg b "$backend" \
-        '.idle and ($b == "none" or .queried + 1 >= .keyframes)' >/dev/null <<<"$p"; then
+    if jq -e '.idle' >/dev/null <<<"$p"; then
       break
     fi
     (( SECONDS - start > WAIT_SECS )) && { log "pipeline not done after $WAIT_SECS s: $p"; break; }
@@ -277,7 +278,7 @@ run_one() {
   fi
   sid="$(session_id "$name")"
   [[ -n "$sid" ]] || die "no session named $name"
-  wait_pipeline "$sid" "$backend" "$dir"
+  wait_pipeline "$sid" "$dir"
   wall=$(( SECONDS - t0 ))
   fetch_results "$sid" "$dir"
   stop_server

@@ -73,7 +73,7 @@ for s in day_left night_right; do
     --poses "$OUT/$s.poses.tum" --max-pose-dt 0.1 --every "$EVERY" --name "$s" --map gardens-point --quiet
 done
 for id in $(curl -sf "http://$http/v1/sessions?map=gardens-point" | jq -r '.sessions[].id'); do
-  until curl -sf "http://$http/v1/sessions/$id/pipeline" | jq -e '.idle and (.queried + 1 >= .keyframes)' >/dev/null; do sleep 5; done
+  until curl -sf "http://$http/v1/sessions/$id/pipeline" | jq -e '.idle' >/dev/null; do sleep 5; done
 done
 secs=$(( $(date +%s) - t0 ))
 night=$(curl -sf "http://$http/v1/sessions?map=gardens-point" | jq -r '.sessions[] | select(.name=="night_right") | .id')

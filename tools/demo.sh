@@ -29,7 +29,7 @@ for _ in $(seq 100); do grep -q listening demo-out/server.json 2>/dev/null && br
 session=$(curl -sf http://127.0.0.1:8080/v1/sessions | jq -r '.sessions[-1].id')
 echo "waiting for the loop-closure pipeline (DISK on the CPU takes seconds per keyframe)..."
 until curl -sf "http://127.0.0.1:8080/v1/sessions/$session/pipeline" \
-  | jq -e '.idle and (.queried + 1 >= .keyframes)' > /dev/null; do sleep 5; done
+  | jq -e '.idle' > /dev/null; do sleep 5; done
 curl -sf "http://127.0.0.1:8080/v1/sessions/$session/pipeline"; echo
 curl -sf "http://127.0.0.1:8080/v1/sessions/$session/threshold" | jq -c '{mode, value, history}'
 curl -sf "http://127.0.0.1:8080/v1/sessions/$session/loops" | jq -c '.loops[] | {query_keyframe_id, match_keyframe_id, status, inliers, reason}'

@@ -156,14 +156,14 @@ impl PlaceModel {
         }
     }
 
-    /// An empty index for this model's descriptors.
-    pub fn new_index(&self) -> PlaceIndex {
+    /// An empty index for this model's descriptors; dense ones are scanned with `scan`.
+    pub fn new_index(&self, scan: loopd_index::Scan) -> PlaceIndex {
         match self {
             PlaceModel::DiskVlad { vlad, .. } => {
                 let settings = DescriptorSettings::raw(self.model_id(), vlad.output_dim());
                 let id = settings.id();
                 PlaceIndex::Dense {
-                    index: Box::new(FlatIndex::new(settings, Precision::F32)),
+                    index: Box::new(FlatIndex::new(settings, Precision::F32).with_scan(scan)),
                     settings: id,
                     entries: Vec::new(),
                 }
@@ -172,7 +172,7 @@ impl PlaceModel {
                 let settings = DescriptorSettings::raw(self.model_id(), d.model_id().dim);
                 let id = settings.id();
                 PlaceIndex::Dense {
-                    index: Box::new(FlatIndex::new(settings, Precision::F32)),
+                    index: Box::new(FlatIndex::new(settings, Precision::F32).with_scan(scan)),
                     settings: id,
                     entries: Vec::new(),
                 }

@@ -181,7 +181,7 @@ fn ensure_index(sh: &Shared, map: &str) -> Result<()> {
     if ws.indices.contains_key(map) {
         return Ok(());
     }
-    let mut index = m.place.new_index();
+    let mut index = m.place.new_index(sh.config.index_scan.into());
     for d in sh.store.map_descriptors(map, &sh.model_id())? {
         index.add(
             PlaceKey {

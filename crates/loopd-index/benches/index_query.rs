@@ -17,7 +17,7 @@
 
 use std::time::Instant;
 
-use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter};
+use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter, Scan};
 use rayon::prelude::*;
 
 fn env_list(name: &str, default: &str) -> Vec<usize> {
@@ -71,26 +71,51 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for &dim in &dims {
         for &n in &sizes {
-            for precision in [Precision::F32, Precision::F16] {
-                let value_bytes = n * dim * precision.bytes_per_value();
+            for (precision, scan) in [
+                (Precision::F32, Scan::Full),
+                (Precision::F16, Scan::Full),
+                (Precision::F32, Scan::Int8Bounded),
+                (Precision::F16, Scan::Int8Bounded),
+            ] {
+                let code_bytes = match scan {
+                    Scan::Full => 0,
+                    Scan::Int8Bounded => n * (dim + 12),
+                };
+                let value_bytes = n * dim * precision.bytes_per_value() + code_bytes;
                 let need_gib = (value_bytes + n * dim * 4 / 16) as f64 / (1u64 << 30) as f64;
                 if need_gib > mem_gib {
                     println!(
-                        "| {n} | {dim} | {precision:?} | {} | skipped: needs {need_gib:.1} GiB > limit {mem_gib} GiB | | | | | | | |",
-                        dim * precision.bytes_per_value() + 12
+                        "| {n} | {dim} | {} | {} | skipped: needs {need_gib:.1} GiB > limit {mem_gib} GiB | | | | | | | |",
+                        storage_name(precision, scan),
+                        value_bytes / n + 12
                     );
                     continue;
                 }
-                run_combo(n, dim, precision, nq, batch, k);
+                run_combo(n, dim, precision, scan, nq, batch, k);
             }
         }
     }
 }
 
-fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize, k: usize) {
+fn storage_name(precision: Precision, scan: Scan) -> String {
+    match scan {
+        Scan::Full => format!("{precision:?}"),
+        Scan::Int8Bounded => format!("{precision:?} + int8 scan"),
+    }
+}
+
+fn run_combo(
+    n: usize,
+    dim: usize,
+    precision: Precision,
+    scan: Scan,
+    nq: usize,
+    batch: usize,
+    k: usize,
+) {
     let settings = DescriptorSettings::raw("bench", dim);
     let sid = settings.id();
-    let mut index = FlatIndex::new(settings, precision);
+    let mut index = FlatIndex::new(settings, precision).with_scan(scan);
     if let Some(kib) = std::env::var("LOOPD_BENCH_BLOCK_KIB")
         .ok()
         .and_then(|s| s.parse::<usize>().ok())
@@ -131,7 +156,7 @@ fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize
     }
     let ours = median(times);
     // Scalar reference: only on the f32 rows, a few queries (it is slow at scale).
-    let reference = if precision == Precision::F32 {
+    let reference = if precision == Precision::F32 && scan == Scan::Full {
         Some(scalar_reference(&index, &queries[..dim], n, dim, k))
     } else {
         None
@@ -151,9 +176,14 @@ fn run_combo(n: usize, dim: usize, precision: Precision, nq: usize, batch: usize
         Some(r) => (format!("{r:.2}"), format!("{:.3}", ours / r)),
         None => ("-".into(), "-".into()),
     };
-    let floor = read_floor_ms(n * dim * precision.bytes_per_value(), nq);
+    let scanned_bytes = match scan {
+        Scan::Full => n * dim * precision.bytes_per_value(),
+        Scan::Int8Bounded => n * (dim + 12),
+    };
+    let floor = read_floor_ms(scanned_bytes, nq);
     println!(
-        "| {n} | {dim} | {precision:?} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {floor:.2} | {:.2} | {batch_ms:.1} | {:.2} |",
+        "| {n} | {dim} | {} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {floor:.2} | {:.2} | {batch_ms:.1} | {:.2} |",
+        storage_name(precision, scan),
         index.bytes_per_descriptor(),
         index.heap_bytes() as f64 / (1u64 << 20) as f64,
         ours / floor,

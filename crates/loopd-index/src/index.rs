@@ -4,6 +4,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
+use crate::codes::{Int8Codes, QueryCode, dot_f32};
 use crate::storage::Rows;
 use crate::topk::TopK;
 use crate::{DescriptorSettings, Hit, IndexError, Precision, QueryFilter, SettingsId};
@@ -27,6 +28,21 @@ impl Default for SearchOptions {
     }
 }
 
+/// How a search reads the stored rows. Both are exact: they return the top `k` of the `f32`
+/// dot products of the stored values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Scan {
+    /// Every row scored in `f32` (a blocked GEMM over the stored values).
+    #[default]
+    Full,
+    /// Every row scored from int8 codes with a per-row error bound; only the rows whose upper
+    /// bound reaches the `k`-th best lower bound are rescored in `f32` (see `codes`). Reads one
+    /// byte per component instead of two or four, and holds `dim + 12` bytes more per
+    /// descriptor. Rescored scores are plain 8-lane `f32` dot products, so they can differ from
+    /// [`Scan::Full`]'s GEMM scores in the last bits.
+    Int8Bounded,
+}
+
 /// Exact dot-product index over descriptors of one [`DescriptorSettings`].
 ///
 /// Score of stored row `x` for query `q` is `⟨x, q⟩ = Σ_d x_d q_d`, accumulated in `f32` (for
@@ -36,6 +52,8 @@ pub struct FlatIndex {
     settings: DescriptorSettings,
     settings_id: SettingsId,
     rows: Rows,
+    /// Int8 codes of every row when the scan is [`Scan::Int8Bounded`].
+    codes: Option<Int8Codes>,
     ids: Vec<u64>,
     groups: Vec<u32>,
     options: SearchOptions,
@@ -49,6 +67,7 @@ impl FlatIndex {
             settings,
             settings_id,
             rows: Rows::new(precision),
+            codes: None,
             ids: Vec::new(),
             groups: Vec::new(),
             options: SearchOptions::default(),
@@ -58,6 +77,43 @@ impl FlatIndex {
     pub fn with_options(mut self, options: SearchOptions) -> Self {
         self.options = options;
         self
+    }
+
+    /// Chooses how searches scan the rows; [`Scan::Int8Bounded`] quantises the rows already
+    /// stored and every row added later.
+    pub fn with_scan(mut self, scan: Scan) -> Self {
+        self.codes = match scan {
+            Scan::Full => None,
+            Scan::Int8Bounded => {
+                let mut codes = Int8Codes::default();
+                self.append_codes(&mut codes, 0, self.len());
+                Some(codes)
+            }
+        };
+        self
+    }
+
+    pub fn scan(&self) -> Scan {
+        if self.codes.is_some() {
+            Scan::Int8Bounded
+        } else {
+            Scan::Full
+        }
+    }
+
+    /// Quantises stored rows `start..start+count` (the stored values, so `f16` rounding
+    /// included) into `codes`, in chunks of 4096 rows.
+    fn append_codes(&self, codes: &mut Int8Codes, start: usize, count: usize) {
+        let dim = self.settings.dim;
+        codes.reserve(count, dim);
+        let mut scratch = Vec::new();
+        let mut done = 0;
+        while done < count {
+            let m = (count - done).min(4096);
+            let x = self.rows.block(dim, start + done, m, &mut scratch);
+            codes.extend(dim, x);
+            done += m;
+        }
     }
 
     pub fn settings(&self) -> &DescriptorSettings {
@@ -89,18 +145,30 @@ impl FlatIndex {
     /// size is known).
     pub fn reserve(&mut self, additional: usize) {
         self.rows.reserve(additional * self.settings.dim);
+        if let Some(codes) = &mut self.codes {
+            codes.reserve(additional, self.settings.dim);
+        }
         self.ids.reserve_exact(additional);
         self.groups.reserve_exact(additional);
     }
 
-    /// Bytes held per stored descriptor: values plus 12 bytes of id and group.
+    /// Bytes held per stored descriptor: values plus 12 bytes of id and group, plus `dim + 12`
+    /// bytes of int8 codes, scale, norm and error with [`Scan::Int8Bounded`].
     pub fn bytes_per_descriptor(&self) -> usize {
-        self.settings.dim * self.rows.precision().bytes_per_value() + 8 + 4
+        let codes = if self.codes.is_some() {
+            self.settings.dim + 12
+        } else {
+            0
+        };
+        self.settings.dim * self.rows.precision().bytes_per_value() + 8 + 4 + codes
     }
 
     /// Total heap bytes held (capacity, not length).
     pub fn heap_bytes(&self) -> usize {
-        self.rows.bytes() + self.ids.capacity() * 8 + self.groups.capacity() * 4
+        self.rows.bytes()
+            + self.codes.as_ref().map_or(0, Int8Codes::bytes)
+            + self.ids.capacity() * 8
+            + self.groups.capacity() * 4
     }
 
     fn check_settings(&self, got: &SettingsId) -> Result<(), IndexError> {
@@ -156,9 +224,15 @@ impl FlatIndex {
             });
         }
         self.check_values("descriptors", descriptors, ids.len())?;
+        let start = self.len();
         self.rows.extend(descriptors);
         self.ids.extend_from_slice(ids);
         self.groups.extend_from_slice(groups);
+        if let Some(mut codes) = self.codes.take() {
+            self.append_codes(&mut codes, start, ids.len());
+            debug_assert_eq!(codes.len(), self.len());
+            self.codes = Some(codes);
+        }
         Ok(())
     }
 
@@ -214,6 +288,9 @@ impl FlatIndex {
                 &filters[q]
             }
         };
+        if let Some(codes) = &self.codes {
+            return Ok(self.search_int8(codes, queries, k, &filter_of));
+        }
 
         let n = self.len();
         let block_rows = (self.options.block_bytes / (4 * dim)).clamp(16, 8192);
@@ -265,5 +342,112 @@ impl FlatIndex {
             (0..nblocks).fold(init(), scan_block).0
         };
         Ok(tops.into_iter().map(TopK::into_sorted).collect())
+    }
+
+    /// [`Scan::Int8Bounded`]: a parallel pass over the codes keeps, per query, the `k` best
+    /// lower bounds `â − e` and every row whose upper bound `â + e` reaches the running `k`-th
+    /// lower bound; the rows still reaching the final `k`-th lower bound are rescored in `f32`.
+    /// A row of the `f32` top `k` has `f32 score ≥ k-th best score ≥ k-th best lower bound`, so
+    /// it is always rescored: the answer equals the exhaustive `f32` answer.
+    fn search_int8<'f>(
+        &self,
+        codes: &Int8Codes,
+        queries: &[f32],
+        k: usize,
+        filter_of: &(dyn Fn(usize) -> &'f QueryFilter<'f> + Sync),
+    ) -> Vec<Vec<Hit>> {
+        let dim = self.settings.dim;
+        let nq = queries.len() / dim;
+        let qcodes: Vec<QueryCode> = queries.chunks(dim).map(QueryCode::new).collect();
+        let n = self.len();
+        let block_rows = (self.options.block_bytes / dim.max(1)).clamp(16, 1 << 16);
+        let nblocks = n.div_ceil(block_rows);
+
+        // Per query: the k best lower bounds (rows as ids) and the candidates (row, upper).
+        // The scratch holds one block's code dot products.
+        type Acc = (Vec<(TopK, Vec<(u32, f32)>)>, Vec<i32>);
+        let scan_block = |mut acc: Acc, b: usize| {
+            let start = b * block_rows;
+            let end = (start + block_rows).min(n);
+            let (per_query, dots) = &mut acc;
+            for (q, (lower, cands)) in per_query.iter_mut().enumerate() {
+                let f = filter_of(q);
+                let trivial = f.is_trivial();
+                let qc = &qcodes[q];
+                qc.dots(codes, dim, start, end, dots);
+                for (r, &dot) in (start..end).zip(dots.iter()) {
+                    let (approx, bound) = qc.estimate_from(dot, codes.meta(r));
+                    if approx + bound < lower.threshold() {
+                        continue;
+                    }
+                    if !trivial && !f.keeps(self.ids[r], self.groups[r]) {
+                        continue;
+                    }
+                    lower.push(Hit {
+                        id: r as u64,
+                        group: 0,
+                        score: approx - bound,
+                    });
+                    cands.push((r as u32, approx + bound));
+                }
+            }
+            acc
+        };
+        let init = || -> Acc {
+            (
+                (0..nq).map(|_| (TopK::new(k), Vec::new())).collect(),
+                Vec::new(),
+            )
+        };
+        let merge = |a: Acc, b: Acc| -> Acc {
+            let merged =
+                a.0.into_iter()
+                    .zip(b.0)
+                    .map(|((la, mut ca), (lb, cb))| {
+                        ca.extend(cb);
+                        (la.merge(lb), ca)
+                    })
+                    .collect();
+            (merged, a.1)
+        };
+        let scanned = if self.options.parallel && nblocks > 1 {
+            (0..nblocks)
+                .into_par_iter()
+                .fold(init, scan_block)
+                .reduce(init, merge)
+                .0
+        } else {
+            (0..nblocks).fold(init(), scan_block).0
+        };
+
+        scanned
+            .into_iter()
+            .zip(queries.chunks(dim))
+            .map(|((lower, cands), q)| {
+                let cut = lower.threshold();
+                let rescore = |mut top: TopK, &(r, upper): &(u32, f32)| {
+                    if upper >= cut {
+                        let r = r as usize;
+                        let mut scratch = Vec::new();
+                        let x = self.rows.block(dim, r, 1, &mut scratch);
+                        top.push(Hit {
+                            id: self.ids[r],
+                            group: self.groups[r],
+                            score: dot_f32(x, q),
+                        });
+                    }
+                    top
+                };
+                let top = if self.options.parallel && cands.len() > 4096 {
+                    cands
+                        .par_iter()
+                        .fold(|| TopK::new(k), rescore)
+                        .reduce(|| TopK::new(k), TopK::merge)
+                } else {
+                    cands.iter().fold(TopK::new(k), rescore)
+                };
+                top.into_sorted()
+            })
+            .collect()
     }
 }

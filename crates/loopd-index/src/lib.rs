@@ -4,6 +4,9 @@
 //!   product `S = X_block · Qᵀ` (faer GEMM per block of rows, blocks spread over rayon threads),
 //!   so the answer is *exact* (no approximation beyond the storage precision).
 //! * Storage in `f32` or `f16` ([`Precision`]); scores are always accumulated in `f32`.
+//! * [`Scan::Int8Bounded`]: the scan reads int8 codes and a per-row error bound, and rescores in
+//!   `f32` only the rows that can still be in the top `k`: the same exact answer from a quarter
+//!   (of `f32`) or half (of `f16`) of the bytes.
 //! * Every descriptor belongs to a `(id, group)` pair: `id` is the caller's keyframe id, `group`
 //!   a session or map. A [`QueryFilter`] excludes temporal neighbours (id ranges, optionally only
 //!   within one group), whole groups, or anything a predicate rejects.
@@ -12,6 +15,7 @@
 //! * [`PcaWhitening`]: PCA-whitening to a lower dimension, fitted on a training set.
 //! * [`vpr`]: ground truth and recall@k for visual place recognition benchmarks.
 
+mod codes;
 mod error;
 mod filter;
 mod index;
@@ -23,7 +27,7 @@ pub mod vpr;
 
 pub use error::IndexError;
 pub use filter::{ExcludeRange, QueryFilter};
-pub use index::{FlatIndex, SearchOptions};
+pub use index::{FlatIndex, Scan, SearchOptions};
 pub use pca::{PcaWhitening, WhiteningConfig};
 pub use settings::{DescriptorSettings, Precision, SettingsId};
 pub use topk::Hit;

@@ -2,25 +2,17 @@
 
 mod common;
 
-use common::{brute_scores, brute_topk, unit_vectors};
+use common::{brute_scores, brute_topk, search_kept, unit_vectors};
 use loopd_index::{
-    DescriptorSettings, ExcludeRange, FlatIndex, IndexError, Precision, QueryFilter, SearchOptions,
-    SettingsId,
+    DescriptorSettings, ExcludeRange, FlatIndex, IndexError, Precision, QueryFilter, Scan,
+    SearchOptions, SettingsId,
 };
 
 const DIM: usize = 96;
 const N: usize = 5000;
 
 fn build(precision: Precision, rows: &[f32], options: SearchOptions) -> (FlatIndex, SettingsId) {
-    let settings = DescriptorSettings::raw("test-model", DIM);
-    let sid = settings.id();
-    let mut index = FlatIndex::new(settings, precision).with_options(options);
-    let n = rows.len() / DIM;
-    // id = 1000 + row, group = row % 3
-    let ids: Vec<u64> = (0..n as u64).map(|i| 1000 + i).collect();
-    let groups: Vec<u32> = (0..n as u32).map(|i| i % 3).collect();
-    index.add_batch(&sid, &ids, &groups, rows).unwrap();
-    (index, sid)
+    common::build(DIM, precision, Scan::Full, rows, options)
 }
 
 /// Small blocks so that the scan really crosses many blocks and threads.
@@ -149,24 +141,10 @@ fn exclusion_filters_match_brute_force() {
     }
     // A filter that keeps nothing gives no hits; k larger than what is kept gives all kept.
     let nothing = |_: u64, _: u32| false;
-    let empty = index
-        .search(
-            &sid,
-            &queries[..DIM],
-            5,
-            &QueryFilter::none().with_predicate(&nothing),
-        )
-        .unwrap();
+    let empty = search_kept(&index, &sid, &queries[..DIM], 5, &nothing);
     assert!(empty.is_empty());
     let few = |id: u64, _: u32| id < 1003;
-    let three = index
-        .search(
-            &sid,
-            &queries[..DIM],
-            50,
-            &QueryFilter::none().with_predicate(&few),
-        )
-        .unwrap();
+    let three = search_kept(&index, &sid, &queries[..DIM], 50, &few);
     assert_eq!(three.len(), 3);
 }
 

@@ -1,6 +1,9 @@
 //! Shared helpers: seeded random unit vectors and a brute-force f64 reference.
 #![allow(dead_code)]
 
+use loopd_index::{
+    DescriptorSettings, FlatIndex, Hit, Precision, QueryFilter, Scan, SearchOptions, SettingsId,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -36,4 +39,38 @@ pub fn brute_topk(scores: &[f64], k: usize, keep: impl Fn(usize) -> bool) -> Vec
     idx.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
     idx.truncate(k);
     idx
+}
+
+/// An index of the row-major `rows` (`dim` each) under model `test-model`: id `1000 + row`,
+/// group `row % 3`.
+pub fn build(
+    dim: usize,
+    precision: Precision,
+    scan: Scan,
+    rows: &[f32],
+    options: SearchOptions,
+) -> (FlatIndex, SettingsId) {
+    let settings = DescriptorSettings::raw("test-model", dim);
+    let sid = settings.id();
+    let mut index = FlatIndex::new(settings, precision)
+        .with_options(options)
+        .with_scan(scan);
+    let n = rows.len() / dim;
+    let ids: Vec<u64> = (0..n as u64).map(|i| 1000 + i).collect();
+    let groups: Vec<u32> = (0..n as u32).map(|i| i % 3).collect();
+    index.add_batch(&sid, &ids, &groups, rows).unwrap();
+    (index, sid)
+}
+
+/// One query's hits among the entries `keep` accepts.
+pub fn search_kept(
+    index: &FlatIndex,
+    sid: &SettingsId,
+    q: &[f32],
+    k: usize,
+    keep: &(dyn Fn(u64, u32) -> bool + Sync),
+) -> Vec<Hit> {
+    index
+        .search(sid, q, k, &QueryFilter::none().with_predicate(keep))
+        .unwrap()
 }
