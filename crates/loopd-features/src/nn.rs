@@ -116,9 +116,17 @@ impl Linear {
     }
 }
 
-/// `y = b + x W` on the host for row-major `x` `[n, in]`, `W` `[in, out]` and `b` `[out]`, as one
-/// faer GEMM on all rayon threads (the bias copied into every row first, then accumulated onto).
+/// `y = b + x W` on the host for row-major `x` `[n, in]`, `W` `[in, out]` and `b` `[out]`, as faer
+/// GEMMs on all rayon threads (the bias copied into every row first, then accumulated onto).
+///
+/// When `W` is small (at most `SPLIT_MAX_WEIGHTS` values) the rows are split into one block
+/// per thread, each a single-threaded GEMM: at LightGlue's shapes (1024 × 256 → 768, 1024 ×
+/// 512 → 512) and DINOv2 S/14's (257 × 384 → 1152) that ran 10–28 % faster on 2 cores than
+/// faer's own parallel GEMM, whose synchronisation costs more than packing `W` once per
+/// thread. Larger weights (DINOv2 B/14's 768 → 3072, 9 MiB) keep faer's split, which packs
+/// `W` once: splitting those was up to 4 % slower.
 pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
     let (n_out, n_in) = (b.len(), w.len() / b.len());
     let n = x.len() / n_in;
     // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
@@ -126,16 +134,33 @@ pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
     for _ in 0..n {
         y.extend_from_slice(b);
     }
-    faer::linalg::matmul::matmul(
-        faer::MatMut::from_row_major_slice_mut(&mut y, n, n_out),
-        faer::Accum::Add,
-        faer::MatRef::from_row_major_slice(x, n, n_in),
-        faer::MatRef::from_row_major_slice(w, n_in, n_out),
-        1.0,
-        faer::Par::rayon(0),
-    );
+    let gemm = |y: &mut [f32], x: &[f32], par| {
+        let rows = x.len() / n_in;
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_row_major_slice_mut(y, rows, n_out),
+            faer::Accum::Add,
+            faer::MatRef::from_row_major_slice(x, rows, n_in),
+            faer::MatRef::from_row_major_slice(w, n_in, n_out),
+            1.0,
+            par,
+        );
+    };
+    let threads = rayon::current_num_threads();
+    if n_in * n_out <= SPLIT_MAX_WEIGHTS && threads > 1 && n >= threads * SPLIT_MIN_ROWS {
+        let rows = n.div_ceil(threads);
+        y.par_chunks_mut(rows * n_out)
+            .zip(x.par_chunks(rows * n_in))
+            .for_each(|(y, x)| gemm(y, x, faer::Par::Seq));
+    } else {
+        gemm(&mut y, x, faer::Par::rayon(0));
+    }
     y
 }
+
+/// Largest weight matrix (values) for which [`linear`] splits rows across threads itself.
+const SPLIT_MAX_WEIGHTS: usize = 1 << 20;
+/// Fewest rows per thread for that split (below, one thread's GEMM would be mostly packing).
+const SPLIT_MIN_ROWS: usize = 64;
 
 /// Layer normalisation over the last axis with affine weight and bias, eps as PyTorch's 1e-5:
 /// `y = (x − mean) / sqrt(var + eps) · γ + β`, with the biased variance.
@@ -162,5 +187,37 @@ impl LayerNorm {
         let (var, mean) = x.clone().var_mean_bias(1);
         let y = (x - mean) / (var + 1e-5).sqrt();
         y * self.gamma.clone() + self.beta.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Both paths of [`linear`] (rows split per thread, and faer's parallel GEMM for a large
+    /// `W`, and too few rows to split) against the definition `y_ij = b_j + Σ_k x_ik W_kj` in f64.
+    #[test]
+    fn linear_equals_the_definition() {
+        let value = |i: usize, s: f32| ((i as f32 * 0.618_034 + s).fract() - 0.5) * 0.5;
+        for (n, n_in, n_out) in [(300, 64, 48), (7, 64, 48), (150, 1100, 1000), (129, 3, 5)] {
+            let x: Vec<f32> = (0..n * n_in).map(|i| value(i, 0.1)).collect();
+            let w: Vec<f32> = (0..n_in * n_out).map(|i| value(i, 0.3)).collect();
+            let b: Vec<f32> = (0..n_out).map(|i| value(i, 0.7)).collect();
+            let y = linear(&x, &w, &b);
+            assert_eq!(y.len(), n * n_out);
+            for i in 0..n {
+                for j in 0..n_out {
+                    let want = f64::from(b[j])
+                        + (0..n_in)
+                            .map(|k| f64::from(x[i * n_in + k]) * f64::from(w[k * n_out + j]))
+                            .sum::<f64>();
+                    let got = f64::from(y[i * n_out + j]);
+                    assert!(
+                        (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                        "{n}×{n_in}→{n_out} [{i},{j}]: {got} vs {want}"
+                    );
+                }
+            }
+        }
     }
 }
