@@ -494,13 +494,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
         .unwrap();
     assert_eq!(r.status(), 400);
     assert!(r.text().await.unwrap().contains("intrinsics"));
-    let sessions = fx
-        .client
-        .list_sessions(pb::ListSessionsRequest::default())
-        .await
-        .unwrap()
-        .into_inner()
-        .sessions;
+    let sessions = list_sessions(&mut fx.client).await;
     assert_eq!(
         sessions.len(),
         1,

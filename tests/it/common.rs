@@ -128,6 +128,16 @@ pub async fn grpc(addr: std::net::SocketAddr) -> LoopClosureClient<Channel> {
         .max_encoding_message_size(64 << 20)
 }
 
+/// Every session of the server.
+pub async fn list_sessions(client: &mut LoopClosureClient<Channel>) -> Vec<pb::Session> {
+    client
+        .list_sessions(pb::ListSessionsRequest::default())
+        .await
+        .expect("list sessions")
+        .into_inner()
+        .sessions
+}
+
 /// Creates a TUM-sized session.
 pub async fn create_session(client: &mut LoopClosureClient<Channel>, name: &str) -> pb::Session {
     create_session_in_map(client, name, "").await

@@ -87,12 +87,7 @@ async fn sigkill_at_20_random_moments_loses_no_acknowledged_keyframe() {
             assert_eq!(img, &f.jpeg, "round {round}: image of keyframe {}", k.0);
         }
         // Earlier rounds' sessions are untouched.
-        let all = client
-            .list_sessions(pb::ListSessionsRequest::default())
-            .await
-            .unwrap()
-            .into_inner()
-            .sessions;
+        let all = list_sessions(&mut client).await;
         for (s, n) in &sessions {
             let count = all.iter().find(|x| &x.id == s).map(|x| x.keyframe_count);
             assert_eq!(

@@ -132,12 +132,7 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
     server.shutdown().await;
     let server = start(dir.path()).await;
     let mut client = grpc(server.grpc_addr).await;
-    let sessions = client
-        .list_sessions(pb::ListSessionsRequest::default())
-        .await
-        .unwrap()
-        .into_inner()
-        .sessions;
+    let sessions = list_sessions(&mut client).await;
     assert_eq!(sessions.len(), 1);
     assert_eq!(sessions[0].id, session.id);
     assert_eq!(sessions[0].keyframe_count, 60);
