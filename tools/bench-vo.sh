@@ -2,6 +2,9 @@
 # Odometry accuracy on TUM fr1/rpy (whole sequence, 723 frames): `loopd-client vo` with N seeds
 # (default 5: seeds 0..4), ATE after Sim(3) alignment from `loopd eval ate`, and the median.
 # DPVO's published median of 5 runs on this sequence is 0.0455 m (DPV-SLAM 0.0294 m).
+# Rotation error, which ATE (positions) does not see on this rotation-dominated sequence: the
+# relative-rotation RPE over 10 estimated poses (~0.33 s), `loopd eval rpe --pose-relation
+# angle_deg --delta 10`, median and RMSE in degrees.
 # With evo installed (EVO=path/to/evo_ape), each run is cross-checked with `evo_ape tum -as`.
 #
 # Usage: tools/bench-vo.sh [--seeds N] [--out DIR]
@@ -24,9 +27,10 @@ for b in loopd loopd-client; do
   [[ -x "$BIN/$b" ]] || { echo "no $BIN/$b: run cargo build --release --workspace first" >&2; exit 1; }
 done
 mkdir -p "$OUT"
-echo "| seed | ATE rmse (m) | evo rmse (m) | wall s |"
-echo "|---|---|---|---|"
+echo "| seed | ATE rmse (m) | evo rmse (m) | rotation RPE/10 median (deg) | rotation RPE/10 rmse (deg) | wall s |"
+echo "|---|---|---|---|---|---|"
 ates=()
+rots=()
 for ((s = 0; s < SEEDS; s++)); do
   est="$OUT/seed$s.tum"
   t0=$(date +%s.%N)
@@ -38,7 +42,13 @@ for ((s = 0; s < SEEDS; s++)); do
   if [[ -n "${EVO:-}" ]]; then
     evo=$("$EVO" tum "$DS/groundtruth.txt" "$est" -as 2>/dev/null | awk '$1=="rmse"{printf "%.6f", $2}')
   fi
+  read -r rot_median rot_rmse < <("$BIN/loopd" eval rpe --ref "$DS/groundtruth.txt" --est "$est" \
+    --pose-relation angle_deg --delta 10 --json |
+    python3 -c 'import json,sys; s=json.load(sys.stdin)["stats"]; print("%.3f %.3f" % (s["median"], s["rmse"]))')
   ates+=("$ate")
-  printf '| %d | %s | %s | %s |\n' "$s" "$ate" "$evo" "$(python3 -c "print(round($t1 - $t0, 1))")"
+  rots+=("$rot_median")
+  printf '| %d | %s | %s | %s | %s | %s |\n' "$s" "$ate" "$evo" "$rot_median" "$rot_rmse" \
+    "$(python3 -c "print(round($t1 - $t0, 1))")"
 done
+printf '%s\n' "${rots[@]}" | sort -g | awk '{a[NR]=$1} END{m=(NR%2)?a[(NR+1)/2]:(a[NR/2]+a[NR/2+1])/2; printf "median rotation RPE over 10 poses, median of %d runs: %.2f deg\n", NR, m}'
 printf '%s\n' "${ates[@]}" | sort -g | awk '{a[NR]=$1} END{m=(NR%2)?a[(NR+1)/2]:(a[NR/2]+a[NR/2+1])/2; printf "median ATE of %d runs: %.4f m (DPVO 0.0455 m, DPV-SLAM 0.0294 m; target <= 0.09 m)\n", NR, m}'
