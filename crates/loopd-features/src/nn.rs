@@ -123,8 +123,8 @@ impl Linear {
 /// per thread, each a single-threaded GEMM: at LightGlue's shapes (1024 × 256 → 768, 1024 ×
 /// 512 → 512) and DINOv2 S/14's (257 × 384 → 1152) that ran 10–28 % faster on 2 cores than
 /// faer's own parallel GEMM, whose synchronisation costs more than packing `W` once per
-/// thread. Larger weights (DINOv2 B/14's 768 → 3072, 9 MiB) keep faer's split, which packs
-/// `W` once: splitting those was up to 4 % slower.
+/// thread. Larger weights (DINOv2 B/14's 768 ↔ 3072, 9 MiB) keep faer's split, which packs
+/// `W` once: splitting 530 × 3072 → 768 was 8 % slower.
 pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
     use rayon::prelude::*;
     let (n_out, n_in) = (b.len(), w.len() / b.len());

@@ -86,6 +86,7 @@ impl FlatIndex {
             Scan::Full => None,
             Scan::Int8Bounded => {
                 let mut codes = Int8Codes::default();
+                codes.reserve(self.len(), self.settings.dim);
                 self.append_codes(&mut codes, 0, self.len());
                 Some(codes)
             }
@@ -102,10 +103,10 @@ impl FlatIndex {
     }
 
     /// Quantises stored rows `start..start+count` (the stored values, so `f16` rounding
-    /// included) into `codes`, in chunks of 4096 rows.
+    /// included) into `codes`, in chunks of 4096 rows. No exact reservation here: rows added one
+    /// at a time grow the codes geometrically ([`FlatIndex::reserve`] reserves a known size).
     fn append_codes(&self, codes: &mut Int8Codes, start: usize, count: usize) {
         let dim = self.settings.dim;
-        codes.reserve(count, dim);
         let mut scratch = Vec::new();
         let mut done = 0;
         while done < count {
