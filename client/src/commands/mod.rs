@@ -33,11 +33,22 @@ pub async fn create_session(
     let s = client
         .create_session(req)
         .await
-        .map_err(|status| LinkError::Refused {
-            call: "CreateSession",
-            status,
-        })?
+        .map_err(LinkError::refused("CreateSession"))?
         .into_inner();
     eprintln!("session {} (map {})", s.id, s.map);
     Ok(s)
+}
+
+/// The session's latest trajectory revision (`GetTrajectory`).
+pub async fn fetch_trajectory(
+    client: &mut LoopClosureClient<Channel>,
+    session_id: &str,
+) -> Result<pb::Trajectory, LinkError> {
+    Ok(client
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: session_id.to_string(),
+        })
+        .await
+        .map_err(LinkError::refused("GetTrajectory"))?
+        .into_inner())
 }

@@ -182,10 +182,7 @@ async fn settle(
                 session_id: session_id.to_string(),
             })
             .await
-            .map_err(|status| link::LinkError::Refused {
-                call: "GetPipelineStatus",
-                status,
-            })?
+            .map_err(link::LinkError::refused("GetPipelineStatus"))?
             .into_inner();
         if status.idle {
             break Some(status);
@@ -339,16 +336,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         let deadline = Duration::from_secs(args.settle_secs);
         match settle(&mut client, &session.id, deadline, args.quiet).await? {
             Some(status) => {
-                let t = client
-                    .get_trajectory(pb::GetTrajectoryRequest {
-                        session_id: session.id.clone(),
-                    })
-                    .await
-                    .map_err(|status| link::LinkError::Refused {
-                        call: "GetTrajectory",
-                        status,
-                    })?
-                    .into_inner();
+                let t = super::fetch_trajectory(&mut client, &session.id).await?;
                 if t.revision > applied.revision {
                     eprintln!(
                         "final trajectory revision {} ({} loops accepted): applying {} corrected poses",

@@ -218,10 +218,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                     session_id: id.clone(),
                 })
                 .await
-                .map_err(|status| LinkError::Refused {
-                    call: "GetSession",
-                    status,
-                })?;
+                .map_err(LinkError::refused("GetSession"))?;
             id.clone()
         }
         None => {
@@ -399,16 +396,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
 
     if let Some(out) = &args.out {
         let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
-        let t = client
-            .get_trajectory(pb::GetTrajectoryRequest {
-                session_id: session_id.clone(),
-            })
-            .await
-            .map_err(|status| LinkError::Refused {
-                call: "GetTrajectory",
-                status,
-            })?
-            .into_inner();
+        let t = super::fetch_trajectory(&mut client, &session_id).await?;
         write_trajectory(out, &t)?;
         eprintln!(
             "trajectory revision {} with {} keyframes written to {}",

@@ -42,6 +42,13 @@ pub enum LinkError {
     },
 }
 
+impl LinkError {
+    /// `map_err` adapter for a unary call: the server's error status as [`LinkError::Refused`].
+    pub fn refused(call: &'static str) -> impl FnOnce(tonic::Status) -> Self {
+        move |status| Self::Refused { call, status }
+    }
+}
+
 /// The endpoint for `url`, with keep-alive so a dead link is noticed.
 pub fn endpoint(url: &str) -> Result<Endpoint, LinkError> {
     let bad = |reason: String| LinkError::BadUrl {
