@@ -7,7 +7,8 @@
 # angle_deg --delta 10`, median and RMSE in degrees.
 # With evo installed (EVO=path/to/evo_ape), each run is cross-checked with `evo_ape tum -as`.
 #
-# Usage: tools/bench-vo.sh [--seeds N] [--out DIR]
+# Usage: tools/bench-vo.sh [--seeds N] [--out DIR] [--no-rotation-prior]
+# (--no-rotation-prior: the motion model's prediction alone, as before the rotation prior)
 # Binaries from ${CARGO_TARGET_DIR:-target}/release. Throughput: `cargo bench -p loopd-client --bench vo_fps`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -15,11 +16,13 @@ BIN="${CARGO_TARGET_DIR:-$ROOT/target}/release"
 DS="${LOOPD_SHARED:-$ROOT/../shared}/data/tum_fr1_rpy"
 SEEDS=5
 OUT="$ROOT/target/vo"
+VO_EXTRA=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --seeds) SEEDS="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
-    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+    --no-rotation-prior) VO_EXTRA+=(--no-rotation-prior); shift ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -34,7 +37,7 @@ rots=()
 for ((s = 0; s < SEEDS; s++)); do
   est="$OUT/seed$s.tum"
   t0=$(date +%s.%N)
-  "$BIN/loopd-client" vo --dataset "$DS" --out "$est" --seed "$s" 2> "$OUT/seed$s.log"
+  "$BIN/loopd-client" vo --dataset "$DS" --out "$est" --seed "$s" "${VO_EXTRA[@]}" 2> "$OUT/seed$s.log"
   t1=$(date +%s.%N)
   ate=$("$BIN/loopd" eval ate --ref "$DS/groundtruth.txt" --est "$est" --format tum --align sim3 --json |
     python3 -c 'import json,sys; print("%.6f" % json.load(sys.stdin)["stats"]["rmse"])')

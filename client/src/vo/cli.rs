@@ -21,12 +21,17 @@ pub struct VoArgs {
     /// Seed for patch selection and initial depths.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Predict each frame's rotation by the motion model alone, without the rotation prior
+    /// (`vo::rotation_prior`); for comparisons.
+    #[arg(long)]
+    pub no_rotation_prior: bool,
 }
 
 /// Run `loopd-client vo`.
 pub fn run(args: VoArgs) -> anyhow::Result<()> {
     let cfg = VoConfig {
         seed: args.seed,
+        rotation_prior: !args.no_rotation_prior,
         ..VoConfig::default()
     };
     let bar = ProgressBar::new(0);

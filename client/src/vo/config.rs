@@ -49,9 +49,12 @@ pub struct VoConfig {
     /// (px² per unit² of inverse depth; 0 = none, as DPVO). Not in DPVO: without it, on TUM
     /// fr1_rpy's rotation-dominated motion, patch depths collapse towards the inverse-depth clamp
     /// (depth 100-700x the truth for ~30 keyframes) and the trajectory's scale with them.
-    /// Measured with `tools/bench-vo.sh` (median ATE of 5 seeds): 0 → 0.0566 m, 1 → 0.0502,
+    /// Measured with `tools/bench-vo.sh` (median ATE of 5 seeds, before the rotation prior): 0 → 0.0566 m, 1 → 0.0502,
     /// 10 → 0.0493, 100 → 0.0566, 1000 → 0.0561.
     pub depth_prior_weight: f64,
+    /// Correct each new frame's predicted rotation before its edges are measured
+    /// ([`super::rotation_prior`]; not in DPVO).
+    pub rotation_prior: bool,
     /// Seed for patch selection and initial depths.
     pub seed: u64,
 }
@@ -76,6 +79,7 @@ impl Default for VoConfig {
             photometric_sigma: 10.0,
             huber_px: 2.0,
             depth_prior_weight: 10.0,
+            rotation_prior: true,
             seed: 0,
         }
     }

@@ -10,7 +10,7 @@
 //!
 //! Files: [`config`] (defaults), [`image`] (pyramids), [`patches`] (selection), [`lk`]
 //! (correspondence), [`projection`] (reprojection and Jacobians), [`ba`] (solver),
-//! [`motion`] (motion model), [`odometry`] (the graph and the loop), [`correction`]
+//! [`motion`] (motion model), [`rotation_prior`] (a new frame's rotation before its edges), [`odometry`] (the graph and the loop), [`correction`]
 //! (loop-closure callback), [`runner`] (datasets in, TUM trajectories out).
 
 pub mod ba;
@@ -23,6 +23,7 @@ pub mod motion;
 pub mod odometry;
 pub mod patches;
 pub mod projection;
+pub mod rotation_prior;
 pub mod runner;
 
 pub use config::VoConfig;

@@ -20,6 +20,7 @@ use super::lk::{Template, inverse2};
 use super::motion;
 use super::patches;
 use super::projection::{project, ray, transform};
+use super::rotation_prior;
 use crate::camera::Intrinsics;
 
 /// A patch of a keyframe: centre pixel (prepared image, full-res px) and inverse depth.
@@ -181,6 +182,11 @@ impl Odometry {
                 )
             }
         };
+        let pose = if self.initialized && self.cfg.rotation_prior {
+            self.rotation_prior(pose, &pyr)
+        } else {
+            pose
+        };
         let centres = patches::select(
             &pyr.levels[1.min(pyr.levels.len() - 1)],
             valid,
@@ -245,6 +251,52 @@ impl Odometry {
         }
         let mid = flows.len() / 2;
         *flows.select_nth_unstable_by(mid, f64::total_cmp).1
+    }
+
+    /// The predicted pose corrected by [`rotation_prior`]'s rotation: the last keyframe's patches
+    /// are tracked into `pyr` from their predicted pixels, from the coarsest pyramid level down.
+    /// The prediction is kept when fewer than 12 tracks (or under a third of those tracked) agree.
+    fn rotation_prior(&self, pose: SE3, pyr: &Pyramid) -> SE3 {
+        let Some(last) = self.kfs.last() else {
+            return pose;
+        };
+        let t_from_s = pose * last.camera_from_world.inverse();
+        let (mut predicted, mut measured) = (Vec::new(), Vec::new());
+        for p in &last.patches {
+            let Some(template) = p.template.as_ref() else {
+                continue;
+            };
+            let pz = transform(&t_from_s, &p.ray, p.inv_depth);
+            if pz.z <= 0.2 {
+                continue;
+            }
+            let c = project(&self.k, &pz);
+            let a = self.local_affine(&t_from_s, p, &c);
+            let Some(t) = template.track(
+                pyr,
+                [c.x as f32, c.y as f32],
+                a,
+                self.cfg.pyramid_levels - 1,
+            ) else {
+                continue;
+            };
+            predicted.push(ray(&self.k, c.x, c.y).normalize());
+            measured.push(ray(&self.k, t.pos[0] as f64, t.pos[1] as f64).normalize());
+        }
+        let floor = 2.0 / self.k.fx.max(self.k.fy);
+        match rotation_prior::fit_rotation(&predicted, &measured, floor, 3, 12) {
+            Some(fit) if 3 * fit.inliers >= predicted.len() => {
+                let r = SE3::from_rotation_matrix(&fit.rotation, Vector3::zeros());
+                tracing::trace!(
+                    inliers = fit.inliers,
+                    tracked = predicted.len(),
+                    angle_deg = SE3::log(&r).fixed_rows::<3>(3).norm().to_degrees(),
+                    "rotation prior"
+                );
+                r * pose
+            }
+            _ => pose,
+        }
     }
 
     /// DPVO: after initialisation, the median inverse depth of the last 3 keyframes' patches.

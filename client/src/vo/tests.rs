@@ -601,3 +601,58 @@ fn correction_moves_the_window_with_its_newest_corrected_keyframe() {
         assert!((kf.patches[0].inv_depth - 0.25).abs() < 1e-12);
     }
 }
+
+/// Rotation error of the odometry against TUM's ground truth on fr1_rpy's first 130 frames, where
+/// the hand-held camera pans at up to 3.5° per frame and reverses three times: RMSE over the
+/// frame pairs (i, i + 10) of ∠(R_gt,i⁻¹·R_gt,i+10, R_est,i⁻¹·R_est,i+10), in degrees.
+fn fr1_rpy_rotation_rmse(cfg: VoConfig) -> f64 {
+    use crate::dataset::read_tum_trajectory;
+    use nalgebra::UnitQuaternion;
+    let root = crate::dataset::tests::shared_data().join("tum_fr1_rpy");
+    let mut ds = crate::dataset::open(&root, None).unwrap();
+    ds.frames.truncate(130);
+    let mut runner = super::VoRunner::new(ds, cfg).unwrap();
+    while runner.step().unwrap().is_some() {}
+    let est = runner.finish();
+    let gt = read_tum_trajectory(&root.join("groundtruth.txt")).unwrap();
+    let nearest = |t: f64| -> Option<UnitQuaternion<f64>> {
+        let k = gt.partition_point(|(tg, _)| *tg < t);
+        [k.saturating_sub(1), k.min(gt.len() - 1)]
+            .into_iter()
+            .map(|k| &gt[k])
+            .filter(|(tg, _)| (tg - t).abs() < 0.02)
+            .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+            .map(|(_, p)| p.rotation)
+    };
+    let mut sq = Vec::new();
+    for w in est.windows(11) {
+        let ((ta, a), (tb, b)) = (&w[0], &w[10]);
+        let (Some(ga), Some(gb)) = (nearest(*ta), nearest(*tb)) else {
+            continue;
+        };
+        let rel_gt = ga.inverse() * gb;
+        let rel_est = a.rotation.inverse() * b.rotation;
+        sq.push(rel_gt.angle_to(&rel_est).to_degrees().powi(2));
+    }
+    assert!(sq.len() > 100, "{} pairs", sq.len());
+    (sq.iter().sum::<f64>() / sq.len() as f64).sqrt()
+}
+
+/// The rotation prior keeps the odometry's rotation through fast pans and their reversals: RMSE
+/// over 10 frames below 3.5° (measured 2.93° at the default seed 0); without it the
+/// constant-velocity prediction carries the camera past each reversal and the error is several
+/// times larger (measured 17.2°), which shows the bound can fail.
+#[test]
+fn rotation_prior_keeps_the_rotation_through_pan_reversals() {
+    let with = fr1_rpy_rotation_rmse(VoConfig::default());
+    let without = fr1_rpy_rotation_rmse(VoConfig {
+        rotation_prior: false,
+        ..VoConfig::default()
+    });
+    eprintln!("rotation RMSE over 10 frames: {with:.2} deg with the prior, {without:.2} without");
+    assert!(with < 3.5, "with the rotation prior: {with:.2} deg");
+    assert!(
+        without > 2.0 * with,
+        "without: {without:.2} deg, with: {with:.2} deg"
+    );
+}
