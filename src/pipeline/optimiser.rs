@@ -10,7 +10,10 @@
 //!   translation σ relative to the session's median keyframe step (monocular units are
 //!   arbitrary);
 //! * loop edges `match ← query` with the measured Sim(3), every one kept as measured, with a
-//!   Cauchy kernel and a χ² gate (`loopd_geometry::pose_graph`).
+//!   Cauchy kernel and a χ² gate (`loopd_geometry::pose_graph`); information from `loop_sigma`
+//!   when both keyframes were lifted with the client's depth, else from
+//!   `loop_sigma_triangulated` (a weak translation and scale: triangulation from a small
+//!   baseline measures them poorly).
 //!
 //! A session joins the component through the first accepted loop to an aligned session:
 //! `map_from_B = map_from_A · T_A(j) · (j_from_i) · T_B(i)⁻¹`.
@@ -273,7 +276,14 @@ fn optimise_component(
             i: om + nm,
             j: oq + nq,
             i_from_j: meas,
-            information: information(cfg.loop_sigma, step),
+            information: information(
+                if l.depth_lifted {
+                    cfg.loop_sigma
+                } else {
+                    cfg.loop_sigma_triangulated
+                },
+                step,
+            ),
             kind: EdgeKind::Loop,
         });
         loop_ids.push(l.id);
@@ -356,4 +366,122 @@ fn optimise_component(
         sh.events.publish(sid, Event::TrajectoryUpdated(t));
     }
     Ok(revisions.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    /// World-from-camera poses of a camera that pans out (1° and 1 cm per keyframe) and back,
+    /// ending 3 cm beside where it started, and odometry that drifts 0.4° in roll per edge.
+    fn there_and_back() -> (Vec<Sim3>, Vec<Sim3>) {
+        let n = 41;
+        let truth: Vec<Sim3> = (0..n)
+            .map(|k| {
+                let out = k.min(n - 1 - k) as f64;
+                let yaw = out.to_radians();
+                let side = 0.03 * k as f64 / (n - 1) as f64;
+                Sim3::from_parts(
+                    UnitQuaternion::from_euler_angles(0.0, yaw, 0.0),
+                    Vector3::new(0.01 * out, 0.0, side),
+                    1.0,
+                )
+            })
+            .collect();
+        let drift = Sim3::from_parts(
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4f64.to_radians()),
+            Vector3::zeros(),
+            1.0,
+        );
+        let mut odo = vec![truth[0]];
+        for k in 1..n {
+            let rel = truth[k - 1].inverse().compose(&truth[k]);
+            odo.push(odo[k - 1].compose(&rel).compose(&drift));
+        }
+        (truth, odo)
+    }
+
+    fn errors(poses: &[Sim3], truth: &[Sim3]) -> (f64, f64) {
+        let last = poses.len() - 1;
+        let rot = poses[last]
+            .rotation
+            .angle_to(&truth[last].rotation)
+            .to_degrees();
+        let pos = poses
+            .iter()
+            .zip(truth)
+            .map(|(p, t)| (p.translation - t.translation).norm())
+            .sum::<f64>()
+            / poses.len() as f64;
+        (rot, pos)
+    }
+
+    /// A loop measured the way triangulation from a small baseline measures it (rotation right,
+    /// translation 0 where the truth is 3 cm, scale 0.6): with the default
+    /// `loop_sigma_triangulated` the pose graph follows its rotation, which removes most of the
+    /// drift at the loop, and weighs its translation and scale so little that the positions end
+    /// up better than the odometry's; the same loop with `loop_sigma` (for depth-lifted loops)
+    /// pulls the positions towards its wrong translation. (That a triangulated loop between
+    /// places metres apart still fails the χ² gate is
+    /// `tests/it/pipeline.rs::perceptual_aliasing_does_not_corrupt_the_trajectory`.)
+    #[test]
+    fn a_triangulated_loop_corrects_rotation_without_pulling_positions() {
+        let cfg = crate::config::Config::defaults()
+            .unwrap()
+            .pipeline
+            .optimisation;
+        let (truth, odo) = there_and_back();
+        let last = odo.len() - 1;
+        let step = 0.01;
+        let mut edges: Vec<Edge> = (0..last)
+            .map(|k| Edge {
+                i: k,
+                j: k + 1,
+                i_from_j: odo[k].inverse().compose(&odo[k + 1]),
+                information: information(cfg.odometry_sigma, step),
+                kind: EdgeKind::Odometry,
+            })
+            .collect();
+        let true_rel = truth[0].inverse().compose(&truth[last]);
+        let measured = Sim3::from_parts(true_rel.rotation, Vector3::zeros(), 0.6);
+        let params = PoseGraphParams {
+            kernel: None,
+            rejection_chi2: None,
+            ..PoseGraphParams::default()
+        };
+        let solve = |sigma: [f64; 3], edges: &mut Vec<Edge>| {
+            edges.truncate(last);
+            edges.push(Edge {
+                i: 0,
+                j: last,
+                i_from_j: measured,
+                information: information(sigma, step),
+                kind: EdgeKind::Loop,
+            });
+            errors(
+                &pose_graph::optimize(&odo, edges, &params).unwrap().poses,
+                &truth,
+            )
+        };
+        let (rot0, pos0) = errors(&odo, &truth);
+        let (rot_t, pos_t) = solve(cfg.loop_sigma_triangulated, &mut edges);
+        let (rot_d, pos_d) = solve(cfg.loop_sigma, &mut edges);
+        eprintln!(
+            "odometry {rot0:.2} deg / {pos0:.4} m; triangulated σ {rot_t:.2} / {pos_t:.4}; \
+             depth σ {rot_d:.2} / {pos_d:.4}"
+        );
+        assert!(
+            rot_t < 0.25 * rot0,
+            "rotation at the loop: {rot_t:.2} of {rot0:.2} deg"
+        );
+        assert!(
+            pos_t < 1.05 * pos0,
+            "positions: {pos_t:.4} m, odometry {pos0:.4} m"
+        );
+        assert!(
+            pos_d > 1.5 * pos_t,
+            "depth σ {pos_d:.4} m, triangulated σ {pos_t:.4} m"
+        );
+    }
 }

@@ -46,6 +46,8 @@ struct Lifted {
     features: Arc<FeatureSet>,
     points: LiftedPoints,
     camera: Pinhole,
+    /// The points came from the client's depth (dense or sparse points), not triangulation.
+    from_client_depth: bool,
 }
 
 const FEATURE_CACHE: usize = 48;
@@ -636,6 +638,10 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
         sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
         &info.intrinsics,
     )?;
+    let from_client_depth = matches!(
+        depth,
+        HostDepth::Dense { .. } | HostDepth::SparsePoints { .. }
+    );
     // A dense depth image lifts the keypoints by itself: no neighbour is matched.
     let neighbours = if matches!(depth, HostDepth::Dense { .. }) {
         Vec::new()
@@ -662,6 +668,7 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
         features: host,
         points,
         camera,
+        from_client_depth,
     });
     let key = (sid.to_string(), id);
     local.lifted.insert(key.clone(), l.clone());
@@ -738,6 +745,7 @@ fn verify_pair(
         similarity: cand.score,
         status: status.into(),
         reason,
+        depth_lifted: qi.from_client_depth && mj.from_client_depth,
     })
 }
 

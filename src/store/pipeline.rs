@@ -390,8 +390,9 @@ impl Store {
                     let s = sim3_cols(&l.match_from_query);
                     tx.execute(
                         "INSERT INTO loops(session_id, query_keyframe_id, match_session_id, match_keyframe_id,
-                             tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason, created_at)
-                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17)",
+                             tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason, created_at,
+                             depth_lifted)
+                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18)",
                         params![
                             l.session_id,
                             l.query_keyframe_id as i64,
@@ -402,7 +403,8 @@ impl Store {
                             l.similarity,
                             l.status,
                             l.reason,
-                            now
+                            now,
+                            l.depth_lifted
                         ],
                     )?;
                     Some(tx.last_insert_rowid() as u64)

@@ -299,7 +299,8 @@ pub fn trajectory(c: &Connection, session_id: &str) -> Result<Trajectory> {
 pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
     let mut stmt = c.prepare(
         "SELECT id, session_id, query_keyframe_id, match_session_id, match_keyframe_id,
-                tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason
+                tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason,
+                depth_lifted
          FROM loops WHERE session_id = ?1 OR match_session_id = ?1 ORDER BY id",
     )?;
     let rows = stmt.query_map([session_id], |r| {
@@ -322,6 +323,7 @@ pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
             similarity: r.get(14)?,
             status: r.get(15)?,
             reason: r.get(16)?,
+            depth_lifted: r.get(17)?,
         })
     })?;
     Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)

@@ -146,6 +146,11 @@ const MIGRATIONS: &[&str] = &[
         updated_at REAL NOT NULL
     );
     "#,
+    // 3: whether a loop's 3-D points came from the client's depth (its translation and scale are
+    // metric) or from triangulation; loops stored before are triangulated as far as is known.
+    r#"
+    ALTER TABLE loops ADD COLUMN depth_lifted INTEGER NOT NULL DEFAULT 0;
+    "#,
 ];
 
 /// Brings the database to the newest schema version.
@@ -164,4 +169,51 @@ pub fn migrate(conn: &mut Connection) -> Result<()> {
     }
     tx.commit()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A version-2 database (before `depth_lifted`) migrates with its loops intact, each read
+    /// back as triangulated; a database newer than this loopd is refused by name.
+    #[test]
+    fn a_version_2_database_keeps_its_loops() {
+        let mut c = Connection::open_in_memory().unwrap();
+        for sql in &MIGRATIONS[..2] {
+            c.execute_batch(sql).unwrap();
+        }
+        c.pragma_update(None, "user_version", 2).unwrap();
+        c.execute_batch(
+            "INSERT INTO maps VALUES ('m', 0);
+             INSERT INTO sessions VALUES ('s', 'n', 'm', 500, 500, 320, 240, '[]', 640, 480, 0);",
+        )
+        .unwrap();
+        c.execute(
+            "INSERT INTO loops(session_id, query_keyframe_id, match_session_id, match_keyframe_id,
+                 tx, ty, tz, qx, qy, qz, qw, scale, inliers, similarity, status, reason, created_at)
+             VALUES ('s', 75, 's', 11, 0.1, 0.2, 0.3, 0, 0, 0, 1, 0.5, 66, 0.14, 'accepted', '', 0)",
+            [],
+        )
+        .unwrap();
+        migrate(&mut c).unwrap();
+        let v: i64 = c
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(v, MIGRATIONS.len() as i64);
+        let loops = super::super::rows::loops(&c, "s").unwrap();
+        assert_eq!(loops.len(), 1);
+        let l = &loops[0];
+        assert_eq!(
+            (l.query_keyframe_id, l.match_keyframe_id, l.inliers),
+            (75, 11, 66)
+        );
+        assert_eq!(l.match_from_query.as_ref().unwrap().scale, 0.5);
+        assert!(!l.depth_lifted);
+
+        c.pragma_update(None, "user_version", MIGRATIONS.len() as i64 + 1)
+            .unwrap();
+        let e = migrate(&mut c).unwrap_err().to_string();
+        assert!(e.contains("use a newer loopd"), "{e}");
+    }
 }

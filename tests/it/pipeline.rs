@@ -540,6 +540,10 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
         let got = iso(m.pose.as_ref().unwrap());
         let want = gt_pose(l.match_keyframe_id).inverse() * gt_pose(l.query_keyframe_id);
         let (dt, dr) = iso_error(&got, &want);
+        assert!(
+            l.depth_lifted,
+            "both keyframes have depth images, so the loop's points are lifted with them: {l:?}"
+        );
         eprintln!(
             "inter-session loop {} -> {}: {} inliers, {dt:.4} m, {dr:.2} deg, scale {:.4} from the ground truth",
             l.query_keyframe_id, l.match_keyframe_id, l.inliers, m.scale
@@ -869,6 +873,9 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
     let st = status(&mut client, &session).await;
     assert!(st.idle, "run returned before the pipeline was idle: {st:?}");
     assert!(st.loops_accepted >= 1 && st.revision >= 1, "{st:?}");
+    // Monocular keyframes without depth: every measured loop was triangulated.
+    let loops = list_loops(&mut client, &session).await;
+    assert!(loops.iter().all(|l| !l.depth_lifted), "{loops:#?}");
     let traj = client
         .get_trajectory(pb::GetTrajectoryRequest {
             session_id: session.clone(),

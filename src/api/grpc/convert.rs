@@ -175,6 +175,7 @@ pub fn loop_out(l: &domain::LoopRecord) -> pb::Loop {
         similarity: l.similarity,
         status: l.status.clone(),
         reason: l.reason.clone(),
+        depth_lifted: l.depth_lifted,
     }
 }
 
