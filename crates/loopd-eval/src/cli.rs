@@ -6,7 +6,9 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 
 use crate::associate::associate;
-use crate::metrics::{Alignment, DeltaUnit, MetricResult, PoseRelation, ape_translation, rpe};
+use crate::metrics::{
+    Alignment, DeltaUnit, MetricResult, PairSelection, PoseRelation, ape_translation, rpe,
+};
 use crate::trajectory::{Trajectory, read_euroc_csv, read_kitti, read_tum};
 
 /// File format pair, as evo's subcommands.
@@ -58,6 +60,14 @@ pub struct RpeArgs {
     /// Choose pose pairs on the reference instead of the estimate (evo's `--pairs_from_reference`).
     #[arg(long)]
     pub pairs_from_reference: bool,
+    /// Every pose starts a pair (overlapping pairs `(i, i + delta)`), not only every delta-th
+    /// (evo's `--all_pairs`).
+    #[arg(long)]
+    pub all_pairs: bool,
+    /// With `--all-pairs` and metres: relative tolerance on a pair's path length (evo's
+    /// `--delta_tol`).
+    #[arg(long, default_value_t = 0.1)]
+    pub delta_tol: f64,
     /// What to measure of each pair's relative error: translation (`trans_part`, trajectory
     /// units) or rotation angle (`angle_deg`, degrees), as evo's `--pose_relation`.
     #[arg(long, value_enum, default_value = "trans_part")]
@@ -186,9 +196,13 @@ pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
                 &r,
                 &e,
                 a.inputs.align,
-                a.delta,
-                a.delta_unit,
-                a.pairs_from_reference,
+                PairSelection {
+                    delta: a.delta,
+                    unit: a.delta_unit,
+                    all_pairs: a.all_pairs,
+                    delta_tol: a.delta_tol,
+                    from_reference: a.pairs_from_reference,
+                },
                 a.pose_relation,
             )?;
             let what = match a.pose_relation {

@@ -15,5 +15,7 @@ pub mod trajectory;
 pub use associate::associate;
 pub use error::EvalError;
 pub use loops::{LoopReport, LoopThresholds, Verdict, judge_loops};
-pub use metrics::{Alignment, DeltaUnit, MetricResult, PoseRelation, Stats, ape_translation, rpe};
+pub use metrics::{
+    Alignment, DeltaUnit, MetricResult, PairSelection, PoseRelation, Stats, ape_translation, rpe,
+};
 pub use trajectory::{Trajectory, read_euroc_csv, read_kitti, read_tum};

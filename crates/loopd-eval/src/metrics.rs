@@ -7,7 +7,7 @@
 //! - RPE translation: for index pairs `(i, j)` chosen on the (aligned) estimate as evo does by
 //!   default (`--pairs_from_reference` off), or on the reference (every `delta` frames, or
 //!   each time the travelled path reaches `delta` metres, evo ≥ 1.3x: the first pose always starts
-//!   a pair), `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The
+//!   a pair; with `--all_pairs` every pose starts one, [`pose_pairs`]), `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The
 //!   inverse is evo's `se3_inverse` (`[Rᵀ, −Rᵀt]`).
 //! - Statistics: rmse `√(Σe²/n)`, mean, median, population std, min, max, sse `Σe²`.
 
@@ -193,13 +193,55 @@ fn se3_inverse(p: &Matrix4<f64>) -> Matrix4<f64> {
     m
 }
 
-/// Consecutive index pairs for a delta, as evo's `filter_pairs_by_index` / `filter_pairs_by_path`
-/// (`all_pairs = False`).
+/// Which pose pairs an RPE compares (evo's `--delta`, `--delta_unit`, `--all_pairs`,
+/// `--delta_tol`, `--pairs_from_reference`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairSelection {
+    /// Distance between the poses of a pair.
+    pub delta: f64,
+    /// Unit of `delta`.
+    pub unit: DeltaUnit,
+    /// Every pose starts a pair (overlapping pairs) instead of consecutive, disjoint ones.
+    pub all_pairs: bool,
+    /// With `all_pairs` and metres: a pair's path may differ from `delta` by `delta_tol · delta`
+    /// (evo's relative `--delta_tol`, default 0.1).
+    pub delta_tol: f64,
+    /// Choose pairs on the reference instead of the aligned estimate.
+    pub from_reference: bool,
+}
+
+impl PairSelection {
+    /// Consecutive pairs `delta` apart, chosen on the estimate (evo's defaults).
+    pub fn consecutive(delta: f64, unit: DeltaUnit) -> Self {
+        Self {
+            delta,
+            unit,
+            all_pairs: false,
+            delta_tol: 0.1,
+            from_reference: false,
+        }
+    }
+}
+
+/// Index pairs for a delta, as evo's `filter_pairs_by_index` / `filter_pairs_by_path`.
+///
+/// Consecutive (`all_pairs = false`): frames `0, δ, 2δ, …`; metres: a pose each time the path
+/// since the last one reaches δ, starting at pose 0; pairs are neighbours in that list.
+/// All pairs: frames `(i, i + δ)` for every `i`; metres: for every `i < n − 1` the `j > i` whose
+/// path from `i` is nearest to δ, kept when within `tol_abs` of it.
 pub fn pose_pairs(
     traj: &Trajectory,
     delta: f64,
     unit: DeltaUnit,
+    all_pairs: Option<f64>,
 ) -> Result<Vec<(usize, usize)>, EvalError> {
+    if let Some(tol_abs) = all_pairs {
+        let pairs = all_pose_pairs(traj, delta, unit, tol_abs)?;
+        if pairs.is_empty() {
+            return Err(EvalError::NoPairs(delta));
+        }
+        return Ok(pairs);
+    }
     let ids: Vec<usize> = match unit {
         DeltaUnit::Frames => {
             if !(delta >= 1.0 && delta.fract() == 0.0) {
@@ -235,6 +277,54 @@ pub fn pose_pairs(
     Ok(pairs)
 }
 
+fn all_pose_pairs(
+    traj: &Trajectory,
+    delta: f64,
+    unit: DeltaUnit,
+    tol_abs: f64,
+) -> Result<Vec<(usize, usize)>, EvalError> {
+    let n = traj.len();
+    match unit {
+        DeltaUnit::Frames => {
+            if !(delta >= 1.0 && delta.fract() == 0.0) {
+                return Err(EvalError::InvalidArgument(format!(
+                    "frame delta must be a positive integer, got {delta}"
+                )));
+            }
+            let d = delta as usize;
+            Ok((0..n.saturating_sub(d)).map(|i| (i, i + d)).collect())
+        }
+        DeltaUnit::Meters => {
+            if delta.is_nan() || delta <= 0.0 || tol_abs.is_nan() || tol_abs < 0.0 {
+                return Err(EvalError::InvalidArgument(format!(
+                    "metre delta must be > 0 and its tolerance >= 0, got {delta} and {tol_abs}"
+                )));
+            }
+            let pos = traj.positions();
+            let mut dist = vec![0.0; n];
+            for i in 1..n {
+                dist[i] = dist[i - 1] + (pos[i] - pos[i - 1]).norm();
+            }
+            let mut pairs = Vec::new();
+            for i in 0..n.saturating_sub(1) {
+                // The first j > i with the smallest |path(i, j) − δ| (numpy's argmin keeps the
+                // first of equal values).
+                let mut best = (i + 1, f64::INFINITY);
+                for (j, d) in dist.iter().enumerate().skip(i + 1) {
+                    let off = (d - dist[i] - delta).abs();
+                    if off < best.1 {
+                        best = (j, off);
+                    }
+                }
+                if best.1 <= tol_abs {
+                    pairs.push((i, best.0));
+                }
+            }
+            Ok(pairs)
+        }
+    }
+}
+
 /// What an RPE measures of the relative error `E = (Q_i⁻¹Q_j)⁻¹ (P_i⁻¹P_j)` of a pair (`Q`
 /// reference, `P` aligned estimate), as evo's `--pose_relation`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -260,15 +350,13 @@ fn rotation_angle(e: &Matrix4<f64>) -> f64 {
     v.norm().atan2(c)
 }
 
-/// RPE of already associated trajectories for a [`PoseRelation`]. Pairs are chosen on the
-/// aligned estimate unless `pairs_from_reference` (evo's default is the estimate).
+/// RPE of already associated trajectories for a [`PoseRelation`], over the pairs `select`
+/// chooses: on the aligned estimate unless `from_reference` (evo's default is the estimate).
 pub fn rpe(
     reference: &Trajectory,
     est: &Trajectory,
     how: Alignment,
-    delta: f64,
-    unit: DeltaUnit,
-    pairs_from_reference: bool,
+    select: PairSelection,
     relation: PoseRelation,
 ) -> Result<MetricResult, EvalError> {
     if reference.len() != est.len() {
@@ -276,13 +364,14 @@ pub fn rpe(
     }
     let (aligned, t) = align(reference, est, how)?;
     let pairs = pose_pairs(
-        if pairs_from_reference {
+        if select.from_reference {
             reference
         } else {
             &aligned
         },
-        delta,
-        unit,
+        select.delta,
+        select.unit,
+        select.all_pairs.then_some(select.delta_tol * select.delta),
     )?;
     let errors: Vec<f64> = pairs
         .iter()

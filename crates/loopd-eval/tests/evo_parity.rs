@@ -9,8 +9,8 @@
 use std::path::{Path, PathBuf};
 
 use loopd_eval::{
-    Alignment, DeltaUnit, MetricResult, PoseRelation, Stats, ape_translation, associate,
-    read_euroc_csv, read_kitti, read_tum, rpe,
+    Alignment, DeltaUnit, MetricResult, PairSelection, PoseRelation, Stats, ape_translation,
+    associate, read_euroc_csv, read_kitti, read_tum, rpe,
 };
 use serde_json::Value;
 
@@ -94,7 +94,12 @@ fn run_evo_command(cmd: &str) -> Option<MetricResult> {
                 "m" => DeltaUnit::Meters,
                 _ => DeltaUnit::Frames,
             };
-            rpe(&rt, &et, align, delta, unit, false, relation).unwrap()
+            let select = PairSelection {
+                all_pairs: flags.contains(&"--all_pairs"),
+                delta_tol: flag_val("--delta_tol").map_or(0.1, |v| v.parse().unwrap()),
+                ..PairSelection::consecutive(delta, unit)
+            };
+            rpe(&rt, &et, align, select, relation).unwrap()
         }
         t => panic!("tool {t}"),
     })
@@ -206,9 +211,7 @@ fn reproduces_evo_stored_kitti00_results() {
             &gt,
             &est,
             Alignment::None,
-            10.0,
-            DeltaUnit::Meters,
-            false,
+            PairSelection::consecutive(10.0, DeltaUnit::Meters),
             PoseRelation::TransPart,
         )
         .unwrap();
@@ -220,5 +223,32 @@ fn reproduces_evo_stored_kitti00_results() {
             &Stats::from_errors(&rpe.errors[1..]),
             &want["stats"],
         );
+    }
+}
+
+/// evo 1.38.1's `--all_pairs` (overlapping pairs by frames, and by path with `--delta_tol`),
+/// recorded by `tools/reference/evo_all_pairs.py` on evo's test trajectories: same pair counts
+/// and statistics.
+#[test]
+fn reproduces_evo_all_pairs_results() {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evo_all_pairs.json"),
+    )
+    .unwrap();
+    let json: Value = serde_json::from_str(&text).unwrap();
+    let cases = json["computed_with_evo_1.38.1_all_pairs"]
+        .as_object()
+        .unwrap();
+    assert_eq!(cases.len(), 5);
+    for (name, case) in cases {
+        let cmd = case["command"].as_str().unwrap();
+        assert!(cmd.contains("--all_pairs"), "{name}");
+        let res = run_evo_command(cmd).expect("replayable");
+        assert_eq!(
+            res.num_pairs as u64,
+            case["num_pairs"].as_u64().unwrap(),
+            "{name}: pair count"
+        );
+        check_stats(name, &res.stats, &case["stats"]);
     }
 }
