@@ -7,7 +7,7 @@
 # angle_deg --delta 10`, median and RMSE in degrees.
 # With evo installed (EVO=path/to/evo_ape), each run is cross-checked with `evo_ape tum -as`.
 #
-# Usage: tools/bench-vo.sh [--seeds N] [--out DIR] [--no-rotation-prior]
+# Usage: tools/bench-vo.sh [--seeds N] [--out DIR] [--no-rotation-prior] [--depth-prior-weight W]
 # (--no-rotation-prior: the motion model's prediction alone, as before the rotation prior)
 # Binaries from ${CARGO_TARGET_DIR:-target}/release. Throughput: `cargo bench -p loopd-client --bench vo_fps`.
 set -euo pipefail
@@ -22,6 +22,7 @@ while [[ $# -gt 0 ]]; do
     --seeds) SEEDS="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
     --no-rotation-prior) VO_EXTRA+=(--no-rotation-prior); shift ;;
+    --depth-prior-weight) VO_EXTRA+=(--depth-prior-weight "$2"); shift 2 ;;
     -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac

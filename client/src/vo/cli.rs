@@ -25,6 +25,10 @@ pub struct VoArgs {
     /// (`vo::rotation_prior`); for comparisons.
     #[arg(long)]
     pub no_rotation_prior: bool,
+    /// Weight of the bundle adjustment's prior on patch inverse depths
+    /// (`VoConfig::depth_prior_weight`; default 10).
+    #[arg(long)]
+    pub depth_prior_weight: Option<f64>,
 }
 
 /// Run `loopd-client vo`.
@@ -32,6 +36,9 @@ pub fn run(args: VoArgs) -> anyhow::Result<()> {
     let cfg = VoConfig {
         seed: args.seed,
         rotation_prior: !args.no_rotation_prior,
+        depth_prior_weight: args
+            .depth_prior_weight
+            .unwrap_or(VoConfig::default().depth_prior_weight),
         ..VoConfig::default()
     };
     let bar = ProgressBar::new(0);

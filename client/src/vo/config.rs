@@ -51,6 +51,8 @@ pub struct VoConfig {
     /// (depth 100-700x the truth for ~30 keyframes) and the trajectory's scale with them.
     /// Measured with `tools/bench-vo.sh` (median ATE of 5 seeds, before the rotation prior): 0 → 0.0566 m, 1 → 0.0502,
     /// 10 → 0.0493, 100 → 0.0566, 1000 → 0.0561.
+    /// With the rotation prior (`tools/bench-vo.sh --depth-prior-weight W`): 1 → 0.0464, 10 → 0.0432,
+    /// 100 → 0.0513.
     pub depth_prior_weight: f64,
     /// Correct each new frame's predicted rotation before its edges are measured
     /// ([`super::rotation_prior`]; not in DPVO).
