@@ -33,14 +33,14 @@ pub struct VoArgs {
 
 /// Run `loopd-client vo`.
 pub fn run(args: VoArgs) -> anyhow::Result<()> {
-    let cfg = VoConfig {
+    let mut cfg = VoConfig {
         seed: args.seed,
         rotation_prior: !args.no_rotation_prior,
-        depth_prior_weight: args
-            .depth_prior_weight
-            .unwrap_or(VoConfig::default().depth_prior_weight),
         ..VoConfig::default()
     };
+    if let Some(w) = args.depth_prior_weight {
+        cfg.depth_prior_weight = w;
+    }
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")

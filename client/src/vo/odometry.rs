@@ -23,6 +23,10 @@ use super::projection::{project, ray, transform};
 use super::rotation_prior;
 use crate::camera::Intrinsics;
 
+/// A patch is reprojected into another frame (as a starting point for Lucas–Kanade) only when
+/// it lands at least this far in front of that camera (odometry units).
+const MIN_REPROJECTED_Z: f64 = 0.2;
+
 /// A patch of a keyframe: centre pixel (prepared image, full-res px) and inverse depth.
 #[derive(Debug, Clone)]
 pub(crate) struct Patch {
@@ -267,7 +271,7 @@ impl Odometry {
                 continue;
             };
             let pz = transform(&t_from_s, &p.ray, p.inv_depth);
-            if pz.z <= 0.2 {
+            if pz.z <= MIN_REPROJECTED_Z {
                 continue;
             }
             let c = project(&self.k, &pz);
@@ -349,7 +353,7 @@ impl Odometry {
         let target_pyr = tgt.pyramid.as_ref()?;
         let t_from_s = tgt.camera_from_world * src.camera_from_world.inverse();
         let pz = transform(&t_from_s, &p.ray, p.inv_depth);
-        let (init, a, level) = if self.initialized && pz.z > 0.2 {
+        let (init, a, level) = if self.initialized && pz.z > MIN_REPROJECTED_Z {
             let c = project(&self.k, &pz);
             (
                 [c.x as f32, c.y as f32],

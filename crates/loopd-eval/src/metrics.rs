@@ -7,8 +7,9 @@
 //! - RPE translation: for index pairs `(i, j)` chosen on the (aligned) estimate as evo does by
 //!   default (`--pairs_from_reference` off), or on the reference (every `delta` frames, or
 //!   each time the travelled path reaches `delta` metres, evo ≥ 1.3x: the first pose always starts
-//!   a pair; with `--all_pairs` every pose starts one, [`pose_pairs`]), `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The
-//!   inverse is evo's `se3_inverse` (`[Rᵀ, −Rᵀt]`).
+//!   a pair; with `--all_pairs` every pose starts one, [`pose_pairs`]),
+//!   `E = (Q_i⁻¹Q_j)⁻¹·(P_i⁻¹P_j)` with Q reference and P estimate and `e = ‖t(E)‖`. The inverse
+//!   is evo's `se3_inverse` (`[Rᵀ, −Rᵀt]`).
 //! - Statistics: rmse `√(Σe²/n)`, mean, median, population std, min, max, sse `Σe²`.
 
 use loopd_geometry::umeyama;
@@ -235,56 +236,8 @@ pub fn pose_pairs(
     unit: DeltaUnit,
     all_pairs: Option<f64>,
 ) -> Result<Vec<(usize, usize)>, EvalError> {
-    if let Some(tol_abs) = all_pairs {
-        let pairs = all_pose_pairs(traj, delta, unit, tol_abs)?;
-        if pairs.is_empty() {
-            return Err(EvalError::NoPairs(delta));
-        }
-        return Ok(pairs);
-    }
-    let ids: Vec<usize> = match unit {
-        DeltaUnit::Frames => {
-            if !(delta >= 1.0 && delta.fract() == 0.0) {
-                return Err(EvalError::InvalidArgument(format!(
-                    "frame delta must be a positive integer, got {delta}"
-                )));
-            }
-            (0..traj.len()).step_by(delta as usize).collect()
-        }
-        DeltaUnit::Meters => {
-            if delta.is_nan() || delta <= 0.0 {
-                return Err(EvalError::InvalidArgument(format!(
-                    "metre delta must be > 0, got {delta}"
-                )));
-            }
-            let pos = traj.positions();
-            let mut ids = vec![0];
-            let mut path = 0.0;
-            for i in 1..pos.len() {
-                path += (pos[i] - pos[i - 1]).norm();
-                if path >= delta {
-                    ids.push(i);
-                    path = 0.0;
-                }
-            }
-            ids
-        }
-    };
-    let pairs: Vec<(usize, usize)> = ids.windows(2).map(|w| (w[0], w[1])).collect();
-    if pairs.is_empty() {
-        return Err(EvalError::NoPairs(delta));
-    }
-    Ok(pairs)
-}
-
-fn all_pose_pairs(
-    traj: &Trajectory,
-    delta: f64,
-    unit: DeltaUnit,
-    tol_abs: f64,
-) -> Result<Vec<(usize, usize)>, EvalError> {
     let n = traj.len();
-    match unit {
+    let pairs: Vec<(usize, usize)> = match unit {
         DeltaUnit::Frames => {
             if !(delta >= 1.0 && delta.fract() == 0.0) {
                 return Err(EvalError::InvalidArgument(format!(
@@ -292,37 +245,75 @@ fn all_pose_pairs(
                 )));
             }
             let d = delta as usize;
-            Ok((0..n.saturating_sub(d)).map(|i| (i, i + d)).collect())
+            if all_pairs.is_some() {
+                (0..n.saturating_sub(d)).map(|i| (i, i + d)).collect()
+            } else {
+                let ids: Vec<usize> = (0..n).step_by(d).collect();
+                ids.windows(2).map(|w| (w[0], w[1])).collect()
+            }
         }
         DeltaUnit::Meters => {
-            if delta.is_nan() || delta <= 0.0 || tol_abs.is_nan() || tol_abs < 0.0 {
+            if delta.is_nan() || delta <= 0.0 {
                 return Err(EvalError::InvalidArgument(format!(
-                    "metre delta must be > 0 and its tolerance >= 0, got {delta} and {tol_abs}"
+                    "metre delta must be > 0, got {delta}"
                 )));
             }
-            let pos = traj.positions();
-            let mut dist = vec![0.0; n];
-            for i in 1..n {
-                dist[i] = dist[i - 1] + (pos[i] - pos[i - 1]).norm();
-            }
-            let mut pairs = Vec::new();
-            for i in 0..n.saturating_sub(1) {
-                // The first j > i with the smallest |path(i, j) − δ| (numpy's argmin keeps the
-                // first of equal values).
-                let mut best = (i + 1, f64::INFINITY);
-                for (j, d) in dist.iter().enumerate().skip(i + 1) {
-                    let off = (d - dist[i] - delta).abs();
-                    if off < best.1 {
-                        best = (j, off);
+            match all_pairs {
+                Some(tol_abs) => all_path_pairs(traj, delta, tol_abs)?,
+                None => {
+                    let pos = traj.positions();
+                    let mut ids = vec![0];
+                    let mut path = 0.0;
+                    for i in 1..pos.len() {
+                        path += (pos[i] - pos[i - 1]).norm();
+                        if path >= delta {
+                            ids.push(i);
+                            path = 0.0;
+                        }
                     }
-                }
-                if best.1 <= tol_abs {
-                    pairs.push((i, best.0));
+                    ids.windows(2).map(|w| (w[0], w[1])).collect()
                 }
             }
-            Ok(pairs)
+        }
+    };
+    if pairs.is_empty() {
+        return Err(EvalError::NoPairs(delta));
+    }
+    Ok(pairs)
+}
+
+/// evo's `filter_pairs_by_path(all_pairs=True)`: for every `i < n − 1` the first `j > i` with the
+/// smallest `|path(i, j) − δ|` (numpy's argmin keeps the first of equal values), kept when within
+/// `tol_abs`.
+fn all_path_pairs(
+    traj: &Trajectory,
+    delta: f64,
+    tol_abs: f64,
+) -> Result<Vec<(usize, usize)>, EvalError> {
+    if tol_abs.is_nan() || tol_abs < 0.0 {
+        return Err(EvalError::InvalidArgument(format!(
+            "the metre delta's tolerance must be >= 0, got {tol_abs}"
+        )));
+    }
+    let pos = traj.positions();
+    let mut dist = vec![0.0; pos.len()];
+    for i in 1..pos.len() {
+        dist[i] = dist[i - 1] + (pos[i] - pos[i - 1]).norm();
+    }
+    let mut pairs = Vec::new();
+    for i in 0..dist.len().saturating_sub(1) {
+        let mut best = (i + 1, f64::INFINITY);
+        for (j, d) in dist.iter().enumerate().skip(i + 1) {
+            let off = (d - dist[i] - delta).abs();
+            if off < best.1 {
+                best = (j, off);
+            }
+        }
+        if best.1 <= tol_abs {
+            pairs.push((i, best.0));
         }
     }
+    Ok(pairs)
 }
 
 /// What an RPE measures of the relative error `E = (Q_i⁻¹Q_j)⁻¹ (P_i⁻¹P_j)` of a pair (`Q`
