@@ -5,6 +5,14 @@ use tracing_subscriber::EnvFilter;
 
 use loopd::config::{Config, LogFormat, Overrides};
 
+/// The networks allocate large tensor buffers per operation. glibc's malloc maps each one fresh
+/// and unmaps it on free, so every first touch page-faults; mimalloc keeps freed pages for reuse.
+/// DINOv2 S/14 at 448²: 613 ms with glibc, 466 ms with mimalloc (`bench_dinov2`, same build). Peak
+/// memory of the DISK + LightGlue bench rises from 877 to ~1080 MiB. The client's odometry gained
+/// nothing (30.5 FPS either way) and keeps the system allocator.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "loopd",

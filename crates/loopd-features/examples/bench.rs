@@ -15,6 +15,10 @@ use anyhow::Context;
 use faer::{Accum, Mat, Par};
 use loopd_features::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir, RgbF32};
 
+/// The allocator of the `loopd` binary (see its `main.rs`), so the numbers are the server's.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]

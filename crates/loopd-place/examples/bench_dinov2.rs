@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p loopd-place --example bench_dinov2 -- \
-//!     [--python ~/.venvs/loopd-ref/bin/python] [--threads 2] [--reps 3]
+//!     [--python ~/.venvs/loopd-ref/bin/python] [--threads 2] [--reps 3] [--arch s,b] [--sizes 224,322,448]
 //! ```
 //! Both run the full model (all blocks + final norm) on one 3×S×S image, S ∈ {224, 322, 448} (320 is not a multiple of 14; 322 = 23·14);
 //! the time is the median of `reps` runs after one warm-up. Ratio = burn / PyTorch
@@ -15,6 +15,10 @@ use std::time::Instant;
 use burn::tensor::{Device, Tensor};
 use loopd_place::dinov2::random::random_params;
 use loopd_place::dinov2::{DinoV2, DinoV2Arch};
+
+/// The allocator of the `loopd` binary (see its `main.rs`).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -32,7 +36,17 @@ fn main() -> anyhow::Result<()> {
     let reps: usize = opt("--reps").map_or(Ok(3), |s| s.parse())?;
     let threads = opt("--threads").unwrap_or_else(|| "2".into());
     let python = opt("--python");
-    let sizes = [224usize, 322, 448];
+    let sizes: Vec<usize> = match opt("--sizes") {
+        Some(list) => list.split(',').map(str::parse).collect::<Result<_, _>>()?,
+        None => vec![224, 322, 448],
+    };
+    let archs: Vec<DinoV2Arch> = match opt("--arch") {
+        Some(list) => list
+            .split(',')
+            .map(DinoV2Arch::parse)
+            .collect::<Result<_, _>>()?,
+        None => vec![DinoV2Arch::Small, DinoV2Arch::Base],
+    };
     let device = Device::flex();
     println!(
         "threads {threads} (RAYON_NUM_THREADS for burn, torch.set_num_threads for PyTorch), reps {reps}"
@@ -41,7 +55,7 @@ fn main() -> anyhow::Result<()> {
         "{:<8} {:>5} {:>12} {:>12} {:>7}",
         "model", "size", "burn ms", "torch ms", "ratio"
     );
-    for arch in [DinoV2Arch::Small, DinoV2Arch::Base] {
+    for &arch in &archs {
         let cfg = arch.config(false);
         let model = DinoV2::from_host(random_params(&cfg, 1), &device);
         let torch: Vec<f64> = match &python {
@@ -59,6 +73,12 @@ fn main() -> anyhow::Result<()> {
                         &threads,
                         "--reps",
                         &reps.to_string(),
+                        "--sizes",
+                        &sizes
+                            .iter()
+                            .map(usize::to_string)
+                            .collect::<Vec<_>>()
+                            .join(","),
                     ])
                     .output()?;
                 anyhow::ensure!(

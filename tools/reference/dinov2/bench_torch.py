@@ -2,7 +2,7 @@
 """PyTorch side of `crates/loopd-place/examples/bench_dinov2.rs`.
 
 Times transformers' Dinov2Model (random weights, default sdpa attention, full model) on one
-3xSxS image for S in 224, 322, 448 and prints the median milliseconds, space separated.
+3xSxS image for each S of --sizes (default 224, 322, 448) and prints the median milliseconds, space separated.
 """
 import argparse
 import statistics
@@ -17,6 +17,7 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--arch", required=True, choices=sorted(ARCH))
 ap.add_argument("--threads", type=int, default=2)
 ap.add_argument("--reps", type=int, default=3)
+ap.add_argument("--sizes", default="224,322,448", help="comma-separated image sides")
 a = ap.parse_args()
 torch.set_num_threads(a.threads)
 dim, depth, heads = ARCH[a.arch]
@@ -25,7 +26,7 @@ cfg = Dinov2Config(hidden_size=dim, num_hidden_layers=depth, num_attention_heads
 model = Dinov2Model(cfg).eval()
 out = []
 with torch.inference_mode():
-    for s in (224, 322, 448):
+    for s in (int(v) for v in a.sizes.split(",")):
         x = torch.ones(1, 3, s, s)
         model(pixel_values=x)
         ts = []
