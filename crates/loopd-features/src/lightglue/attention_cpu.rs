@@ -10,7 +10,8 @@
 //! * cross: `S_h = A_h B_hᵀ`, `m₀_h = softmax_rows(S_h) V1_h`, `m₁_h = softmax_rows(S_hᵀ) V0_h`.
 //!
 //! Softmax is `exp(x − max) / Σ exp(x − max)` with the max over the same row (or column), as
-//! PyTorch computes it.
+//! PyTorch computes it; cross-attention's column maxima are reached block by block (see
+//! [`cross_attention`]).
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -190,18 +191,6 @@ fn exp_rows(s: &mut [f32], cols: usize, scale: f32) -> Vec<f32> {
     })
 }
 
-/// `dst` = `exp(s − colmax)` column-wise for the row-major `rows × cols` matrix `s`; returns the
-/// column sums.
-fn exp_columns(s: &[f32], dst: &mut [f32], cols: usize) -> Vec<f32> {
-    let arch = pulp::Arch::new();
-    let max = arch.dispatch(ColumnMax { chunk: s, cols });
-    arch.dispatch(ExpColumns {
-        dst,
-        src: s,
-        max: &max,
-    })
-}
-
 /// Divide row `r` of the row-major `out` (`d` columns) by `sums[r]`.
 fn normalise_rows(out: &mut [f32], d: usize, sums: &[f32]) {
     for (row, &s) in out.chunks_mut(d).zip(sums) {
@@ -252,6 +241,15 @@ const SELF_ROWS: usize = 128;
 /// Cross-attention of `a` (`[heads, n, d]`, image 0) and `b` (`[heads, m, d]`, image 1) with
 /// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`, heads in parallel. The
 /// similarity is used unscaled (the callers scale `a` and `b`).
+///
+/// Each head walks `S = A Bᵀ` in blocks of [`CROSS_ROWS`] rows, so a block of similarities stays
+/// in a core's cache instead of the whole `n × m` matrix passing through memory several times:
+/// * `m₀` needs whole rows, which a block has: `m₀ = softmax_rows(S_blk) V1` as in self-attention.
+/// * `m₁ = softmax_cols(S)ᵀ V0` needs whole columns; it is accumulated online, as flash
+///   attention does for rows: with the running column maximum `μⱼ`, sum `zⱼ` and unnormalised
+///   `accⱼ`, a block with column maxima `μ'ⱼ ≥ μⱼ` first rescales `zⱼ` and `accⱼ` by
+///   `e^{μⱼ − μ'ⱼ}`, then adds `Σᵢ e^{Sᵢⱼ − μ'ⱼ}` and `Σᵢ e^{Sᵢⱼ − μ'ⱼ} V0ᵢ`; at the end
+///   `m₁ⱼ = accⱼ / zⱼ`. `μ` ends as the column's maximum, so the terms are PyTorch's up to rounding.
 pub(crate) fn cross_attention(
     a: &[f32],
     b: &[f32],
@@ -265,21 +263,56 @@ pub(crate) fn cross_attention(
         .zip(heads_of(v0, heads, n, d))
         .zip(heads_of(v1, heads, m, d))
         .collect();
+    let arch = pulp::Arch::new();
     m0.par_chunks_mut(n * d)
         .zip(m1.par_chunks_mut(m * d))
         .zip(inputs)
         .for_each(|((m0h, m1h), (((ah, bh), v0h), v1h))| {
-            let (mut s, mut e) = (vec![0.0f32; n * m], vec![0.0f32; n * m]);
-            gemm_nt(&mut s, ah, bh);
-            let col_sums = exp_columns(&s, &mut e, m);
-            gemm(m1h, MatRef::from_row_major_slice(&e, n, m).transpose(), v0h);
-            normalise_rows(m1h, d, &col_sums);
-            let row_sums = exp_rows(&mut s, m, 1.0);
-            gemm(m0h, MatRef::from_row_major_slice(&s, n, m), v1h);
-            normalise_rows(m0h, d, &row_sums);
+            let rows_max = CROSS_ROWS.min(n);
+            let (mut s, mut e) = (vec![0.0f32; rows_max * m], vec![0.0f32; rows_max * m]);
+            let mut col_max = vec![f32::NEG_INFINITY; m];
+            let mut col_sum = vec![0.0f32; m];
+            for (bi, m0b) in m0h.chunks_mut(CROSS_ROWS * d).enumerate() {
+                let rows = m0b.len() / d;
+                let (s, e) = (&mut s[..rows * m], &mut e[..rows * m]);
+                gemm_nt(s, ah.subrows(bi * CROSS_ROWS, rows), bh);
+                // Columns: raise the running maxima, rescale what was summed under the old ones.
+                let block_max = arch.dispatch(ColumnMax { chunk: s, cols: m });
+                for (j, &bm) in block_max.iter().enumerate() {
+                    if bm > col_max[j] {
+                        let alpha = exp_f32(col_max[j] - bm);
+                        col_max[j] = bm;
+                        col_sum[j] *= alpha;
+                        for v in &mut m1h[j * d..(j + 1) * d] {
+                            *v *= alpha;
+                        }
+                    }
+                }
+                let sums = arch.dispatch(ExpColumns {
+                    dst: e,
+                    src: s,
+                    max: &col_max,
+                });
+                for (z, add) in col_sum.iter_mut().zip(sums) {
+                    *z += add;
+                }
+                let v0b = v0h.subrows(bi * CROSS_ROWS, rows);
+                let m1mat = MatMut::from_row_major_slice_mut(m1h, m, d);
+                let eb = MatRef::from_row_major_slice(e, rows, m).transpose();
+                faer::linalg::matmul::matmul(m1mat, Accum::Add, eb, v0b, 1.0, Par::Seq);
+                // Rows: complete in the block.
+                let row_sums = exp_rows(s, m, 1.0);
+                gemm(m0b, MatRef::from_row_major_slice(s, rows, m), v1h);
+                normalise_rows(m0b, d, &row_sums);
+            }
+            normalise_rows(m1h, d, &col_sum);
         });
     (m0, m1)
 }
+
+/// Rows of `S` per block of [`cross_attention`] (a 128 × 2048 f32 block is 1 MiB; 32 and 64 rows
+/// were no faster at 512–2048 points).
+const CROSS_ROWS: usize = 128;
 
 #[cfg(test)]
 mod tests {
@@ -360,6 +393,33 @@ mod tests {
         assert!((f64::from(exp_f32(-86.9)) / f64::from(-86.9f32).exp() - 1.0).abs() < 2.5e-7);
     }
 
+    /// Cross-attention's online column softmax when every block raises every column's maximum
+    /// far above the last (rows of `a` grow in scale down the image, so the rescaling factors
+    /// reach e^-30 and below), and when the largest values come first (nothing to rescale).
+    #[test]
+    fn cross_attention_rescales_columns_across_blocks() {
+        let (heads, n, m, d) = (1usize, 3 * CROSS_ROWS + 7, 33usize, 8usize);
+        let base = pseudo(n * d, 6);
+        for growing in [true, false] {
+            let a: Vec<f32> = base
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| {
+                    let row = (k / d) as f32 / n as f32;
+                    v * if growing {
+                        0.1 + 2.0 * row
+                    } else {
+                        2.1 - 2.0 * row
+                    }
+                })
+                .collect();
+            let (b, v0, v1) = (pseudo(m * d, 7), pseudo(n * d, 8), pseudo(m * d, 9));
+            let (m0, m1) = cross_attention(&a, &b, &v0, &v1, (heads, n, m, d));
+            assert_close(&m0, &reference(&a, &b, &v1, n, m, d, 1.0));
+            assert_close(&m1, &reference(&b, &a, &v0, m, n, d, 1.0));
+        }
+    }
+
     /// n = 300 query rows: three blocks of `SELF_ROWS`, the last one partial.
     #[test]
     fn attention_equals_the_definition() {
@@ -395,6 +455,39 @@ mod tests {
             assert_close(
                 &m1[h * m * d..(h + 1) * m * d],
                 &reference(bh, ah, vh, m, n, d, 1.0),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// LightGlue's cross-attention (4 heads of 64) at 512–2048 points per image, with its GEMM
+    /// rate: `cargo test --release -p loopd-features --lib time_cross_attention -- --ignored
+    /// --nocapture`.
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn time_cross_attention() {
+        let (heads, d) = (4usize, 64usize);
+        for n in [512usize, 1024, 2048] {
+            let x: Vec<f32> = (0..heads * n * d)
+                .map(|i| ((i * 7919) % 1001) as f32 / 1000.0 - 0.5)
+                .collect();
+            let mut ms: Vec<f64> = (0..15)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    std::hint::black_box(cross_attention(&x, &x, &x, &x, (heads, n, n, d)));
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            ms.sort_by(f64::total_cmp);
+            let gflop = 6.0 * (heads * n * n * d) as f64 / 1e9;
+            eprintln!(
+                "{n} points: {:.2} ms (median of 15), {:.0} GFLOP/s",
+                ms[7],
+                gflop / ms[7] * 1e3
             );
         }
     }
