@@ -4,7 +4,7 @@
 # Usage:
 #   tools/bench-e2e.sh [--backends "none bovw disk-vlad"] [--out DIR] [--vocab-dir DIR]
 #                      [--config FILE.toml] [--dataset DIR] [--wait-secs N] [--quick]
-#                      [--modes "run drift depth"] [--depth] [--keep-data]
+#                      [--modes "run drift depth"] [--depth] [--keep-data] [--client-seed N]
 #
 # Modes (each backend runs once per mode, against its own `loopd serve` on free ports with a
 # fresh temporary data dir):
@@ -21,6 +21,9 @@
 #          triangulation on this sequence is too weak to verify loops even with ground-truth poses
 #          (`examples/verify_recall.rs`: triangulated depth is off by a median 24-80 %); with depth
 #          a true revisit gets ~200 RANSAC inliers. ATE before/after as in drift, over these frames.
+#   `--client-seed N` seeds the client's odometry in `run` mode (`loopd-client run --seed`,
+#          default 0): its patch selection, hence its trajectory and the loops found. One run can
+#          gain or lose a borderline loop, so compare builds over several seeds.
 #   `--keep-data` keeps each server's data directory (its SQLite database, for
 #          `tools/threshold-audit.py`) instead of deleting it; the log names the folder.
 #   `--modes "run drift depth"` picks modes (default all three); `--quick` is `--modes "drift
@@ -65,6 +68,7 @@ QUICK=0
 DEPTH=0
 MODES_ARG=""
 KEEP_DATA=0
+CLIENT_SEED=0
 # The depth mode's drift (override with DEPTH_DRIFT_ARGS): over its 0.43 m and 5.8 rad of travel
 # the stream defaults (2 deg/rad, 3 %, 0.05/m) move the trajectory by millimetres; these give
 # ~1 cm of ATE. A drift 3x stronger (3 deg/rad, 30 %, 0.5/m: 2.5 cm) is beyond the odometry noise
@@ -85,6 +89,7 @@ while [[ $# -gt 0 ]]; do
     --quick) QUICK=1; shift ;;
     --modes) MODES_ARG="$2"; shift 2 ;;
     --keep-data) KEEP_DATA=1; shift ;;
+    --client-seed) CLIENT_SEED="$2"; shift 2 ;;
     --depth) DEPTH=1; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
@@ -261,7 +266,7 @@ run_one() {
   if [[ "$mode" == run ]]; then
     log "$mode/$backend: loopd-client run"
     "$CLIENT" run --server "http://$GRPC" --dataset "$DATASET" --name "$name" \
-      --out "$dir/traj_client.txt" --quiet >"$dir/client.log" 2>&1 \
+      --seed "$CLIENT_SEED" --out "$dir/traj_client.txt" --quiet >"$dir/client.log" 2>&1 \
       || { tail -n 20 "$dir/client.log" >&2; die "client failed ($mode/$backend)"; }
   elif [[ "$mode" == depth ]]; then
     log "$mode/$backend: loopd-client stream (every 2, first 85, depth, ${DEPTH_DRIFT[*]})"
@@ -340,7 +345,7 @@ write_report() {
     for mode in $MODES; do
       echo
       if [[ "$mode" == run ]]; then
-        echo "## Mode \`run\`: loopd-client's own monocular odometry"
+        echo "## Mode \`run\`: loopd-client's own monocular odometry (seed $CLIENT_SEED)"
         echo
         echo "ATE (client): the client's per-frame trajectory with the corrections it applied;"
         echo "ATE (server): the server's final keyframe trajectory. Loops judged with the server"
