@@ -101,7 +101,7 @@ pub struct ThresholdConfig {
 pub struct OptimisationConfig {
     /// Odometry σ: translation (× median step), rotation (rad), log-scale.
     pub odometry_sigma: [f64; 3],
-    /// σ of loops whose 3-D points came from the client's depth, same units.
+    /// σ of loops whose 3-D points came from the client's depth images, same units.
     pub loop_sigma: [f64; 3],
     /// σ of loops whose 3-D points were triangulated along the odometry, same units.
     pub loop_sigma_triangulated: [f64; 3],

@@ -289,9 +289,9 @@ pub struct LoopRecord {
     pub status: String,
     /// Why it was rejected.
     pub reason: String,
-    /// Both keyframes' 3-D points came from the client's depth (a depth image or sparse depth
-    /// points), not from triangulation along the odometry: the measured translation and scale
-    /// are metric, and the pose graph weighs them with `loop_sigma` instead of
+    /// Both keyframes' 3-D points came from the client's depth images, not from triangulation
+    /// along the odometry (sparse depth only seeds the triangulation): the measured translation
+    /// and scale are metric, and the pose graph weighs them with `loop_sigma` instead of
     /// `loop_sigma_triangulated`.
     pub depth_lifted: bool,
 }

@@ -11,7 +11,7 @@
 //!   arbitrary);
 //! * loop edges `match ← query` with the measured Sim(3), every one kept as measured, with a
 //!   Cauchy kernel and a χ² gate (`loopd_geometry::pose_graph`); information from `loop_sigma`
-//!   when both keyframes were lifted with the client's depth, else from
+//!   when both keyframes were lifted with the client's depth images, else from
 //!   `loop_sigma_triangulated` (a weak translation and scale: triangulation from a small
 //!   baseline measures them poorly).
 //!

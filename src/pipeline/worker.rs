@@ -46,7 +46,7 @@ struct Lifted {
     features: Arc<FeatureSet>,
     points: LiftedPoints,
     camera: Pinhole,
-    /// The points came from the client's depth (dense or sparse points), not triangulation.
+    /// The points came from the client's depth image, not from triangulation.
     from_client_depth: bool,
 }
 
@@ -638,12 +638,10 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
         sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
         &info.intrinsics,
     )?;
-    let from_client_depth = matches!(
-        depth,
-        HostDepth::Dense { .. } | HostDepth::SparsePoints { .. }
-    );
-    // A dense depth image lifts the keypoints by itself: no neighbour is matched.
-    let neighbours = if matches!(depth, HostDepth::Dense { .. }) {
+    // A dense depth image lifts the keypoints by itself: no neighbour is matched. Sparse depth
+    // (`host_depth` keeps only its median) seeds the triangulation instead.
+    let from_client_depth = matches!(depth, HostDepth::Dense { .. });
+    let neighbours = if from_client_depth {
         Vec::new()
     } else {
         triangulation_neighbours(sh, local, sid, &ids, ordinal)?
