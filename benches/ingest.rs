@@ -152,6 +152,7 @@ fn main() {
                     name: format!("bench-{s}"),
                     intrinsics: Some(k),
                     map: String::new(),
+                    odometry_noise: None,
                 };
                 sessions.push(client.create_session(r).await.unwrap().into_inner().id);
             }

@@ -109,6 +109,9 @@ pub struct OptimisationConfig {
     pub cauchy_scale: f64,
     /// χ² rejection gate (≤ 0: off).
     pub rejection_chi2: f64,
+    /// Gate on a loop's innovation χ² against the odometry chain between its keyframes, before
+    /// the optimisation (≤ 0: off).
+    pub odometry_gate_chi2: f64,
     /// LM iterations.
     pub max_iterations: usize,
 }

@@ -66,6 +66,28 @@ pub struct NewSession {
     pub intrinsics: Intrinsics,
     /// Map to join; `None` creates a map named after the session id.
     pub map: Option<String>,
+    /// The client's odometry noise; `None`: the server's `odometry_sigma`.
+    pub odometry_noise: Option<OdometryNoise>,
+}
+
+/// Standard deviations of a client's odometry between consecutive keyframes, which weight its
+/// edges in the pose graph against the loops.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OdometryNoise {
+    /// Translation σ of one step, in units of the session's median keyframe step.
+    pub translation: f64,
+    /// Rotation σ of one step, radians.
+    pub rotation_rad: f64,
+    /// σ of one step's change of log-scale.
+    pub log_scale: f64,
+}
+
+impl OdometryNoise {
+    /// `[translation, rotation, log-scale]`, the order of `pipeline.optimisation.odometry_sigma`.
+    pub fn sigma(&self) -> [f64; 3] {
+        [self.translation, self.rotation_rad, self.log_scale]
+    }
 }
 
 /// A stored session.
@@ -85,6 +107,9 @@ pub struct Session {
     pub keyframe_count: u64,
     /// Latest trajectory revision (0: client poses only).
     pub trajectory_revision: u64,
+    /// The odometry noise the client declared (`None`: the server's default applies).
+    #[serde(default)]
+    pub odometry_noise: Option<OdometryNoise>,
 }
 
 /// One sparse depth sample.

@@ -47,6 +47,22 @@ pub fn new_session(req: &NewSession) -> Result<()> {
             "must be 1 to 200 characters when given",
         ));
     }
+    if let Some(n) = &req.odometry_noise {
+        for (name, v) in [
+            ("translation", n.translation),
+            ("rotation_rad", n.rotation_rad),
+            ("log_scale", n.log_scale),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(
+                    format!("odometry_noise.{name}"),
+                    format!(
+                        "must be finite and > 0, got {v} (leave odometry_noise out for the server's default)"
+                    ),
+                ));
+            }
+        }
+    }
     intrinsics("intrinsics", &req.intrinsics)
 }
 

@@ -8,12 +8,19 @@
 //! * odometry edges between consecutive keyframes of a session, measured by the latest client
 //!   poses ([`super::graph::odometry_relatives`]), information `diag(1/σ²)` with the
 //!   translation σ relative to the session's median keyframe step (monocular units are
-//!   arbitrary);
+//!   arbitrary); σ is what the session's client declared (`CreateSessionRequest.odometry_noise`)
+//!   or else the server's `odometry_sigma`. The balance of odometry and loop σ decides how far
+//!   a loop moves the trajectory: on TUM fr1_rpy the server's tight default (0.1 steps) let the
+//!   loops of `loopd-client run` move its ATE by under 0.3 mm, its declared 1.3 steps by 1–10 mm;
+
 //! * loop edges `match ← query` with the measured Sim(3), every one kept as measured, with a
 //!   Cauchy kernel and a χ² gate (`loopd_geometry::pose_graph`); information from `loop_sigma`
 //!   when both keyframes were lifted with the client's depth images, else from
 //!   `loop_sigma_triangulated` (a weak translation and scale: triangulation from a small
-//!   baseline measures them poorly).
+//!   baseline measures them poorly). Before the solve, a loop within one session whose
+//!   innovation against the odometry chain between its keyframes exceeds `odometry_gate_chi2`
+//!   is rejected (`loopd_geometry::pose_graph::consistency`): with loosely declared odometry,
+//!   mutually consistent aliased loops could otherwise bend the chain by metres.
 //!
 //! A session joins the component through the first accepted loop to an aligned session:
 //! `map_from_B = map_from_A · T_A(j) · (j_from_i) · T_B(i)⁻¹`.
@@ -25,6 +32,7 @@ use loopd_geometry::pose_graph::{self, Edge, EdgeKind, LoopStatus, PoseGraphPara
 use loopd_geometry::{Matrix7, Sim3};
 
 use super::{Shared, convert, lock, session_graph_inputs, trajectory};
+use crate::config::OptimisationConfig;
 use crate::domain::{Event, KeyframePose, LoopRecord, Session};
 use crate::error::{Error, Result};
 use crate::store::Alignment;
@@ -71,6 +79,14 @@ fn information(sigma: [f64; 3], step: f64) -> Matrix7 {
     }
     m[(6, 6)] = 1.0 / (sigma[2] * sigma[2]).max(1e-18);
     m
+}
+
+/// The σ of a session's odometry edges: what its client declared, else the server's
+/// `odometry_sigma`.
+fn odometry_sigma(session: &Session, cfg: &OptimisationConfig) -> [f64; 3] {
+    session
+        .odometry_noise
+        .map_or(cfg.odometry_sigma, |n| n.sigma())
 }
 
 fn find(parent: &mut HashMap<String, String>, x: &str) -> String {
@@ -252,7 +268,10 @@ fn optimise_component(
     let cfg = &sh.config.optimisation;
     let mut edges: Vec<Edge> = Vec::new();
     for &g in &order {
-        let info = information(cfg.odometry_sigma, graphs[g].median_step);
+        let info = information(
+            odometry_sigma(&graphs[g].session, cfg),
+            graphs[g].median_step,
+        );
         for (k, z) in graphs[g].rel.iter().enumerate() {
             edges.push(Edge {
                 i: offset[&g] + k,
@@ -297,10 +316,12 @@ fn optimise_component(
             scale: cfg.cauchy_scale,
         }),
         rejection_chi2: (cfg.rejection_chi2 > 0.0).then_some(cfg.rejection_chi2),
+        odometry_gate_chi2: (cfg.odometry_gate_chi2 > 0.0).then_some(cfg.odometry_gate_chi2),
         ..PoseGraphParams::default()
     };
     let result = pose_graph::optimize(&nodes, &edges, &params)
         .map_err(|e| Error::Internal(format!("pose graph: {e}")))?;
+    let innovations = pose_graph::consistency::loop_innovations(&nodes, &edges);
     let statuses: Vec<(u64, String, String)> = result
         .loops
         .iter()
@@ -315,13 +336,23 @@ fn optimise_component(
                         r.chi2, r.weight
                     ),
                 ),
-                LoopStatus::Rejected => (
-                    "outlier",
-                    format!(
-                        "pose graph: χ² {:.2} above the gate {:.2} after convergence",
-                        r.chi2, cfg.rejection_chi2
+                LoopStatus::Rejected => match innovations[r.edge] {
+                    Some(c) if params.odometry_gate_chi2.is_some_and(|g| c > g) => (
+                        "outlier",
+                        format!(
+                            "pose graph: inconsistent with the odometry between its keyframes, \
+                             innovation χ² {c:.1} above the gate {:.2}",
+                            cfg.odometry_gate_chi2
+                        ),
                     ),
-                ),
+                    _ => (
+                        "outlier",
+                        format!(
+                            "pose graph: χ² {:.2} above the gate {:.2} after convergence",
+                            r.chi2, cfg.rejection_chi2
+                        ),
+                    ),
+                },
             };
             (*id, status.to_string(), reason)
         })
@@ -482,6 +513,93 @@ mod tests {
         assert!(
             pos_d > 1.5 * pos_t,
             "depth σ {pos_d:.4} m, triangulated σ {pos_t:.4} m"
+        );
+    }
+
+    /// A session's declared odometry noise replaces the server's σ for its edges. Odometry that
+    /// drifts 3 mm sideways per 1 cm step, declared as the noisy front end it is, lets a loop
+    /// with the right translation (weighted as a triangulated loop) pull the positions back;
+    /// under the server's tight default the same loop barely moves them.
+    #[test]
+    fn declared_odometry_noise_weights_the_sessions_edges() {
+        let cfg = crate::config::Config::defaults()
+            .unwrap()
+            .pipeline
+            .optimisation;
+        let (truth, _) = there_and_back();
+        let last = truth.len() - 1;
+        let drift = Sim3::from_parts(
+            UnitQuaternion::identity(),
+            Vector3::new(0.003, 0.0, 0.0),
+            1.0,
+        );
+        let mut odo = vec![truth[0]];
+        for k in 1..=last {
+            let rel = truth[k - 1].inverse().compose(&truth[k]);
+            odo.push(odo[k - 1].compose(&rel).compose(&drift));
+        }
+        let mut session = Session {
+            id: "s".into(),
+            name: "s".into(),
+            map: "m".into(),
+            intrinsics: crate::domain::Intrinsics {
+                fx: 500.0,
+                fy: 500.0,
+                cx: 320.0,
+                cy: 240.0,
+                distortion: Vec::new(),
+                width: 640,
+                height: 480,
+            },
+            created_at: 0.0,
+            keyframe_count: truth.len() as u64,
+            trajectory_revision: 0,
+            odometry_noise: None,
+        };
+        let params = PoseGraphParams {
+            kernel: None,
+            rejection_chi2: None,
+            ..PoseGraphParams::default()
+        };
+        let step = 0.01;
+        let solve = |s: &Session| {
+            let mut edges: Vec<Edge> = (0..last)
+                .map(|k| Edge {
+                    i: k,
+                    j: k + 1,
+                    i_from_j: odo[k].inverse().compose(&odo[k + 1]),
+                    information: information(odometry_sigma(s, &cfg), step),
+                    kind: EdgeKind::Odometry,
+                })
+                .collect();
+            edges.push(Edge {
+                i: 0,
+                j: last,
+                i_from_j: truth[0].inverse().compose(&truth[last]),
+                information: information(cfg.loop_sigma_triangulated, step),
+                kind: EdgeKind::Loop,
+            });
+            errors(
+                &pose_graph::optimize(&odo, &edges, &params).unwrap().poses,
+                &truth,
+            )
+            .1
+        };
+        let pos0 = errors(&odo, &truth).1;
+        let pos_default = solve(&session);
+        session.odometry_noise = Some(crate::domain::OdometryNoise {
+            translation: 1.3,
+            rotation_rad: 0.025,
+            log_scale: 0.01,
+        });
+        let pos_declared = solve(&session);
+        eprintln!(
+            "odometry {pos0:.4} m; server σ {pos_default:.4} m; declared σ {pos_declared:.4} m"
+        );
+        assert!(pos_default > 0.8 * pos0, "{pos_default:.4} of {pos0:.4} m");
+        assert!(
+            pos_declared < 0.5 * pos0,
+            "{pos_declared:.4} of {pos0:.4} m"
         );
     }
 }

@@ -34,8 +34,8 @@
 use loopd_features::{FeatureSet, MatchInput};
 use loopd_geometry::triangulate::{Pinhole, TriangulationParams, triangulate_hosted};
 use loopd_geometry::{
-    FundamentalParams, InlierTest, PairObservation, RansacParams, RefineParams, SE3, Sim3,
-    ransac_fundamental, ransac_sim3, refine_sim3,
+    FundamentalParams, InlierTest, LoopBaParams, LoopTrack, PairObservation, RansacParams,
+    RefineParams, SE3, Sim3, ransac_fundamental, ransac_sim3, refine_loop_ba, refine_sim3,
 };
 use nalgebra::{Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -87,6 +87,12 @@ pub struct VerifyParams {
     /// loopd: 4. On TUM fr1_rpy with the client's odometry (`tools/bench-e2e.sh --modes run`,
     /// 15-keyframe exclusion) the verified loops' rotation error fell from 10–27° to 0.4–3.7°.
     pub refine_px: f64,
+    /// After the refinement, estimate the loop and its points' depths together from every
+    /// camera that saw them: both keyframes and their neighbours, odometry poses fixed
+    /// (`loopd_geometry::refine_loop_ba`; not in DPV-SLAM). Only for loops triangulated on both
+    /// sides (depth-lifted points are kept as measured). Inliers are then the tracks whose every
+    /// observation reprojects within `refine_px`.
+    pub joint_ba: bool,
     /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
     /// only the lifted keypoints (`false`, DPV-SLAM).
     pub match_all_keypoints: bool,
@@ -120,6 +126,7 @@ impl Default for VerifyParams {
             inlier_px: 0.0,
             min_inliers: 30,
             refine_px: 4.0,
+            joint_ba: false,
             match_all_keypoints: false,
             two_view_min_inliers: 40,
             two_view_px: 2.0,
@@ -187,6 +194,10 @@ pub struct LiftedPoints {
     pub points: Vec<Vector3<f64>>,
     /// Keypoints that had enough observations to be tried.
     pub tried: usize,
+    /// The neighbour observations each triangulated point was lifted from,
+    /// `(neighbour_from_host, keypoint px)`, same order as `points`; empty when the points came
+    /// from the client's depth.
+    pub observations: Vec<Vec<(SE3, Vector2<f64>)>>,
 }
 
 /// Outcome of a verification.
@@ -374,6 +385,13 @@ pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Res
         if let Ok(pt) = triangulate_hosted(&t.camera, &t.world_from_host, &uv, o, init, &tp) {
             out.keypoints.push(k as u32);
             out.points.push(pt.p_host);
+            out.observations.push(
+                o.iter()
+                    .map(|(world_from_nb, uv)| {
+                        (world_from_nb.inverse().compose(&t.world_from_host), *uv)
+                    })
+                    .collect(),
+            );
         }
     }
     Ok(far_filter(out, p.far_ratio))
@@ -398,6 +416,13 @@ fn far_filter(mut l: LiftedPoints, far_ratio: f64) -> LiftedPoints {
         i += 1;
         keep[i - 1]
     });
+    if !l.observations.is_empty() {
+        let mut i = 0;
+        l.observations.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
+    }
     l
 }
 
@@ -559,6 +584,38 @@ pub fn verify_lifted(
         r.inliers = f.inliers;
         r.num_inliers = f.num_inliers;
         stage = format!("Sim(3) refined by reprojection ({} px)", p.refine_px);
+        let triangulated = |l: &LiftedPoints| l.observations.len() == l.points.len();
+        if p.joint_ba && triangulated(qi) && triangulated(mj) {
+            let tracks: Vec<LoopTrack> = pairs
+                .iter()
+                .zip(&obs)
+                .map(|(&[a, b], o)| LoopTrack {
+                    uv_source: o.uv_source,
+                    inv_depth: 1.0 / o.p_source.z,
+                    source_neighbours: qi.observations[a as usize].clone(),
+                    uv_target: o.uv_target,
+                    target_neighbours: mj.observations[b as usize].clone(),
+                })
+                .collect();
+            let bp = LoopBaParams {
+                inlier_px: p.refine_px,
+                huber_px: 0.5 * p.refine_px,
+                ..LoopBaParams::default()
+            };
+            let ba = refine_loop_ba(
+                &tracks,
+                query_camera,
+                match_camera,
+                &f.model,
+                &r.inliers,
+                &bp,
+            )
+            .map_err(|e| Error::Internal(format!("joint loop refinement: {e}")))?;
+            r.model = Some(ba.model);
+            r.inliers = ba.inliers;
+            r.num_inliers = ba.num_inliers;
+            stage = format!("loop and depths refined jointly ({} px)", p.refine_px);
+        }
     }
     let inliers = r.num_inliers;
     match r.model {

@@ -162,9 +162,18 @@ fn step(sh: &Shared, local: &mut Local, sid: &str) -> Result<bool> {
     let mut more = ids.len() == BATCH as usize;
     let (queue, n) = sh.store.unqueried(sid, &model)?;
     let delay = sh.config.query_delay;
+    // Keyframes are described in order, so the described ones are a prefix. A query keyframe is
+    // lifted (and the lift cached) with the DISK features of its next `neighbours` keyframes:
+    // query it only once they are described, or it would be lifted without them, and what is
+    // verified would depend on how far description lags behind the stream.
+    let described = match sh.store.undescribed(sid, &model, 1)?.first() {
+        Some(&id) => ordinal_of(sh, local, sid, id)?,
+        None => n,
+    };
+    let span = sh.config.verification.neighbours.max(1);
     let mut done = 0;
     for q in queue {
-        if q.ordinal + delay >= n || sh.stopping() {
+        if q.ordinal + delay >= n || q.ordinal + span >= described || sh.stopping() {
             break;
         }
         query(sh, local, &info, sid, &q)?;

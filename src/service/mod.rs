@@ -124,6 +124,7 @@ impl Service {
             created_at: unix_now(),
             keyframe_count: 0,
             trajectory_revision: 0,
+            odometry_noise: req.odometry_noise,
         };
         let store = self.store.clone();
         let s = session.clone();

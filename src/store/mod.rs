@@ -130,9 +130,15 @@ impl Store {
             let k = &s.intrinsics;
             let distortion = serde_json::to_string(&k.distortion).map_err(|e| Error::Internal(e.to_string()))?;
             tx.execute(
-                "INSERT INTO sessions(id, name, map, fx, fy, cx, cy, distortion, width, height, created_at)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-                params![s.id, s.name, s.map, k.fx, k.fy, k.cx, k.cy, distortion, k.width, k.height, s.created_at],
+                "INSERT INTO sessions(id, name, map, fx, fy, cx, cy, distortion, width, height, created_at,
+                                      odometry_sigma_t, odometry_sigma_r, odometry_sigma_s)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+                params![
+                    s.id, s.name, s.map, k.fx, k.fy, k.cx, k.cy, distortion, k.width, k.height, s.created_at,
+                    s.odometry_noise.map(|n| n.translation),
+                    s.odometry_noise.map(|n| n.rotation_rad),
+                    s.odometry_noise.map(|n| n.log_scale)
+                ],
             )?;
             tx.commit()?;
             Ok(())

@@ -3,8 +3,8 @@
 use rusqlite::{Connection, OptionalExtension, Row, Transaction, params};
 
 use crate::domain::{
-    Depth, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord, Pose,
-    Session, Sim3Pose, Trajectory,
+    Depth, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord,
+    OdometryNoise, Pose, Session, Sim3Pose, Trajectory,
 };
 use crate::error::{Error, Result};
 
@@ -48,7 +48,8 @@ fn storage(e: impl std::fmt::Display) -> Error {
 const SESSION_COLUMNS: &str =
     "s.id, s.name, s.map, s.fx, s.fy, s.cx, s.cy, s.distortion, s.width, s.height, s.created_at,
     (SELECT COUNT(*) FROM keyframes k WHERE k.session_id = s.id),
-    (SELECT COALESCE(MAX(revision), 0) FROM trajectory_revisions t WHERE t.session_id = s.id)";
+    (SELECT COALESCE(MAX(revision), 0) FROM trajectory_revisions t WHERE t.session_id = s.id),
+    s.odometry_sigma_t, s.odometry_sigma_r, s.odometry_sigma_s";
 
 fn session_row(r: &Row<'_>) -> rusqlite::Result<(Session, String)> {
     let distortion: String = r.get(7)?;
@@ -69,6 +70,14 @@ fn session_row(r: &Row<'_>) -> rusqlite::Result<(Session, String)> {
             created_at: r.get(10)?,
             keyframe_count: r.get(11)?,
             trajectory_revision: r.get(12)?,
+            odometry_noise: match (r.get(13)?, r.get(14)?, r.get(15)?) {
+                (Some(translation), Some(rotation_rad), Some(log_scale)) => Some(OdometryNoise {
+                    translation,
+                    rotation_rad,
+                    log_scale,
+                }),
+                _ => None,
+            },
         },
         distortion,
     ))

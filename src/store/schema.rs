@@ -151,6 +151,12 @@ const MIGRATIONS: &[&str] = &[
     r#"
     ALTER TABLE loops ADD COLUMN depth_lifted INTEGER NOT NULL DEFAULT 0;
     "#,
+    // 4: the odometry noise a client declared for its session (NULL: the server's default).
+    r#"
+    ALTER TABLE sessions ADD COLUMN odometry_sigma_t REAL;
+    ALTER TABLE sessions ADD COLUMN odometry_sigma_r REAL;
+    ALTER TABLE sessions ADD COLUMN odometry_sigma_s REAL;
+    "#,
 ];
 
 /// Brings the database to the newest schema version.
@@ -176,7 +182,7 @@ mod tests {
     use super::*;
 
     /// A version-2 database (before `depth_lifted`) migrates with its loops intact, each read
-    /// back as triangulated; a database newer than this loopd is refused by name.
+    /// back as triangulated, and its sessions without declared odometry noise; a database newer than this loopd is refused by name.
     #[test]
     fn a_version_2_database_keeps_its_loops() {
         let mut c = Connection::open_in_memory().unwrap();
@@ -210,6 +216,11 @@ mod tests {
         );
         assert_eq!(l.match_from_query.as_ref().unwrap().scale, 0.5);
         assert!(!l.depth_lifted);
+        let s = super::super::rows::session(&c, "s").unwrap().unwrap();
+        assert_eq!(
+            s.odometry_noise, None,
+            "sessions from before version 4 declared none"
+        );
 
         c.pragma_update(None, "user_version", MIGRATIONS.len() as i64 + 1)
             .unwrap();

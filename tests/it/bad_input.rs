@@ -434,6 +434,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             name: "x".into(),
             intrinsics: Some(k),
             map: String::new(),
+            odometry_noise: None,
         })
         .await
         .unwrap_err();
@@ -447,6 +448,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             name: "x".into(),
             intrinsics: Some(k),
             map: String::new(),
+            odometry_noise: None,
         })
         .await
         .unwrap_err();
@@ -461,6 +463,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             name: "".into(),
             intrinsics: Some(tum_intrinsics()),
             map: String::new(),
+            odometry_noise: None,
         })
         .await
         .unwrap_err();

@@ -143,6 +143,28 @@ pub async fn create_session(client: &mut LoopClosureClient<Channel>, name: &str)
     create_session_in_map(client, name, "").await
 }
 
+/// `GET url` as JSON.
+pub async fn get_json(http: &reqwest::Client, url: &str) -> serde_json::Value {
+    http.get(url).send().await.unwrap().json().await.unwrap()
+}
+
+/// Creates a session with TUM fr1 intrinsics that declares `odometry_noise`.
+pub async fn create_session_with_noise(
+    client: &mut LoopClosureClient<Channel>,
+    name: &str,
+    odometry_noise: Option<pb::OdometryNoise>,
+) -> Result<pb::Session, tonic::Status> {
+    client
+        .create_session(pb::CreateSessionRequest {
+            name: name.into(),
+            intrinsics: Some(tum_intrinsics()),
+            map: String::new(),
+            odometry_noise,
+        })
+        .await
+        .map(|r| r.into_inner())
+}
+
 /// Creates a session with TUM fr1 intrinsics in map `map` (empty: a map of its own).
 pub async fn create_session_in_map(
     client: &mut LoopClosureClient<Channel>,
@@ -154,6 +176,7 @@ pub async fn create_session_in_map(
             name: name.into(),
             intrinsics: Some(tum_intrinsics()),
             map: map.into(),
+            odometry_noise: None,
         })
         .await
         .expect("create session")

@@ -227,3 +227,75 @@ async fn deleting_a_session_removes_it_and_only_it() {
     server.service.store().integrity_check().unwrap();
     server.shutdown().await;
 }
+
+/// The odometry noise a client declares reads back over gRPC and HTTP and survives a restart; a
+/// session without one reads back without one; a NaN or non-positive σ is refused over both APIs
+/// with the field's name, and nothing is stored for it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn declared_odometry_noise_reads_back_and_survives_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let noise = pb::OdometryNoise {
+        translation: 1.3,
+        rotation_rad: 0.025,
+        log_scale: 0.01,
+    };
+    let declared = create_session_with_noise(&mut client, "monocular", Some(noise))
+        .await
+        .unwrap();
+    assert_eq!(declared.odometry_noise, Some(noise));
+    let plain = create_session(&mut client, "plain").await;
+    assert_eq!(plain.odometry_noise, None);
+
+    for bad in [
+        pb::OdometryNoise {
+            rotation_rad: f64::NAN,
+            ..noise
+        },
+        pb::OdometryNoise {
+            translation: 0.0,
+            ..noise
+        },
+    ] {
+        let e = create_session_with_noise(&mut client, "bad", Some(bad))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("odometry_noise."), "{}", e.message());
+    }
+    let http = reqwest::Client::new();
+    let base = format!("http://{}", server.http_addr);
+    let r = http
+        .post(format!("{base}/v1/sessions"))
+        .json(&serde_json::json!({
+            "name": "bad-http",
+            "intrinsics": {"fx": 517.3, "fy": 516.5, "cx": 318.6, "cy": 255.3,
+                           "distortion": [], "width": 640, "height": 480},
+            "odometry_noise": {"translation": 1.3, "rotation_rad": -1.0, "log_scale": 0.01}
+        }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 400);
+    let body = r.text().await.unwrap();
+    assert!(body.contains("odometry_noise.rotation_rad"), "{body}");
+    let s = get_json(&http, &format!("{base}/v1/sessions/{}", declared.id)).await;
+    assert_eq!(s["odometry_noise"]["translation"], 1.3);
+    assert_eq!(s["odometry_noise"]["rotation_rad"], 0.025);
+    assert_eq!(s["odometry_noise"]["log_scale"], 0.01);
+    assert_eq!(
+        list_sessions(&mut client).await.len(),
+        2,
+        "nothing stored for the refusals"
+    );
+
+    server.shutdown().await;
+    let server = start(dir.path()).await;
+    let mut client = grpc(server.grpc_addr).await;
+    let sessions = list_sessions(&mut client).await;
+    let by_id = |id: &str| sessions.iter().find(|s| s.id == id).unwrap().odometry_noise;
+    assert_eq!(by_id(&declared.id), Some(noise));
+    assert_eq!(by_id(&plain.id), None);
+    server.shutdown().await;
+}

@@ -277,11 +277,31 @@ fn position_error(a: &pb::Pose, b: &pb::Pose) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn perceptual_aliasing_does_not_corrupt_the_trajectory() {
+    aliasing_case(None).await;
+}
+
+/// The same with the session declaring `loopd-client run`'s loose odometry noise: odometry that
+/// may bend by a step per keyframe must still not bend 3 m to an aliased loop.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn perceptual_aliasing_does_not_corrupt_a_loosely_weighted_trajectory() {
+    let noise = loopd_client::commands::parse_odometry_noise(
+        loopd_client::commands::run::DEFAULT_ODOMETRY_NOISE,
+    )
+    .unwrap()
+    .0;
+    assert!(noise.is_some());
+    aliasing_case(noise).await;
+}
+
+async fn aliasing_case(odometry_noise: Option<pb::OdometryNoise>) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = in_process_config(dir.path(), "0.0");
     let server = loopd::server::start(&cfg).await.expect("start");
     let mut client = grpc(server.grpc_addr).await;
-    let session = create_session(&mut client, "aliasing").await.id;
+    let session = create_session_with_noise(&mut client, "aliasing", odometry_noise)
+        .await
+        .unwrap()
+        .id;
     let (kfs, sent) = aliased_keyframes(&session, 30, 14);
     let n = kfs.len() as u64;
     stream(&mut client, kfs).await;
@@ -707,6 +727,7 @@ two_view_min_inliers = 40
                 name: name.into(),
                 intrinsics: Some(intrinsics.clone()),
                 map: "gardens".into(),
+                odometry_noise: None,
             })
             .await
             .expect("create session")
@@ -855,6 +876,10 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
         reconnect_secs: 60,
         out: Some(out.clone()),
         settle_secs: 1200,
+        odometry_noise: loopd_client::commands::parse_odometry_noise(
+            loopd_client::commands::run::DEFAULT_ODOMETRY_NOISE,
+        )
+        .unwrap(),
         quiet: true,
     };
     tokio::task::spawn_blocking(move || loopd_client::commands::run::run(args))

@@ -16,6 +16,7 @@ pub async fn create_session(
     camera: &CameraCalibration,
     name: String,
     map: Option<String>,
+    odometry_noise: Option<pb::OdometryNoise>,
 ) -> Result<pb::Session, LinkError> {
     let req = pb::CreateSessionRequest {
         name,
@@ -29,6 +30,7 @@ pub async fn create_session(
             height: camera.height,
         }),
         map: map.unwrap_or_default(),
+        odometry_noise,
     };
     let s = client
         .create_session(req)
@@ -37,6 +39,35 @@ pub async fn create_session(
         .into_inner();
     eprintln!("session {} (map {})", s.id, s.map);
     Ok(s)
+}
+
+/// The value of `--odometry-noise` (`None`: declare nothing).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseArg(pub Option<pb::OdometryNoise>);
+
+/// Parses `--odometry-noise`: `T,R,S` (translation σ in median keyframe steps, rotation σ in
+/// radians, log-scale σ, all > 0) or `server` (declare nothing: the server's default applies).
+pub fn parse_odometry_noise(s: &str) -> Result<NoiseArg, String> {
+    if s.trim() == "server" {
+        return Ok(NoiseArg(None));
+    }
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{s:?}: {e}; expected T,R,S (e.g. 1.3,0.025,0.01) or `server`"))?;
+    match v[..] {
+        [t, r, l] if [t, r, l].iter().all(|x| x.is_finite() && *x > 0.0) => {
+            Ok(NoiseArg(Some(pb::OdometryNoise {
+                translation: t,
+                rotation_rad: r,
+                log_scale: l,
+            })))
+        }
+        _ => Err(format!(
+            "{s:?}: expected three finite numbers > 0, T,R,S (e.g. 1.3,0.025,0.01), or `server`"
+        )),
+    }
 }
 
 /// The session's latest trajectory revision (`GetTrajectory`).

@@ -22,6 +22,13 @@ use crate::vo::correction::KeyframeCorrection;
 use crate::vo::runner::{KeyframeOut, VoRunner};
 
 /// Arguments of `loopd-client run`.
+/// `--odometry-noise` of `loopd-client run`, this odometry's noise per keyframe step on TUM
+/// fr1_rpy. Translation 1.3 median steps: `tools/odometry-noise.py` on its keyframes gives
+/// 1.2–2.5 over client seeds 0–4. Rotation 0.025 rad: an earlier total-angle estimate; the tool's
+/// per-axis estimate is 0.013–0.019, and the server's ATE on fr1_rpy is the same within 0.3 mm
+/// with either. Log-scale 0.01: not observable there, so the server's default.
+pub const DEFAULT_ODOMETRY_NOISE: &str = "1.3,0.025,0.01";
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// gRPC address of the loopd server.
@@ -57,6 +64,13 @@ pub struct RunArgs {
     /// without the loops the server closes after the stream ends.
     #[arg(long, default_value_t = 600)]
     pub settle_secs: u64,
+    /// The odometry's noise per keyframe step, declared to the server when the session is
+    /// created: `T,R,S` = translation σ in median keyframe steps, rotation σ in radians,
+    /// log-scale σ; `server` declares nothing (the server's `odometry_sigma` applies). The
+    /// default is this odometry's own on TUM fr1_rpy (measured with tools/odometry-noise.py): its steps
+    /// are about as uncertain as they are long.
+    #[arg(long, default_value = DEFAULT_ODOMETRY_NOISE, value_parser = super::parse_odometry_noise)]
+    pub odometry_noise: super::NoiseArg,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -226,7 +240,14 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_else(|| "loopd-client".into())
     });
-    let session = super::create_session(&mut client, c, name, args.map.clone()).await?;
+    let session = super::create_session(
+        &mut client,
+        c,
+        name,
+        args.map.clone(),
+        args.odometry_noise.0,
+    )
+    .await?;
 
     let frames = ds.frames.len() as u64;
     let bar = if args.quiet {

@@ -49,6 +49,11 @@ pub struct StreamArgs {
     /// Map to join (sessions of one map are matched against each other).
     #[arg(long)]
     pub map: Option<String>,
+    /// The poses' noise per keyframe step, declared to the server when the session is created:
+    /// `T,R,S` = translation σ in median keyframe steps, rotation σ in radians, log-scale σ;
+    /// `server` (default) declares nothing and the server's `odometry_sigma` applies.
+    #[arg(long, default_value = "server", value_parser = super::parse_odometry_noise)]
+    pub odometry_noise: super::NoiseArg,
     /// Continue an existing session instead of creating one (resends are acknowledged again).
     #[arg(long)]
     pub session: Option<String>,
@@ -227,6 +232,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 &ds.camera,
                 session_name(&args),
                 args.map.clone(),
+                args.odometry_noise.0,
             )
             .await?
             .id

@@ -17,6 +17,7 @@
 
 pub mod error;
 pub mod lie;
+pub mod loop_ba;
 pub mod pose_graph;
 pub mod quadrature;
 pub mod ransac;
@@ -33,6 +34,7 @@ mod sim3;
 
 pub use error::GeometryError;
 pub use lie::{LieGroup, RelativeResidual, relative_residual};
+pub use loop_ba::{LoopBa, LoopBaParams, LoopTrack, refine_loop_ba};
 pub use pose_graph::{
     Edge, EdgeKind, LoopReport, LoopStatus, PoseGraphParams, PoseGraphResult, RobustKernel,
 };

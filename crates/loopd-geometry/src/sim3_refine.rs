@@ -85,7 +85,7 @@ pub struct Refined {
 }
 
 /// `[I, −[x]ₓ, x]`: the derivative of `exp(δ)·x` at `δ = 0`.
-fn point_jacobian(x: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
+pub(crate) fn point_jacobian(x: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
     let mut j = SMatrix::<f64, 3, 7>::zeros();
     j.fixed_view_mut::<3, 3>(0, 0)
         .copy_from(&Matrix3::identity());
@@ -236,6 +236,34 @@ impl Problem<'_> {
     }
 }
 
+/// The checks both refinements make: one inlier flag per observation, and Huber threshold,
+/// inlier threshold and scale prior finite and > 0.
+pub(crate) fn check_inputs(
+    observations: usize,
+    flags: usize,
+    [huber_px, inlier_px, scale_prior]: [f64; 3],
+) -> Result<(), GeometryError> {
+    if flags != observations {
+        return Err(GeometryError::LengthMismatch {
+            source_len: observations,
+            target_len: flags,
+        });
+    }
+    for (name, v) in [
+        ("huber_px", huber_px),
+        ("inlier_px", inlier_px),
+        ("scale_prior", scale_prior),
+    ] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(GeometryError::InvalidParameter {
+                name,
+                reason: format!("{v} must be finite and > 0"),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Refines `initial` (`target_from_source`) on `pairs` (see the module docs). `initial_inliers`
 /// selects the pairs of the first round (RANSAC's inliers); it must have one flag per pair.
 ///
@@ -249,24 +277,11 @@ pub fn refine_sim3(
     initial_inliers: &[bool],
     params: &RefineParams,
 ) -> Result<Refined, GeometryError> {
-    if initial_inliers.len() != pairs.len() {
-        return Err(GeometryError::LengthMismatch {
-            source_len: pairs.len(),
-            target_len: initial_inliers.len(),
-        });
-    }
-    for (name, v) in [
-        ("huber_px", params.huber_px),
-        ("inlier_px", params.inlier_px),
-        ("scale_prior", params.scale_prior),
-    ] {
-        if !(v > 0.0 && v.is_finite()) {
-            return Err(GeometryError::InvalidParameter {
-                name,
-                reason: format!("{v} must be finite and > 0"),
-            });
-        }
-    }
+    check_inputs(
+        pairs.len(),
+        initial_inliers.len(),
+        [params.huber_px, params.inlier_px, params.scale_prior],
+    )?;
     let problem = Problem {
         pairs,
         huber: RobustKernel::Huber {
@@ -306,15 +321,6 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn camera() -> Pinhole {
-        Pinhole {
-            fx: 517.3,
-            fy: 516.5,
-            cx: 318.6,
-            cy: 255.3,
-        }
-    }
-
     fn truth() -> Sim3 {
         Sim3::from_parts(
             UnitQuaternion::from_euler_angles(0.05, -0.2, 0.12),
@@ -327,7 +333,7 @@ mod tests {
     /// camera-frame points whose depths are scaled by independent factors in
     /// `[1 − depth_noise, 1 + depth_noise]` along their rays (triangulation's error).
     fn scene(n: usize, depth_noise: f64, seed: u64) -> Vec<PairObservation> {
-        let (c, s) = (camera(), truth());
+        let (c, s) = (Pinhole::tum_fr1(), truth());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut out = Vec::new();
         while out.len() < n {
@@ -359,7 +365,7 @@ mod tests {
     /// The analytic Jacobians against central differences of the residuals.
     #[test]
     fn jacobians_match_finite_differences() {
-        let (c, s) = (camera(), truth());
+        let (c, s) = (Pinhole::tum_fr1(), truth());
         let o = scene(1, 0.3, 3)[0];
         let inv = s.inverse();
         let lin = linearise(&s, &inv, &o, &c, &c).unwrap();
@@ -395,7 +401,7 @@ mod tests {
         let dst: Vec<_> = pairs.iter().map(|o| o.p_target).collect();
         let fit = crate::umeyama(&src, &dst, true).unwrap();
         let before = rotation_error_deg(&fit, &truth());
-        let c = camera();
+        let c = Pinhole::tum_fr1();
         let r = refine_sim3(
             &pairs,
             &c,
@@ -427,7 +433,7 @@ mod tests {
         for o in pairs.iter_mut().take(30) {
             o.uv_target = Vector2::new(rng.random_range(0.0..640.0), rng.random_range(0.0..480.0));
         }
-        let c = camera();
+        let c = Pinhole::tum_fr1();
         let start = Sim3::exp(&Vector7::from_column_slice(&[
             0.01, 0.0, -0.01, 0.02, -0.03, 0.01, 0.05,
         ]))
@@ -450,7 +456,7 @@ mod tests {
     #[test]
     fn bad_input_is_refused() {
         let pairs = scene(5, 0.0, 1);
-        let c = camera();
+        let c = Pinhole::tum_fr1();
         assert!(
             refine_sim3(
                 &pairs,

@@ -67,6 +67,17 @@ pub struct Pinhole {
 }
 
 impl Pinhole {
+    /// TUM fr1's pinhole intrinsics (640×480), for tests.
+    #[cfg(test)]
+    pub(crate) fn tum_fr1() -> Self {
+        Self {
+            fx: 517.3,
+            fy: 516.5,
+            cx: 318.6,
+            cy: 255.3,
+        }
+    }
+
     /// Projects a camera-frame point to pixels; `None` if it is not in front of the camera
     /// (`z ≤ 0`) or not finite.
     pub fn project(&self, p_cam: &Vector3<f64>) -> Option<Vector2<f64>> {

@@ -64,6 +64,11 @@ pub fn new_session(r: pb::CreateSessionRequest) -> Result<domain::NewSession> {
         name: r.name,
         intrinsics: intrinsics(r.intrinsics)?,
         map: if r.map.is_empty() { None } else { Some(r.map) },
+        odometry_noise: r.odometry_noise.map(|n| domain::OdometryNoise {
+            translation: n.translation,
+            rotation_rad: n.rotation_rad,
+            log_scale: n.log_scale,
+        }),
     })
 }
 
@@ -77,6 +82,11 @@ pub fn session_out(s: &domain::Session) -> pb::Session {
         created_at: s.created_at,
         keyframe_count: s.keyframe_count,
         trajectory_revision: s.trajectory_revision,
+        odometry_noise: s.odometry_noise.map(|n| pb::OdometryNoise {
+            translation: n.translation,
+            rotation_rad: n.rotation_rad,
+            log_scale: n.log_scale,
+        }),
     }
 }
 

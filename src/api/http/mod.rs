@@ -129,6 +129,8 @@ struct CreateSessionBody {
     intrinsics: Intrinsics,
     #[serde(default)]
     map: Option<String>,
+    #[serde(default)]
+    odometry_noise: Option<crate::domain::OdometryNoise>,
 }
 
 async fn create_session(
@@ -141,6 +143,7 @@ async fn create_session(
             name: b.name,
             intrinsics: b.intrinsics,
             map: b.map,
+            odometry_noise: b.odometry_noise,
         })
         .await?;
     Ok((StatusCode::CREATED, Json(session)).into_response())

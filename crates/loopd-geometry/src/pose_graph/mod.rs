@@ -20,6 +20,7 @@
 //! whose χ² exceeds a gate is rejected and the graph is solved once more without it. The report
 //! lists each loop's final weight, χ² and status.
 
+pub mod consistency;
 pub mod robust;
 mod solver;
 
@@ -68,6 +69,9 @@ pub struct PoseGraphParams {
     /// χ² gate for loop rejection after convergence (`None`: no rejection). The 99.9 % quantile
     /// of χ²(7) is 24.32.
     pub rejection_chi2: Option<f64>,
+    /// Gate on a loop's innovation against the odometry chain between its nodes, before the
+    /// optimisation ([`consistency`]; `None`: no test). Loops above it are rejected.
+    pub odometry_gate_chi2: Option<f64>,
 }
 
 impl Default for PoseGraphParams {
@@ -78,6 +82,7 @@ impl Default for PoseGraphParams {
             relative_tolerance: 1e-10,
             kernel: Some(RobustKernel::Cauchy { scale: 5.0 }),
             rejection_chi2: Some(24.32),
+            odometry_gate_chi2: None,
         }
     }
 }

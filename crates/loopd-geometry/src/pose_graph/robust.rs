@@ -12,7 +12,9 @@
 //! final re-weighting runs to convergence. This gives the same poses as fully converged rounds
 //! (to ~1e-6 m, within the final re-weighting's own tolerance) in about a third of the iterations. After that, loops with `χ² > gate` are rejected (weight 0) and the
 //! re-weighting at `c` runs once more without them. A loop whose final weight is below ½ is
-//! reported as down-weighted.
+//! reported as down-weighted. With `odometry_gate_chi2`, loops whose innovation against the
+//! odometry chain between their nodes exceeds the gate ([`super::consistency`]) are rejected
+//! before all of this.
 
 use super::solver::{self, JrInverse, LmSettings, Pattern};
 use super::{Edge, EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult};
@@ -219,6 +221,16 @@ pub(super) fn optimize_robust_with(
     schedule: &Schedule,
 ) -> Result<PoseGraphResult, GeometryError> {
     let mut active = vec![true; edges.len()];
+    if let Some(gate) = params.odometry_gate_chi2 {
+        for (a, c) in active
+            .iter_mut()
+            .zip(super::consistency::loop_innovations(poses, edges))
+        {
+            if c.is_some_and(|c| c > gate) {
+                *a = false;
+            }
+        }
+    }
     let chi2_0 = solver::chi2_all(poses, edges);
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
     let mut run = Run {
@@ -238,8 +250,9 @@ pub(super) fn optimize_robust_with(
         let max_loop = edges
             .iter()
             .zip(&chi2_0)
-            .filter(|(e, _)| e.kind == EdgeKind::Loop)
-            .map(|(_, c)| *c)
+            .zip(&active)
+            .filter(|((e, _), a)| e.kind == EdgeKind::Loop && **a)
+            .map(|((_, c), _)| *c)
             .fold(0.0, f64::max);
         let mut c = c_final.max(max_loop.sqrt());
         while c > c_final {
