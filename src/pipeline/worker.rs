@@ -164,16 +164,18 @@ fn step(sh: &Shared, local: &mut Local, sid: &str) -> Result<bool> {
     let delay = sh.config.query_delay;
     // Keyframes are described in order, so the described ones are a prefix. A query keyframe is
     // lifted (and the lift cached) with the DISK features of its next `neighbours` keyframes:
-    // query it only once they are described, or it would be lifted without them, and what is
-    // verified would depend on how far description lags behind the stream.
+    // while description lags behind the stream, query it only once they are described, or it
+    // would be lifted without them and what is verified would depend on the lag. When every
+    // stored keyframe is described, the neighbours that exist are.
     let described = match sh.store.undescribed(sid, &model, 1)?.first() {
-        Some(&id) => ordinal_of(sh, local, sid, id)?,
-        None => n,
+        Some(&id) => Some(ordinal_of(sh, local, sid, id)?),
+        None => None,
     };
     let span = sh.config.verification.neighbours.max(1);
     let mut done = 0;
     for q in queue {
-        if q.ordinal + delay >= n || q.ordinal + span >= described || sh.stopping() {
+        let waits_for_neighbours = described.is_some_and(|d| q.ordinal + span >= d);
+        if q.ordinal + delay >= n || waits_for_neighbours || sh.stopping() {
             break;
         }
         query(sh, local, &info, sid, &q)?;
