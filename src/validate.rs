@@ -48,33 +48,34 @@ pub fn new_session(req: &NewSession) -> Result<()> {
         ));
     }
     if let Some(n) = &req.odometry_noise {
-        for (name, v) in [
-            ("translation", n.translation),
-            ("rotation_rad", n.rotation_rad),
-            ("log_scale", n.log_scale),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::invalid(
-                    format!("odometry_noise.{name}"),
-                    format!(
-                        "must be finite and > 0, got {v} (leave odometry_noise out for the server's default)"
-                    ),
-                ));
-            }
-        }
+        finite_positive(
+            "odometry_noise",
+            &[
+                ("translation", n.translation),
+                ("rotation_rad", n.rotation_rad),
+                ("log_scale", n.log_scale),
+            ],
+            " (leave odometry_noise out for the server's default)",
+        )?;
     }
     intrinsics("intrinsics", &req.intrinsics)
 }
 
-pub fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
-    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+/// Each `(name, value)` must be finite and > 0; the error names `field.name` and ends with `hint`.
+fn finite_positive(field: &str, values: &[(&str, f64)], hint: &str) -> Result<()> {
+    for &(name, v) in values {
         if !(v.is_finite() && v > 0.0) {
             return Err(Error::invalid(
                 format!("{field}.{name}"),
-                format!("must be finite and > 0, got {v}"),
+                format!("must be finite and > 0, got {v}{hint}"),
             ));
         }
     }
+    Ok(())
+}
+
+pub fn intrinsics(field: &str, k: &Intrinsics) -> Result<()> {
+    finite_positive(field, &[("fx", k.fx), ("fy", k.fy)], "")?;
     for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
         if !v.is_finite() {
             return Err(Error::invalid(

@@ -321,7 +321,6 @@ fn optimise_component(
     };
     let result = pose_graph::optimize(&nodes, &edges, &params)
         .map_err(|e| Error::Internal(format!("pose graph: {e}")))?;
-    let innovations = pose_graph::consistency::loop_innovations(&nodes, &edges);
     let statuses: Vec<(u64, String, String)> = result
         .loops
         .iter()
@@ -336,7 +335,7 @@ fn optimise_component(
                         r.chi2, r.weight
                     ),
                 ),
-                LoopStatus::Rejected => match innovations[r.edge] {
+                LoopStatus::Rejected => match r.innovation_chi2 {
                     Some(c) if params.odometry_gate_chi2.is_some_and(|g| c > g) => (
                         "outlier",
                         format!(
@@ -433,6 +432,21 @@ mod tests {
         (truth, odo)
     }
 
+    /// Odometry edges `k ← k+1` measured from consecutive `poses`, all with `information`.
+    fn chain_edges(poses: &[Sim3], information: Matrix7) -> Vec<Edge> {
+        poses
+            .windows(2)
+            .enumerate()
+            .map(|(k, w)| Edge {
+                i: k,
+                j: k + 1,
+                i_from_j: w[0].inverse().compose(&w[1]),
+                information,
+                kind: EdgeKind::Odometry,
+            })
+            .collect()
+    }
+
     fn errors(poses: &[Sim3], truth: &[Sim3]) -> (f64, f64) {
         let last = poses.len() - 1;
         let rot = poses[last]
@@ -465,15 +479,7 @@ mod tests {
         let (truth, odo) = there_and_back();
         let last = odo.len() - 1;
         let step = 0.01;
-        let mut edges: Vec<Edge> = (0..last)
-            .map(|k| Edge {
-                i: k,
-                j: k + 1,
-                i_from_j: odo[k].inverse().compose(&odo[k + 1]),
-                information: information(cfg.odometry_sigma, step),
-                kind: EdgeKind::Odometry,
-            })
-            .collect();
+        let mut edges = chain_edges(&odo, information(cfg.odometry_sigma, step));
         let true_rel = truth[0].inverse().compose(&truth[last]);
         let measured = Sim3::from_parts(true_rel.rotation, Vector3::zeros(), 0.6);
         let params = PoseGraphParams {
@@ -563,15 +569,7 @@ mod tests {
         };
         let step = 0.01;
         let solve = |s: &Session| {
-            let mut edges: Vec<Edge> = (0..last)
-                .map(|k| Edge {
-                    i: k,
-                    j: k + 1,
-                    i_from_j: odo[k].inverse().compose(&odo[k + 1]),
-                    information: information(odometry_sigma(s, &cfg), step),
-                    kind: EdgeKind::Odometry,
-                })
-                .collect();
+            let mut edges = chain_edges(&odo, information(odometry_sigma(s, &cfg), step));
             edges.push(Edge {
                 i: 0,
                 j: last,

@@ -195,8 +195,9 @@ pub struct LiftedPoints {
     /// Keypoints that had enough observations to be tried.
     pub tried: usize,
     /// The neighbour observations each triangulated point was lifted from,
-    /// `(neighbour_from_host, keypoint px)`, same order as `points`; empty when the points came
-    /// from the client's depth.
+    /// `(neighbour_from_host, keypoint px)`, same order as `points`; kept only for
+    /// `VerifyParams::joint_ba`, empty otherwise and when the points came from the client's
+    /// depth.
     pub observations: Vec<Vec<(SE3, Vector2<f64>)>>,
 }
 
@@ -385,13 +386,15 @@ pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Res
         if let Ok(pt) = triangulate_hosted(&t.camera, &t.world_from_host, &uv, o, init, &tp) {
             out.keypoints.push(k as u32);
             out.points.push(pt.p_host);
-            out.observations.push(
-                o.iter()
-                    .map(|(world_from_nb, uv)| {
-                        (world_from_nb.inverse().compose(&t.world_from_host), *uv)
-                    })
-                    .collect(),
-            );
+            if p.joint_ba {
+                out.observations.push(
+                    o.iter()
+                        .map(|(world_from_nb, uv)| {
+                            (world_from_nb.inverse().compose(&t.world_from_host), *uv)
+                        })
+                        .collect(),
+                );
+            }
         }
     }
     Ok(far_filter(out, p.far_ratio))
@@ -406,24 +409,18 @@ fn far_filter(mut l: LiftedPoints, far_ratio: f64) -> LiftedPoints {
         .iter()
         .map(|p| p.z > 0.0 && p.z < far_ratio * m)
         .collect();
-    let mut i = 0;
-    l.keypoints.retain(|_| {
-        i += 1;
-        keep[i - 1]
-    });
-    let mut i = 0;
-    l.points.retain(|_| {
-        i += 1;
-        keep[i - 1]
-    });
+    retain_flagged(&mut l.keypoints, &keep);
+    retain_flagged(&mut l.points, &keep);
     if !l.observations.is_empty() {
-        let mut i = 0;
-        l.observations.retain(|_| {
-            i += 1;
-            keep[i - 1]
-        });
+        retain_flagged(&mut l.observations, &keep);
     }
     l
+}
+
+/// Keeps the elements of `v` whose flag in `keep` (same length) is set.
+fn retain_flagged<T>(v: &mut Vec<T>, keep: &[bool]) {
+    let mut flags = keep.iter();
+    v.retain(|_| *flags.next().expect("one flag per element"));
 }
 
 fn subset(f: &FeatureSet, idx: &[u32]) -> (Vec<[f32; 2]>, Vec<f32>) {

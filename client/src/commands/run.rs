@@ -21,7 +21,6 @@ use crate::vo::VoConfig;
 use crate::vo::correction::KeyframeCorrection;
 use crate::vo::runner::{KeyframeOut, VoRunner};
 
-/// Arguments of `loopd-client run`.
 /// `--odometry-noise` of `loopd-client run`, this odometry's noise per keyframe step on TUM
 /// fr1_rpy. Translation 1.3 median steps: `tools/odometry-noise.py` on its keyframes gives
 /// 1.2–2.5 over client seeds 0–4. Rotation 0.025 rad: an earlier total-angle estimate; the tool's
@@ -29,6 +28,7 @@ use crate::vo::runner::{KeyframeOut, VoRunner};
 /// with either. Log-scale 0.01: not observable there, so the server's default.
 pub const DEFAULT_ODOMETRY_NOISE: &str = "1.3,0.025,0.01";
 
+/// Arguments of `loopd-client run`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// gRPC address of the loopd server.

@@ -29,27 +29,27 @@ use crate::sim3::{Matrix7, Sim3};
 /// nodes at `poses`, or `None` if its nodes are not joined by consecutive odometry edges
 /// (e.g. a loop between two sessions) or a covariance is singular.
 pub fn loop_innovation_chi2(poses: &[Sim3], edges: &[Edge], loop_edge: usize) -> Option<f64> {
-    let odometry: HashMap<usize, &Edge> = edges
-        .iter()
-        .filter(|e| e.kind == EdgeKind::Odometry && e.j == e.i + 1)
-        .map(|e| (e.i, e))
-        .collect();
-    innovation(poses, &odometry, &edges[loop_edge])
+    innovation(poses, &odometry_chain(edges), &edges[loop_edge])
 }
 
 /// [`loop_innovation_chi2`] for every loop edge (`None` for odometry edges and untestable loops).
 pub fn loop_innovations(poses: &[Sim3], edges: &[Edge]) -> Vec<Option<f64>> {
-    let odometry: HashMap<usize, &Edge> = edges
-        .iter()
-        .filter(|e| e.kind == EdgeKind::Odometry && e.j == e.i + 1)
-        .map(|e| (e.i, e))
-        .collect();
+    let odometry = odometry_chain(edges);
     edges
         .iter()
         .map(|e| match e.kind {
             EdgeKind::Loop => innovation(poses, &odometry, e),
             EdgeKind::Odometry => None,
         })
+        .collect()
+}
+
+/// The odometry edges `k ← k+1`, by `k`.
+fn odometry_chain(edges: &[Edge]) -> HashMap<usize, &Edge> {
+    edges
+        .iter()
+        .filter(|e| e.kind == EdgeKind::Odometry && e.j == e.i + 1)
+        .map(|e| (e.i, e))
         .collect()
 }
 

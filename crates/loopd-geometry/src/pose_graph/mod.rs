@@ -98,6 +98,10 @@ pub struct LoopReport {
     pub weight: f64,
     /// Accepted, down-weighted or rejected.
     pub status: LoopStatus,
+    /// The loop's innovation χ² against the odometry chain between its nodes, before the
+    /// optimisation, when `odometry_gate_chi2` is set and the nodes are joined by such a chain
+    /// ([`consistency`]). Above the gate, it is what rejected the loop.
+    pub innovation_chi2: Option<f64>,
 }
 
 /// Optimisation result.

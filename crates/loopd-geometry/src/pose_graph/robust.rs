@@ -220,17 +220,14 @@ pub(super) fn optimize_robust_with(
     jr_inverse: JrInverse,
     schedule: &Schedule,
 ) -> Result<PoseGraphResult, GeometryError> {
-    let mut active = vec![true; edges.len()];
-    if let Some(gate) = params.odometry_gate_chi2 {
-        for (a, c) in active
-            .iter_mut()
-            .zip(super::consistency::loop_innovations(poses, edges))
-        {
-            if c.is_some_and(|c| c > gate) {
-                *a = false;
-            }
-        }
-    }
+    let innovations = match params.odometry_gate_chi2 {
+        Some(_) => super::consistency::loop_innovations(poses, edges),
+        None => vec![None; edges.len()],
+    };
+    let mut active: Vec<bool> = innovations
+        .iter()
+        .map(|c| !matches!((c, params.odometry_gate_chi2), (Some(c), Some(gate)) if *c > gate))
+        .collect();
     let chi2_0 = solver::chi2_all(poses, edges);
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
     let mut run = Run {
@@ -286,6 +283,7 @@ pub(super) fn optimize_robust_with(
             edge: k,
             chi2: chi2[k],
             weight: weights[k],
+            innovation_chi2: innovations[k],
             status: if !active[k] {
                 super::LoopStatus::Rejected
             } else if weights[k] < 0.5 {
