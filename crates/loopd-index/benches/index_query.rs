@@ -4,13 +4,15 @@
 //! * `LOOPD_BENCH_MEM_GIB` (default 20): combos whose descriptors exceed it are skipped;
 //! * `LOOPD_BENCH_SIZES` (default `10000,100000,1000000`), `LOOPD_BENCH_DIMS` (default `512,12288`);
 //! * `LOOPD_BENCH_QUERIES` (default 20) single queries timed per combo, batch of 64 queries;
+//! * `LOOPD_BENCH_SCANS` (default `full,int8`): which scans ([`loopd_index::Scan`]) to time;
 //! * `LOOPD_BENCH_BLOCK_KIB`: the scan's block size ([`loopd_index::SearchOptions::block_bytes`]).
 //!
 //! Reference column: a straightforward single-threaded scalar scan (dot product per row, then a
 //! full sort), so the ratio shows what the blocked, threaded GEMM scan buys. Floor column: the
-//! time the same threads take just to read the stored descriptor bytes once (a parallel sum of
-//! 64-bit words over a buffer of the same size): an exact scan cannot beat it, so it is what a
-//! latency goal has to be compared with. Data are random unit
+//! time the same threads take just to read the scanned bytes once (a parallel sum of 64-bit
+//! words over a buffer of the same size), with 4 KiB pages and with transparent huge pages (what
+//! the index's buffers ask for): an exact scan cannot beat it, so it is what a latency goal has
+//! to be compared with. Data are random unit
 //! vectors (timing does not depend on the values). The NumPy reference (what AnyLoc's faiss
 //! `IndexFlatIP` does: `X @ q` + argpartition) is `tools/reference/index/numpy_flat_ip.py`; run it
 //! right after this binary on the same machine for the side-by-side ratio.
@@ -59,6 +61,8 @@ fn main() {
     let sizes = env_list("LOOPD_BENCH_SIZES", "10000,100000,1000000");
     let dims = env_list("LOOPD_BENCH_DIMS", "512,12288");
     let nq = env_list("LOOPD_BENCH_QUERIES", "20")[0].max(1);
+    let scans = std::env::var("LOOPD_BENCH_SCANS").unwrap_or_else(|_| "full,int8".into());
+    let scans: Vec<&str> = scans.split(',').map(str::trim).collect();
     let batch = 64usize;
     let k = 10usize;
     println!(
@@ -66,7 +70,7 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "| N | dim | storage | bytes/desc | index MiB | query ms (median) | scalar ref ms | ratio ours/ref | read floor ms | ratio ours/floor | batch {batch} ms total | batch ms/query |"
+        "| N | dim | storage | bytes/desc | index MiB | query ms (median) | scalar ref ms | ratio ours/ref | read floor ms, 4 KiB / 2 MiB pages | ratio ours/floor (2 MiB) | batch {batch} ms total | batch ms/query |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for &dim in &dims {
@@ -77,6 +81,9 @@ fn main() {
                 (Precision::F32, Scan::Int8Bounded),
                 (Precision::F16, Scan::Int8Bounded),
             ] {
+                if !scans.contains(&scan_name(scan)) {
+                    continue;
+                }
                 let code_bytes = match scan {
                     Scan::Full => 0,
                     Scan::Int8Bounded => n * (dim + 12),
@@ -94,6 +101,13 @@ fn main() {
                 run_combo(n, dim, precision, scan, nq, batch, k);
             }
         }
+    }
+}
+
+fn scan_name(scan: Scan) -> &'static str {
+    match scan {
+        Scan::Full => "full",
+        Scan::Int8Bounded => "int8",
     }
 }
 
@@ -180,9 +194,10 @@ fn run_combo(
         Scan::Full => n * dim * precision.bytes_per_value(),
         Scan::Int8Bounded => n * (dim + 12),
     };
-    let floor = read_floor_ms(scanned_bytes, nq);
+    let floor_4k = read_floor_ms(scanned_bytes, nq, false);
+    let floor = read_floor_ms(scanned_bytes, nq, true);
     println!(
-        "| {n} | {dim} | {} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {floor:.2} | {:.2} | {batch_ms:.1} | {:.2} |",
+        "| {n} | {dim} | {} | {} | {:.0} | {ours:.2} | {ref_s} | {ratio_s} | {floor_4k:.2} / {floor:.2} | {:.2} | {batch_ms:.1} | {:.2} |",
         storage_name(precision, scan),
         index.bytes_per_descriptor(),
         index.heap_bytes() as f64 / (1u64 << 20) as f64,
@@ -192,9 +207,15 @@ fn run_combo(
 }
 
 /// Median time (ms) for rayon's threads to read `bytes` once: a parallel wrapping sum of the
-/// 64-bit words of a buffer of that size, split in the same 512 KiB blocks as the index scan.
-fn read_floor_ms(bytes: usize, reps: usize) -> f64 {
-    let words: Vec<u64> = (0..bytes / 8).into_par_iter().map(|i| i as u64).collect();
+/// 64-bit words of a buffer of that size, in chunks of 512 KiB (the index scan's block). With
+/// `huge_pages` the buffer is advised to use transparent huge pages before it is first written,
+/// as the index's own buffers are (Linux; elsewhere both floors read 4 KiB pages).
+fn read_floor_ms(bytes: usize, reps: usize, huge_pages: bool) -> f64 {
+    let mut words: Vec<u64> = Vec::with_capacity(bytes / 8);
+    if huge_pages {
+        advise_huge_pages(words.as_mut_ptr().cast(), words.capacity() * 8);
+    }
+    words.extend((0..bytes / 8).map(|i| i as u64));
     let mut times = Vec::new();
     for _ in 0..reps.max(3) {
         let t = Instant::now();
@@ -206,6 +227,19 @@ fn read_floor_ms(bytes: usize, reps: usize) -> f64 {
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     median(times)
+}
+
+/// `madvise(MADV_HUGEPAGE)` over the 2 MiB-aligned interior of `[ptr, ptr + bytes)`.
+fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
+    const HUGE: usize = 2 << 20;
+    let start = (ptr as usize).next_multiple_of(HUGE);
+    let end = (ptr as usize + bytes) / HUGE * HUGE;
+    #[cfg(target_os = "linux")]
+    if end > start {
+        // SAFETY: the range lies inside the allocation; the advice never changes its contents.
+        unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE) };
+    }
+    let _ = (start, end);
 }
 
 /// Single-threaded scalar reference: dot product per row, then selection of the top k. The rows

@@ -6,7 +6,9 @@
 //! * Storage in `f32` or `f16` ([`Precision`]); scores are always accumulated in `f32`.
 //! * [`Scan::Int8Bounded`]: the scan reads int8 codes and a per-row error bound, and rescores in
 //!   `f32` only the rows that can still be in the top `k`: the same exact answer from a quarter
-//!   (of `f32`) or half (of `f16`) of the bytes.
+//!   (of `f32`) or half (of `f16`) of the bytes, prefetched ahead of the arithmetic.
+//! * The scanned buffers ask the kernel for transparent huge pages, so a scan streams memory
+//!   without a page boundary every 4 KiB (`pages`).
 //! * Every descriptor belongs to a `(id, group)` pair: `id` is the caller's keyframe id, `group`
 //!   a session or map. A [`QueryFilter`] excludes temporal neighbours (id ranges, optionally only
 //!   within one group), whole groups, or anything a predicate rejects.
@@ -19,6 +21,7 @@ mod codes;
 mod error;
 mod filter;
 mod index;
+mod pages;
 mod pca;
 mod settings;
 mod storage;

@@ -4,18 +4,19 @@ use half::f16;
 use half::slice::HalfFloatSliceExt;
 
 use crate::Precision;
+use crate::pages::HugePageVec;
 
 /// `n × dim` descriptors, row-major, in the chosen precision.
 pub(crate) enum Rows {
-    F32(Vec<f32>),
-    F16(Vec<f16>),
+    F32(HugePageVec<f32>),
+    F16(HugePageVec<f16>),
 }
 
 impl Rows {
     pub(crate) fn new(precision: Precision) -> Self {
         match precision {
-            Precision::F32 => Rows::F32(Vec::new()),
-            Precision::F16 => Rows::F16(Vec::new()),
+            Precision::F32 => Rows::F32(HugePageVec::default()),
+            Precision::F16 => Rows::F16(HugePageVec::default()),
         }
     }
 
@@ -40,7 +41,7 @@ impl Rows {
             Rows::F16(v) => {
                 let start = v.len();
                 v.resize(start + values.len(), f16::ZERO);
-                v[start..].convert_from_f32_slice(values);
+                v.as_mut_slice()[start..].convert_from_f32_slice(values);
             }
         }
     }
@@ -56,10 +57,13 @@ impl Rows {
     ) -> &'a [f32] {
         let range = start * dim..(start + count) * dim;
         match self {
-            Rows::F32(v) => &v[range],
+            Rows::F32(v) => &v.as_slice()[range],
             Rows::F16(v) => {
                 scratch.resize(count * dim, 0.0);
-                widen(v[range].reinterpret_cast(), &mut scratch[..count * dim]);
+                widen(
+                    v.as_slice()[range].reinterpret_cast(),
+                    &mut scratch[..count * dim],
+                );
                 &scratch[..count * dim]
             }
         }
