@@ -13,8 +13,20 @@ alignment, as `loopd eval ate --align sim3`) against odometry alone.
 
 Usage:
   tools/offline-pgo.py --runs RUN... --sigma ODO/LOOP [--sigma ODO/LOOP ...] [--leave-one-out]
+                       [--oracle gt|place] [--oracle-gap N] [--oracle-per-query | --oracle-verified]
   ODO and LOOP are `t,r,s` (translation in median steps, rotation rad, log-scale), e.g.
   --sigma 1.3,0.025,0.01/5,0.02,0.3
+
+`--oracle` replaces the verified loops by loops made from the ground truth, to bound what loop
+closure can do with this odometry: every keyframe pair at least `--oracle-gap` keyframes apart
+(default 15, the short exclusion) whose true relative pose is within 0.10 m and 10° (the false-loop
+limits of `loopd eval loops`), or with `--oracle-per-query` only the nearest such earlier
+keyframe of each query. `gt`: the true relative pose, its translation in odometry units (divided
+by the odometry's Sim(3) alignment scale to the ground truth), scale 1. `place`: the true
+relative rotation with zero translation and scale 1, i.e. a loop that says "same place", as
+the verified loops on fr1_rpy mostly do. `--oracle-verified` keeps the pairs of the loops the
+server verified (per backend) and replaces only their measurements, which separates how many
+loops close from how well each is measured.
 Needs numpy and scipy (the reference venv has them).
 """
 import argparse
@@ -41,7 +53,8 @@ def sim3(p, s=1.0):
     return (s, Rotation.from_quat(p["rotation_xyzw"]).as_matrix(), np.array(p["translation"]))
 
 
-def ate(poses, gt):
+def align(poses, gt):
+    """Umeyama Sim(3) alignment of the positions of `poses` to `gt`: (s, R, mean_x, mean_y)."""
     x = np.array([p[2] for p in poses])
     y = np.array([g[2] for g in gt])
     mx, my = x.mean(0), y.mean(0)
@@ -50,8 +63,13 @@ def ate(poses, gt):
     e = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         e[2, 2] = -1
-    r = u @ e @ vt
-    s = np.trace(np.diag(d) @ e) / (xc**2).sum() * len(x)
+    return np.trace(np.diag(d) @ e) / (xc**2).sum() * len(x), u @ e @ vt, mx, my
+
+
+def ate(poses, gt):
+    s, r, mx, my = align(poses, gt)
+    x = np.array([p[2] for p in poses])
+    y = np.array([g[2] for g in gt])
     err = y - (s * (r @ x.T).T + (my - s * r @ mx))
     return np.sqrt((err**2).sum(1).mean())
 
@@ -77,6 +95,39 @@ def load(run, backend, gt):
                 (ids.index(l["match_keyframe_id"]), ids.index(l["query_keyframe_id"]), sim3(m["pose"], m["scale"]))
             )
     return odo, truth, loops
+
+
+def oracle_measurement(truth, m, q, kind, scale):
+    """`m_from_q` from the ground truth: the true relative pose with its translation in odometry
+    units (`gt`) or zero (`place`), scale 1; and the true distance (m) and angle (degrees)."""
+    rel = compose(inverse(truth[m]), truth[q])
+    t = rel[2] / scale if kind == "gt" else np.zeros(3)
+    return (1.0, rel[1], t), np.linalg.norm(rel[2]), np.degrees(Rotation.from_matrix(rel[1]).magnitude())
+
+
+def oracle_measurements(odo, truth, kind, loops):
+    """The verified loops' pairs with ground-truth measurements."""
+    scale = align(odo, truth)[0]
+    return [(m, q, oracle_measurement(truth, m, q, kind, scale)[0]) for m, q, _ in loops]
+
+
+def oracle_loops(odo, truth, kind, gap, per_query):
+    """Loops from the ground truth (see the module doc)."""
+    scale = align(odo, truth)[0]
+    loops = []
+    for q in range(len(truth)):
+        best = None
+        for m in range(0, q - gap + 1):
+            z, dist, angle = oracle_measurement(truth, m, q, kind, scale)
+            if dist < 0.10 and angle < 10.0:
+                if per_query:
+                    if best is None or dist < best[0]:
+                        best = (dist, (m, q, z))
+                else:
+                    loops.append((m, q, z))
+        if best is not None:
+            loops.append(best[1])
+    return loops
 
 
 def solve(odo, loops, so, sl):
@@ -121,9 +172,25 @@ def main():
     ap.add_argument("--backends", nargs="+", default=["bovw", "disk-vlad"])
     ap.add_argument("--sigma", action="append", required=True)
     ap.add_argument("--leave-one-out", action="store_true")
+    ap.add_argument("--oracle", choices=["gt", "place"])
+    ap.add_argument("--oracle-gap", type=int, default=15)
+    ap.add_argument("--oracle-per-query", action="store_true")
+    ap.add_argument("--oracle-verified", action="store_true")
     a = ap.parse_args()
     gt = np.loadtxt(GT)
+    if a.oracle and not a.oracle_verified:
+        a.backends = [a.backends[0]]
     data = {(r, b): load(r, b, gt) for r in a.runs for b in a.backends}
+    if a.oracle and a.oracle_verified:
+        data = {
+            (r, f"{b} pairs, oracle-{a.oracle}"): (odo, truth, oracle_measurements(odo, truth, a.oracle, loops))
+            for (r, b), (odo, truth, loops) in data.items()
+        }
+    elif a.oracle:
+        data = {
+            (r, f"oracle-{a.oracle}"): (odo, truth, oracle_loops(odo, truth, a.oracle, a.oracle_gap, a.oracle_per_query))
+            for (r, _), (odo, truth, _) in data.items()
+        }
     for spec in a.sigma:
         so, sl = (tuple(float(v) for v in part.split(",")) for part in spec.split("/"))
         deltas = []
