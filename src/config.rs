@@ -42,6 +42,9 @@ pub struct PipelineConfig {
     /// How the descriptor index scans a map: `full` (f32 GEMM over every row) or `int8`
     /// (int8 codes with an error bound, f32 rescoring; the same exact answer).
     pub index_scan: IndexScan,
+    /// How the descriptor index stores the values it rescores (or scans, with `full`): `f32`,
+    /// or `f16` for half the memory.
+    pub index_precision: IndexPrecision,
     /// Temporal exclusion, keyframes.
     pub temporal_exclusion: usize,
     /// Newer keyframes needed before a keyframe is queried.
@@ -79,6 +82,25 @@ impl From<IndexScan> for loopd_index::Scan {
         match s {
             IndexScan::Full => loopd_index::Scan::Full,
             IndexScan::Int8 => loopd_index::Scan::Int8Bounded,
+        }
+    }
+}
+
+/// `pipeline.index_precision`: the [`loopd_index::Precision`] the place indices store.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum IndexPrecision {
+    /// [`loopd_index::Precision::F32`].
+    F32,
+    /// [`loopd_index::Precision::F16`].
+    F16,
+}
+
+impl From<IndexPrecision> for loopd_index::Precision {
+    fn from(p: IndexPrecision) -> Self {
+        match p {
+            IndexPrecision::F32 => loopd_index::Precision::F32,
+            IndexPrecision::F16 => loopd_index::Precision::F16,
         }
     }
 }
@@ -398,25 +420,40 @@ mod tests {
         assert!(err.contains("c.toml"), "{err}");
     }
 
-    #[test]
-    fn index_scan_is_int8_by_default_and_a_bad_value_names_the_key() {
-        assert_eq!(
-            Config::defaults().unwrap().pipeline.index_scan,
-            IndexScan::Int8
-        );
+    /// Loads `[pipeline] key = "value"` for `good` (returns its config) and for `bad` (the
+    /// error must name the key and the value).
+    fn pipeline_key(key: &str, good: &str, bad: &str) -> PipelineConfig {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
-        std::fs::write(&path, "[pipeline]\nindex_scan = \"full\"\n").unwrap();
-        let c = Config::load(Some(&path)).unwrap();
-        assert_eq!(
-            loopd_index::Scan::from(c.pipeline.index_scan),
-            loopd_index::Scan::Full
-        );
-        std::fs::write(&path, "[pipeline]\nindex_scan = \"fast\"\n").unwrap();
+        std::fs::write(&path, format!("[pipeline]\n{key} = \"{bad}\"\n")).unwrap();
         let err = Config::load(Some(&path)).unwrap_err().to_string();
         assert!(
-            err.contains("pipeline.index_scan") && err.contains("fast"),
+            err.contains(&format!("pipeline.{key}")) && err.contains(bad),
             "{err}"
+        );
+        std::fs::write(&path, format!("[pipeline]\n{key} = \"{good}\"\n")).unwrap();
+        Config::load(Some(&path)).unwrap().pipeline
+    }
+
+    #[test]
+    fn index_scan_is_int8_by_default_and_a_bad_value_names_the_key() {
+        let defaults = Config::defaults().unwrap().pipeline;
+        assert_eq!(defaults.index_scan, IndexScan::Int8);
+        let c = pipeline_key("index_scan", "full", "fast");
+        assert_eq!(
+            loopd_index::Scan::from(c.index_scan),
+            loopd_index::Scan::Full
+        );
+    }
+
+    #[test]
+    fn index_precision_is_f32_by_default_and_a_bad_value_names_the_key() {
+        let defaults = Config::defaults().unwrap().pipeline;
+        assert_eq!(defaults.index_precision, IndexPrecision::F32);
+        let c = pipeline_key("index_precision", "f16", "f8");
+        assert_eq!(
+            loopd_index::Precision::from(c.index_precision),
+            loopd_index::Precision::F16
         );
     }
 }

@@ -156,27 +156,21 @@ impl PlaceModel {
         }
     }
 
-    /// An empty index for this model's descriptors; dense ones are scanned with `scan`.
-    pub fn new_index(&self, scan: loopd_index::Scan) -> PlaceIndex {
+    /// An empty index for this model's descriptors; dense ones are stored in `precision` and
+    /// scanned with `scan`.
+    pub fn new_index(&self, scan: loopd_index::Scan, precision: Precision) -> PlaceIndex {
+        let dense = |dim: usize| {
+            let settings = DescriptorSettings::raw(self.model_id(), dim);
+            let id = settings.id();
+            PlaceIndex::Dense {
+                index: Box::new(FlatIndex::new(settings, precision).with_scan(scan)),
+                settings: id,
+                entries: Vec::new(),
+            }
+        };
         match self {
-            PlaceModel::DiskVlad { vlad, .. } => {
-                let settings = DescriptorSettings::raw(self.model_id(), vlad.output_dim());
-                let id = settings.id();
-                PlaceIndex::Dense {
-                    index: Box::new(FlatIndex::new(settings, Precision::F32).with_scan(scan)),
-                    settings: id,
-                    entries: Vec::new(),
-                }
-            }
-            PlaceModel::Dense(d) => {
-                let settings = DescriptorSettings::raw(self.model_id(), d.model_id().dim);
-                let id = settings.id();
-                PlaceIndex::Dense {
-                    index: Box::new(FlatIndex::new(settings, Precision::F32).with_scan(scan)),
-                    settings: id,
-                    entries: Vec::new(),
-                }
-            }
+            PlaceModel::DiskVlad { vlad, .. } => dense(vlad.output_dim()),
+            PlaceModel::Dense(d) => dense(d.model_id().dim),
             PlaceModel::Bovw { .. } => PlaceIndex::Bow {
                 db: BowDatabase::new(),
                 entries: Vec::new(),

@@ -194,7 +194,10 @@ fn ensure_index(sh: &Shared, map: &str) -> Result<()> {
     if ws.indices.contains_key(map) {
         return Ok(());
     }
-    let mut index = m.place.new_index(sh.config.index_scan.into());
+    let mut index = m.place.new_index(
+        sh.config.index_scan.into(),
+        sh.config.index_precision.into(),
+    );
     for d in sh.store.map_descriptors(map, &sh.model_id())? {
         index.add(
             PlaceKey {
