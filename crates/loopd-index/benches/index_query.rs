@@ -213,7 +213,7 @@ fn run_combo(
 fn read_floor_ms(bytes: usize, reps: usize, huge_pages: bool) -> f64 {
     let mut words: Vec<u64> = Vec::with_capacity(bytes / 8);
     if huge_pages {
-        advise_huge_pages(words.as_mut_ptr().cast(), words.capacity() * 8);
+        loopd_index::advise_huge_pages(words.as_ptr().cast(), words.capacity() * 8);
     }
     words.extend((0..bytes / 8).map(|i| i as u64));
     let mut times = Vec::new();
@@ -227,19 +227,6 @@ fn read_floor_ms(bytes: usize, reps: usize, huge_pages: bool) -> f64 {
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     median(times)
-}
-
-/// `madvise(MADV_HUGEPAGE)` over the 2 MiB-aligned interior of `[ptr, ptr + bytes)`.
-fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
-    const HUGE: usize = 2 << 20;
-    let start = (ptr as usize).next_multiple_of(HUGE);
-    let end = (ptr as usize + bytes) / HUGE * HUGE;
-    #[cfg(target_os = "linux")]
-    if end > start {
-        // SAFETY: the range lies inside the allocation; the advice never changes its contents.
-        unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE) };
-    }
-    let _ = (start, end);
 }
 
 /// Single-threaded scalar reference: dot product per row, then selection of the top k. The rows

@@ -31,6 +31,7 @@ pub mod vpr;
 pub use error::IndexError;
 pub use filter::{ExcludeRange, QueryFilter};
 pub use index::{FlatIndex, Scan, SearchOptions};
+pub use pages::advise_huge_pages;
 pub use pca::{PcaWhitening, WhiteningConfig};
 pub use settings::{DescriptorSettings, Precision, SettingsId};
 pub use topk::Hit;

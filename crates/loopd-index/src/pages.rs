@@ -87,8 +87,10 @@ impl<T: Copy> HugePageVec<T> {
     }
 }
 
-/// `madvise(MADV_HUGEPAGE)` over the 2 MiB-aligned pages inside `[ptr, ptr + bytes)`.
-fn advise_huge_pages(ptr: *const u8, bytes: usize) {
+/// `madvise(MADV_HUGEPAGE)` over the 2 MiB-aligned pages inside `[ptr, ptr + bytes)`, for an
+/// allocation not yet written; allocations under 8 MiB are left alone. Public so that a
+/// benchmark's read floor can advise its buffer exactly as the index does.
+pub fn advise_huge_pages(ptr: *const u8, bytes: usize) {
     if bytes < MIN_ADVISED_BYTES {
         return;
     }
