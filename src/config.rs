@@ -287,6 +287,22 @@ impl Config {
                 v.two_view_px
             ));
         }
+        if v.joint_ba && v.sparse_depth == crate::pipeline::verify::SparseDepthUse::Scale {
+            return Err(
+                "pipeline.verification.joint_ba = true re-estimates the depths that \
+                 sparse_depth = \"scale\" sizes from the client's map: choose one of them"
+                    .to_string(),
+            );
+        }
+        if v.sparse_depth == crate::pipeline::verify::SparseDepthUse::Points
+            && !(v.sparse_radius_px.is_finite() && v.sparse_radius_px > 0.0)
+        {
+            return Err(format!(
+                "pipeline.verification.sparse_radius_px = {} must be a positive number of pixels \
+                 with sparse_depth = \"points\"",
+                v.sparse_radius_px
+            ));
+        }
         Ok(())
     }
 
@@ -408,6 +424,47 @@ mod tests {
         )
         .unwrap();
         assert!(Config::load(Some(&path)).is_ok());
+    }
+
+    #[test]
+    fn sparse_depth_settings_that_cannot_work_are_errors_naming_the_keys() {
+        use crate::pipeline::verify::SparseDepthUse;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        let load = |body: &str| {
+            std::fs::write(&path, format!("[pipeline.verification]\n{body}")).unwrap();
+            Config::load(Some(&path))
+        };
+        assert_eq!(
+            Config::defaults()
+                .unwrap()
+                .pipeline
+                .verification
+                .sparse_depth,
+            SparseDepthUse::Seed
+        );
+        let err = load("sparse_depth = \"scale\"\njoint_ba = true\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("joint_ba") && err.contains("sparse_depth"),
+            "{err}"
+        );
+        let err = load("sparse_depth = \"points\"\nsparse_radius_px = 0.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("sparse_radius_px"), "{err}");
+        let err = load("sparse_depth = \"nearest\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("nearest"), "{err}");
+        let ok = load("sparse_depth = \"points\"\nsparse_radius_px = 6.0\n").unwrap();
+        assert_eq!(
+            ok.pipeline.verification.sparse_depth,
+            SparseDepthUse::Points
+        );
+        // The radius is not used by the other modes.
+        assert!(load("sparse_depth = \"scale\"\nsparse_radius_px = 0.0\n").is_ok());
     }
 
     #[test]

@@ -323,7 +323,11 @@ run_one() {
 }
 
 # --- report -------------------------------------------------------------------------------------
-fmt_m() { jq -r 'if . == null then "–" else (. * 10000 | round / 10000 | tostring) end' <<<"$1"; }
+fmt_m() {
+  local v
+  v="$(jq -r 'if . == null then "" else . end' <<<"$1")"
+  if [[ -z "$v" ]]; then echo "–"; else printf '%.4f\n' "$v"; fi
+}
 
 write_report() {
   local r="$OUT/report.md" mode backend res

@@ -96,6 +96,12 @@ pub struct VerifyParams {
     /// Match all keypoints of i and j and keep the pairs lifted on both sides (`true`), or match
     /// only the lifted keypoints (`false`, DPV-SLAM).
     pub match_all_keypoints: bool,
+    /// How a keyframe's sparse client depths (`loopd-client run` sends its odometry's patch
+    /// depths) lift its keypoints when it has no depth image; see [`SparseDepthUse`].
+    pub sparse_depth: SparseDepthUse,
+    /// `sparse_depth = "points"`: a keypoint takes the depth of the nearest sparse point within
+    /// this many pixels (undistorted).
+    pub sparse_radius_px: f64,
     /// Two-view place check when no Sim(3) can be estimated (too few 3-D points or pairs): the
     /// fundamental-matrix inliers that make the pair a verified place (0: off). loopd: 40. On
     /// Gardens Point with identity poses (tools/bench-multisession.sh,
@@ -128,11 +134,37 @@ impl Default for VerifyParams {
             refine_px: 4.0,
             joint_ba: false,
             match_all_keypoints: false,
+            sparse_depth: SparseDepthUse::Seed,
+            sparse_radius_px: 4.0,
             two_view_min_inliers: 40,
             two_view_px: 2.0,
             seed: 0,
         }
     }
+}
+
+/// What a keyframe's sparse client depths `(u, v, 1/z)` do when its keypoints are lifted (a
+/// dense depth image always lifts them directly).
+///
+/// A monocular front end's depths and poses share one arbitrary unit, so any of these keeps the
+/// loop in the odometry's units; they differ in *where* the unit is read. Triangulation along the
+/// odometry reads it from the keyframe steps, the client's depths from its map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SparseDepthUse {
+    /// Their median seeds the triangulation's inverse depth (DPV-SLAM starts from the median
+    /// patch depth); the points keep the depth the neighbours give them.
+    #[default]
+    Seed,
+    /// Triangulate as `seed`, then scale the keyframe's points about its camera centre so that
+    /// their median depth is the sparse depths' median: the cloud's shape from the neighbours,
+    /// its size from the client's map. With `loopd-client run` on TUM fr1_rpy the two sizes
+    /// nearly agree (the loops' translation moved by −26 % to +46 %, ATE by ≤ 0.0009 m;
+    /// docs/bench/e2e-fr1_rpy.md, session 14).
+    Scale,
+    /// No triangulation: a keypoint takes the depth of the nearest sparse point within
+    /// `sparse_radius_px` (keypoints without one are not lifted).
+    Points,
 }
 
 /// Matches two feature sets: `(index in a, index in b)` pairs.
@@ -148,6 +180,9 @@ pub enum HostDepth {
     None,
     /// Sparse inverse depths; only their median is used (initial inverse depth).
     SparseMedianInverse(f64),
+    /// Sparse inverse depths' median: it seeds the triangulation, and the triangulated points
+    /// are then scaled to have its depth as their median ([`SparseDepthUse::Scale`]).
+    SparseScale(f64),
     /// Sparse inverse depths `(u, v, 1/z)` used directly: a keypoint takes the depth of the
     /// nearest point within `radius_px` (for a single image, which has no neighbours).
     SparsePoints {
@@ -366,7 +401,7 @@ pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Res
         }
     }
     let init = match t.depth {
-        HostDepth::SparseMedianInverse(d) if d > 0.0 => Some(d),
+        HostDepth::SparseMedianInverse(d) | HostDepth::SparseScale(d) if d > 0.0 => Some(d),
         _ => None,
     };
     let tp = TriangulationParams {
@@ -397,7 +432,17 @@ pub fn lift(t: &Triplet<'_>, matcher: &dyn PairMatcher, p: &VerifyParams) -> Res
             }
         }
     }
-    Ok(far_filter(out, p.far_ratio))
+    let mut out = far_filter(out, p.far_ratio);
+    if let HostDepth::SparseScale(d) = t.depth
+        && d > 0.0
+        && let Some(m) = median(out.points.iter().map(|p| p.z).collect())
+    {
+        let k = 1.0 / (d * m);
+        for q in &mut out.points {
+            *q *= k;
+        }
+    }
+    Ok(out)
 }
 
 fn far_filter(mut l: LiftedPoints, far_ratio: f64) -> LiftedPoints {
@@ -701,6 +746,146 @@ mod tests {
         let xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
         let yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
         (fx * xd + cx, fy * yd + cy)
+    }
+
+    /// Pairs keypoint k of one set with keypoint k of the other (the synthetic sets below list
+    /// the same scene points in the same order).
+    struct SameIndex;
+    impl PairMatcher for SameIndex {
+        fn pairs(&self, a: MatchInput<'_>, b: MatchInput<'_>) -> Result<Vec<[u32; 2]>> {
+            let n = a.keypoints.len().min(b.keypoints.len()) as u32;
+            Ok((0..n).map(|k| [k, k]).collect())
+        }
+    }
+
+    fn feature_set(keypoints: Vec<[f32; 2]>) -> FeatureSet {
+        let n = keypoints.len();
+        FeatureSet {
+            model: loopd_features::ModelId {
+                name: "synthetic".into(),
+                weights_sha256: String::new(),
+                config: loopd_features::DiskConfig::default(),
+            },
+            image_width: 640,
+            image_height: 480,
+            scores: vec![1.0; n],
+            descriptors: vec![0.0; n * 128],
+            keypoints,
+        }
+    }
+
+    /// A host camera at the origin and neighbours 0.1 to its left and right (world = host
+    /// frame), looking at points 2–4 units deep; keypoints are their exact projections.
+    struct Scene {
+        truth: Vec<Vector3<f64>>,
+        host: FeatureSet,
+        neighbours: Vec<(FeatureSet, SE3)>,
+        camera: Pinhole,
+    }
+
+    fn scene() -> Scene {
+        let camera = Pinhole {
+            fx: 517.3,
+            fy: 516.5,
+            cx: 318.6,
+            cy: 255.3,
+        };
+        let points: Vec<Vector3<f64>> = (0..40)
+            .map(|k| {
+                let (a, b) = ((k % 8) as f64, (k / 8) as f64);
+                Vector3::new(-0.8 + 0.2 * a, -0.5 + 0.25 * b, 2.0 + 0.05 * k as f64)
+            })
+            .collect();
+        let project = |from_world: &SE3| -> FeatureSet {
+            feature_set(
+                points
+                    .iter()
+                    .map(|p| {
+                        let uv = camera.project(&from_world.act(p)).unwrap();
+                        [uv.x as f32, uv.y as f32]
+                    })
+                    .collect(),
+            )
+        };
+        let host = project(&SE3::identity());
+        let neighbours = [-0.1, 0.1]
+            .into_iter()
+            .map(|x| {
+                let world_from_nb = SE3::from_parts(
+                    nalgebra::UnitQuaternion::identity(),
+                    Vector3::new(x, 0.0, 0.0),
+                );
+                (project(&world_from_nb.inverse()), world_from_nb)
+            })
+            .collect();
+        Scene {
+            truth: points,
+            host,
+            neighbours,
+            camera,
+        }
+    }
+
+    fn lift_with(depth: HostDepth, p: &VerifyParams) -> (Vec<Vector3<f64>>, LiftedPoints) {
+        let Scene {
+            truth,
+            host,
+            neighbours,
+            camera,
+        } = scene();
+        let t = Triplet {
+            host: &host,
+            world_from_host: SE3::identity(),
+            neighbours: neighbours.iter().map(|(f, pose)| (f, *pose)).collect(),
+            depth,
+            camera,
+        };
+        (truth, lift(&t, &SameIndex, p).unwrap())
+    }
+
+    #[test]
+    fn sparse_depth_seeds_scales_or_replaces_the_triangulation() {
+        let p = VerifyParams::default();
+        // Seed: the neighbours decide the depth, whatever the seed says.
+        let (truth, seeded) = lift_with(HostDepth::SparseMedianInverse(1.0 / 7.0), &p);
+        assert_eq!(seeded.points.len(), truth.len());
+        for (k, q) in seeded.keypoints.iter().zip(&seeded.points) {
+            // Keypoints are f32 pixels: ~1e-5 px of rounding, times depth over baseline.
+            assert!(
+                (q - truth[*k as usize]).norm() < 1e-4,
+                "{q} vs {}",
+                truth[*k as usize]
+            );
+        }
+        // Scale: the same cloud, scaled about the camera centre to the sparse median depth.
+        let true_median = median(truth.iter().map(|p| p.z).collect()).unwrap();
+        let (_, scaled) = lift_with(HostDepth::SparseScale(1.0 / (2.5 * true_median)), &p);
+        assert_eq!(scaled.keypoints, seeded.keypoints);
+        for (k, q) in scaled.keypoints.iter().zip(&scaled.points) {
+            assert!((q - 2.5 * truth[*k as usize]).norm() < 2.5e-4);
+        }
+        // Points: keypoints within the radius of a sparse point take its depth; no others.
+        let Scene { host, camera, .. } = scene();
+        let sparse: Vec<[f64; 3]> = [3usize, 17, 30]
+            .iter()
+            .map(|&k| {
+                let kp = host.keypoints[k];
+                [kp[0] as f64 + 2.0, kp[1] as f64 - 1.0, 0.25]
+            })
+            .collect();
+        let depth = HostDepth::SparsePoints {
+            points: sparse,
+            radius_px: 3.0,
+        };
+        let (_, direct) = lift_with(depth, &p);
+        assert_eq!(direct.keypoints, vec![3, 17, 30]);
+        for (k, q) in direct.keypoints.iter().zip(&direct.points) {
+            let kp = host.keypoints[*k as usize];
+            let uv = camera.project(q).unwrap();
+            assert!((q.z - 4.0).abs() < 1e-9);
+            assert!((uv.x - kp[0] as f64).abs() < 1e-4 && (uv.y - kp[1] as f64).abs() < 1e-4);
+        }
+        assert!(direct.observations.is_empty());
     }
 
     #[test]

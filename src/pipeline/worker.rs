@@ -15,7 +15,8 @@ use super::candidates::{AcceptedLoop, Candidate, SelectionParams, suppressed};
 use super::place::{PlaceDescriptor, PlaceIndex, PlaceKey};
 use super::threshold::Verdict;
 use super::verify::{
-    HostDepth, LiftedPoints, PairMatcher, Triplet, lift, two_view_fallback, verify_lifted,
+    HostDepth, LiftedPoints, PairMatcher, SparseDepthUse, Triplet, VerifyParams, lift,
+    two_view_fallback, verify_lifted,
 };
 use super::{SelectionState, Shared, convert, lock, session_graph_inputs};
 use crate::domain::{Depth, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
@@ -551,20 +552,31 @@ fn pinhole(k: &Intrinsics) -> Pinhole {
     }
 }
 
-fn host_depth(depth: Depth, k: &Intrinsics) -> Result<HostDepth> {
+/// A keyframe's stored depth as verification uses it (`p.sparse_depth` decides what sparse
+/// points do). Sparse points arrive in image pixels; keypoints are undistorted, so the points
+/// are undistorted too.
+fn host_depth(depth: Depth, k: &Intrinsics, p: &VerifyParams) -> Result<HostDepth> {
     Ok(match depth {
         Depth::None => HostDepth::None,
         Depth::Sparse(points) => {
-            let mut v: Vec<f64> = points
+            let points: Vec<[f64; 3]> = points
                 .iter()
-                .map(|p| p.inverse_depth as f64)
-                .filter(|d| *d > 0.0)
+                .filter(|q| q.inverse_depth > 0.0)
+                .map(|q| {
+                    let (u, v) = undistorted(k, q.u as f64, q.v as f64);
+                    [u, v, q.inverse_depth as f64]
+                })
                 .collect();
-            if v.is_empty() {
-                HostDepth::None
-            } else {
-                v.sort_by(f64::total_cmp);
-                HostDepth::SparseMedianInverse(v[v.len() / 2])
+            let mut v: Vec<f64> = points.iter().map(|q| q[2]).collect();
+            v.sort_by(f64::total_cmp);
+            match (v.get(v.len() / 2), p.sparse_depth) {
+                (None, _) => HostDepth::None,
+                (Some(&m), SparseDepthUse::Seed) => HostDepth::SparseMedianInverse(m),
+                (Some(&m), SparseDepthUse::Scale) => HostDepth::SparseScale(m),
+                (Some(_), SparseDepthUse::Points) => HostDepth::SparsePoints {
+                    points,
+                    radius_px: p.sparse_radius_px,
+                },
             }
         }
         Depth::Image { png, scale } => {
@@ -651,11 +663,14 @@ fn lifted(sh: &Shared, local: &mut Local, sid: &str, ordinal: usize) -> Result<A
     let depth = host_depth(
         sh.store.keyframe_depth(sid, id)?.unwrap_or(Depth::None),
         &info.intrinsics,
+        &sh.config.verification,
     )?;
-    // A dense depth image lifts the keypoints by itself: no neighbour is matched. Sparse depth
-    // (`host_depth` keeps only its median) seeds the triangulation instead.
+    // A dense depth image lifts the keypoints by itself, as sparse points do with
+    // `sparse_depth = "points"`: no neighbour is matched. Otherwise sparse depth seeds (and with
+    // "scale" sizes) the triangulation. Only a dense image makes a loop "depth-lifted" (the
+    // tighter `loop_sigma`): patch depths are the odometry's own estimates.
     let from_client_depth = matches!(depth, HostDepth::Dense { .. });
-    let neighbours = if from_client_depth {
+    let neighbours = if from_client_depth || matches!(depth, HostDepth::SparsePoints { .. }) {
         Vec::new()
     } else {
         triangulation_neighbours(sh, local, sid, &ids, ordinal)?

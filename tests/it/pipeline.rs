@@ -499,6 +499,10 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
     // small test vocabulary; false attempts are refused by verification.
     cfg.pipeline.threshold.mode = loopd::pipeline::threshold::ThresholdMode::Fixed;
     cfg.pipeline.threshold.fixed = 0.0;
+    // This map's place index stores half-precision values (the other pipeline tests keep the
+    // default f32), so the server's f16 path carries the inter-session retrieval and the place
+    // query below.
+    cfg.pipeline.index_precision = loopd::config::IndexPrecision::F16;
     let server = loopd::server::start(&cfg).await.expect("start");
     let mut client = grpc(server.grpc_addr).await;
     let a = create_session_in_map(&mut client, "a", "desk").await.id;
