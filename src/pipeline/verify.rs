@@ -159,8 +159,8 @@ pub enum SparseDepthUse {
     /// Triangulate as `seed`, then scale the keyframe's points about its camera centre so that
     /// their median depth is the sparse depths' median: the cloud's shape from the neighbours,
     /// its size from the client's map. With `loopd-client run` on TUM fr1_rpy the two sizes
-    /// nearly agree (the loops' translation moved by −26 % to +46 %, ATE by ≤ 0.0009 m;
-    /// docs/bench/e2e-fr1_rpy.md, session 14).
+    /// nearly agree (the loops' translation moved by −26 % to +46 %, ATE by −0.0017 to +0.0001 m
+    /// over five client seeds; docs/bench/e2e-fr1_rpy.md, session 14).
     Scale,
     /// No triangulation: a keypoint takes the depth of the nearest sparse point within
     /// `sparse_radius_px` (keypoints without one are not lifted).
