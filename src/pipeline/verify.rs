@@ -330,7 +330,8 @@ pub fn verify_two_view(
     Ok(out)
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
+/// The element at `len / 2` of the sorted values (the upper median); `None` when empty.
+pub(crate) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
     }

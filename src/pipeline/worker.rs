@@ -15,11 +15,11 @@ use super::candidates::{AcceptedLoop, Candidate, SelectionParams, suppressed};
 use super::place::{PlaceDescriptor, PlaceIndex, PlaceKey};
 use super::threshold::Verdict;
 use super::verify::{
-    HostDepth, LiftedPoints, PairMatcher, SparseDepthUse, Triplet, VerifyParams, lift,
+    HostDepth, LiftedPoints, PairMatcher, SparseDepthUse, Triplet, VerifyParams, lift, median,
     two_view_fallback, verify_lifted,
 };
 use super::{SelectionState, Shared, convert, lock, session_graph_inputs};
-use crate::domain::{Depth, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
+use crate::domain::{Depth, DepthPoint, Event, Intrinsics, LoopRecord, PlaceHit, PlaceQuery};
 use crate::error::{Error, Result};
 use crate::store::{QueryRow, QueuedKeyframe};
 
@@ -363,6 +363,20 @@ fn undistorted(k: &Intrinsics, u: f64, v: f64) -> (f64, f64) {
     }
 }
 
+/// Sparse depth points as `(u, v, 1/z)` in undistorted pixels: clients send image pixels, and
+/// keypoints are undistorted (see `extract`).
+fn undistorted_points<'a>(
+    k: &Intrinsics,
+    points: impl Iterator<Item = &'a DepthPoint>,
+) -> Vec<[f64; 3]> {
+    points
+        .map(|q| {
+            let (u, v) = undistorted(k, q.u as f64, q.v as f64);
+            [u, v, q.inverse_depth as f64]
+        })
+        .collect()
+}
+
 fn cache_features(local: &mut Local, sid: &str, id: u64, f: Arc<FeatureSet>) {
     let key = (sid.to_string(), id);
     if local.features.insert(key.clone(), f).is_none() {
@@ -553,28 +567,22 @@ fn pinhole(k: &Intrinsics) -> Pinhole {
 }
 
 /// A keyframe's stored depth as verification uses it (`p.sparse_depth` decides what sparse
-/// points do). Sparse points arrive in image pixels; keypoints are undistorted, so the points
-/// are undistorted too.
+/// points do). Only `points` uses their positions, which are undistorted (clients send image
+/// pixels; keypoints are undistorted).
 fn host_depth(depth: Depth, k: &Intrinsics, p: &VerifyParams) -> Result<HostDepth> {
     Ok(match depth {
         Depth::None => HostDepth::None,
         Depth::Sparse(points) => {
-            let points: Vec<[f64; 3]> = points
-                .iter()
-                .filter(|q| q.inverse_depth > 0.0)
-                .map(|q| {
-                    let (u, v) = undistorted(k, q.u as f64, q.v as f64);
-                    [u, v, q.inverse_depth as f64]
-                })
-                .collect();
-            let mut v: Vec<f64> = points.iter().map(|q| q[2]).collect();
-            v.sort_by(f64::total_cmp);
-            match (v.get(v.len() / 2), p.sparse_depth) {
+            let positive = || points.iter().filter(|q| q.inverse_depth > 0.0);
+            match (
+                median(positive().map(|q| q.inverse_depth as f64).collect()),
+                p.sparse_depth,
+            ) {
                 (None, _) => HostDepth::None,
-                (Some(&m), SparseDepthUse::Seed) => HostDepth::SparseMedianInverse(m),
-                (Some(&m), SparseDepthUse::Scale) => HostDepth::SparseScale(m),
+                (Some(m), SparseDepthUse::Seed) => HostDepth::SparseMedianInverse(m),
+                (Some(m), SparseDepthUse::Scale) => HostDepth::SparseScale(m),
                 (Some(_), SparseDepthUse::Points) => HostDepth::SparsePoints {
-                    points,
+                    points: undistorted_points(k, positive()),
                     radius_px: p.sparse_radius_px,
                 },
             }
@@ -836,16 +844,8 @@ pub(crate) fn query_place(sh: &Shared, req: &PlaceQuery) -> Result<Vec<PlaceHit>
             "are required with verify=true (the query image is lifted to 3-D with them)",
         ));
     };
-    // Depth points are image pixels; keypoints are undistorted (see `extract`): undistort them.
     let depth = HostDepth::SparsePoints {
-        points: req
-            .depth
-            .iter()
-            .map(|p| {
-                let (u, v) = undistorted(intr, p.u as f64, p.v as f64);
-                [u, v, p.inverse_depth as f64]
-            })
-            .collect(),
+        points: undistorted_points(intr, req.depth.iter()),
         radius_px: 4.0,
     };
     let matcher = Glue {
