@@ -33,6 +33,8 @@ pub struct PipelineConfig {
     pub dinov2_weights: String,
     /// AnyLoc resize rule.
     pub anyloc_resize: String,
+    /// PCA-whitening file applied to dense descriptors (empty: raw descriptors).
+    pub whitening: String,
     /// DISK/LightGlue weights folder (empty: default).
     pub models_dir: String,
     /// `cpu` or `wgpu`.

@@ -171,6 +171,8 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
                 disk_keypoints: 2048,
                 disk_max_side: 640,
                 device: config.device.clone(),
+                // The pipeline whitens every dense model alike, below.
+                whitening: Vec::new(),
             };
             PlaceModel::Dense(
                 args.build()
@@ -216,6 +218,19 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
         },
         other => other,
     };
+    let place = match opt_path(&config.whitening) {
+        None => place,
+        Some(path) => {
+            let pca = loopd_place::whiten::read_whitening(&path)
+                .map_err(|e| Error::FailedPrecondition(format!("[pipeline] whitening {e}")))?;
+            place.whitened(pca).map_err(|e| match e {
+                Error::FailedPrecondition(m) => {
+                    Error::FailedPrecondition(format!("{m} ({})", path.display()))
+                }
+                other => other,
+            })?
+        }
+    };
     Ok(Models {
         place,
         disk,
@@ -224,4 +239,76 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
         glue_config: LightGlueConfig::default(),
         local_model_id,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A 4-centre disk-vlad vocabulary (512-D descriptors) and the default pipeline config
+    /// that uses it, with `whitening` set to `whitening`.
+    fn config(dir: &Path, whitening: &Path) -> PipelineConfig {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let centres: Vec<f32> = (0..4 * 128).map(|_| rng.random::<f32>() - 0.5).collect();
+        let vocab = dir.join("vocab.safetensors");
+        loopd_place::vocab::Vocabulary {
+            centres: loopd_place::weights::HostTensor::new(vec![4, 128], centres).unwrap(),
+            metadata: Default::default(),
+        }
+        .save(&vocab)
+        .unwrap();
+        let mut c = crate::config::Config::defaults().unwrap().pipeline;
+        c.backend = "disk-vlad".into();
+        c.vocabulary = vocab.display().to_string();
+        c.whitening = whitening.display().to_string();
+        c
+    }
+
+    fn pca(in_dim: usize, out_dim: usize) -> loopd_index::PcaWhitening {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let n = out_dim + 10;
+        let x: Vec<f32> = (0..n * in_dim).map(|_| rng.random::<f32>()).collect();
+        loopd_index::PcaWhitening::fit(&x, in_dim, loopd_index::WhiteningConfig::new(out_dim))
+            .unwrap()
+    }
+
+    fn load_error(c: &PipelineConfig) -> String {
+        match load(c, "disk-vlad") {
+            Ok(_) => panic!("loaded"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    /// Needs the DISK and LightGlue weights (tools/fetch-models.sh), as the server does.
+    #[test]
+    fn a_whitening_file_that_is_missing_corrupt_or_of_another_dimension_stops_the_load_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing-pca.bin");
+        let err = load_error(&config(dir.path(), &missing));
+        assert!(
+            err.contains("missing-pca.bin") && err.contains("loopd vocab whiten"),
+            "{err}"
+        );
+        let corrupt = dir.path().join("corrupt-pca.bin");
+        std::fs::write(&corrupt, &pca(512, 8).to_bytes()[..100]).unwrap();
+        let err = load_error(&config(dir.path(), &corrupt));
+        assert!(err.contains("corrupt-pca.bin"), "{err}");
+        let other = dir.path().join("other-pca.bin");
+        std::fs::write(&other, pca(256, 8).to_bytes()).unwrap();
+        let err = load_error(&config(dir.path(), &other));
+        assert!(
+            err.contains("other-pca.bin") && err.contains("256-D") && err.contains("512-D"),
+            "{err}"
+        );
+        let good = dir.path().join("pca.bin");
+        std::fs::write(&good, pca(512, 8).to_bytes()).unwrap();
+        let m = load(&config(dir.path(), &good), "disk-vlad").expect("loads");
+        assert!(
+            m.place.model_id().ends_with("-d8"),
+            "{}",
+            m.place.model_id()
+        );
+        assert_eq!(m.place.backend(), "disk-vlad");
+    }
 }

@@ -101,6 +101,14 @@ pub enum PlaceModel {
         /// The vocabulary.
         vocabulary: Box<Vocabulary>,
     },
+    /// A dense model followed by PCA-whitening to a lower dimension
+    /// (`y = P (x − μ) / ‖P (x − μ)‖₂`, see [`loopd_index::PcaWhitening`]).
+    Whitened {
+        /// The dense model (`Dense` or `DiskVlad`).
+        inner: Box<PlaceModel>,
+        /// The whitening, `D → d`.
+        pca: Box<loopd_index::PcaWhitening>,
+    },
 }
 
 impl PlaceModel {
@@ -110,7 +118,36 @@ impl PlaceModel {
             PlaceModel::Dense(d) => d.model_id().backend.clone(),
             PlaceModel::DiskVlad { .. } => "disk-vlad".into(),
             PlaceModel::Bovw { .. } => "bovw".into(),
+            PlaceModel::Whitened { inner, .. } => inner.backend(),
         }
+    }
+
+    /// Wraps a dense model in PCA-whitening; errors if `pca` takes another dimension than the
+    /// model makes, or the model is bovw (whose bag-of-words vectors are sparse).
+    pub fn whitened(self, pca: loopd_index::PcaWhitening) -> Result<Self> {
+        let dim = match &self {
+            PlaceModel::Dense(d) => d.model_id().dim,
+            PlaceModel::DiskVlad { vlad, .. } => vlad.output_dim(),
+            PlaceModel::Bovw { .. } | PlaceModel::Whitened { .. } => {
+                return Err(Error::FailedPrecondition(format!(
+                    "[pipeline] whitening applies to anyloc and disk-vlad descriptors, not to {}: \
+                     set whitening = \"\"",
+                    self.backend()
+                )));
+            }
+        };
+        if pca.in_dim() != dim {
+            return Err(Error::FailedPrecondition(format!(
+                "[pipeline] whitening takes {}-D descriptors but {} makes {dim}-D ones: fit it \
+                 for this backend and vocabulary with `loopd vocab whiten`",
+                pca.in_dim(),
+                self.backend()
+            )));
+        }
+        Ok(PlaceModel::Whitened {
+            inner: Box::new(self),
+            pca: Box::new(pca),
+        })
     }
 
     /// A stable id of model, weights, vocabulary and settings.
@@ -125,6 +162,14 @@ impl PlaceModel {
             PlaceModel::Bovw { vocabulary, orb } => {
                 let p = orb.params();
                 format!("bovw:{}:orb{}", vocabulary.model_id(), p.n_features)
+            }
+            PlaceModel::Whitened { inner, pca } => {
+                format!(
+                    "{}:pca{:016x}-d{}",
+                    inner.model_id(),
+                    pca.id(),
+                    pca.out_dim()
+                )
             }
         }
     }
@@ -153,6 +198,15 @@ impl PlaceModel {
                 let f = orb.detect_and_compute(&gray);
                 Ok(PlaceDescriptor::Bow(vocabulary.transform(&f.descriptors)))
             }
+            PlaceModel::Whitened { inner, pca } => match inner.describe(image, features)? {
+                PlaceDescriptor::Dense(x) => pca
+                    .apply(&x)
+                    .map(PlaceDescriptor::Dense)
+                    .map_err(|e| Error::Internal(format!("PCA-whitening: {e}"))),
+                PlaceDescriptor::Bow(_) => Err(Error::Internal(
+                    "PCA-whitening of a bag-of-words vector".into(),
+                )),
+            },
         }
     }
 
@@ -160,7 +214,10 @@ impl PlaceModel {
     /// scanned with `scan`.
     pub fn new_index(&self, scan: loopd_index::Scan, precision: Precision) -> PlaceIndex {
         let dense = |dim: usize| {
-            let settings = DescriptorSettings::raw(self.model_id(), dim);
+            let mut settings = DescriptorSettings::raw(self.model_id(), dim);
+            if let PlaceModel::Whitened { pca, .. } = self {
+                settings.whitening_id = Some(pca.id());
+            }
             let id = settings.id();
             PlaceIndex::Dense {
                 index: Box::new(FlatIndex::new(settings, precision).with_scan(scan)),
@@ -171,6 +228,7 @@ impl PlaceModel {
         match self {
             PlaceModel::DiskVlad { vlad, .. } => dense(vlad.output_dim()),
             PlaceModel::Dense(d) => dense(d.model_id().dim),
+            PlaceModel::Whitened { pca, .. } => dense(pca.out_dim()),
             PlaceModel::Bovw { .. } => PlaceIndex::Bow {
                 db: BowDatabase::new(),
                 entries: Vec::new(),
@@ -343,6 +401,93 @@ mod tests {
             b
         );
         assert!(PlaceDescriptor::from_bytes("f32", &[0u8; 5]).is_err());
+    }
+
+    /// A disk-vlad model over 4 random unit centres (4 × 128 = 512-D VLAD).
+    fn disk_vlad(rng: &mut impl rand::Rng) -> PlaceModel {
+        let mut c: Vec<f32> = (0..4 * 128).map(|_| rng.random::<f32>() - 0.5).collect();
+        c.chunks_exact_mut(128)
+            .for_each(loopd_place::vlad::l2_normalize);
+        let t = loopd_place::weights::HostTensor::new(vec![4, 128], c).unwrap();
+        PlaceModel::DiskVlad {
+            vlad: Box::new(loopd_place::vlad::Vlad::new(&t).unwrap()),
+            id: "disk-vlad:test".into(),
+        }
+    }
+
+    /// 50 random unit DISK descriptors.
+    fn features(rng: &mut impl rand::Rng) -> loopd_features::FeatureSet {
+        let n = 50;
+        let mut d: Vec<f32> = (0..n * 128).map(|_| rng.random::<f32>() - 0.5).collect();
+        d.chunks_exact_mut(128)
+            .for_each(loopd_place::vlad::l2_normalize);
+        loopd_features::FeatureSet {
+            model: loopd_features::ModelId {
+                name: "synthetic".into(),
+                weights_sha256: String::new(),
+                config: loopd_features::DiskConfig::default(),
+            },
+            image_width: 8,
+            image_height: 8,
+            keypoints: vec![[1.0, 1.0]; n],
+            scores: vec![1.0; n],
+            descriptors: d,
+        }
+    }
+
+    #[test]
+    fn a_whitened_model_indexes_the_pca_of_its_descriptors_under_its_own_id() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let raw = disk_vlad(&mut rng);
+        let img = image::DynamicImage::new_rgb8(8, 8);
+        let sets: Vec<_> = (0..30).map(|_| features(&mut rng)).collect();
+        let describe = |m: &PlaceModel, f| match m.describe(&img, f).unwrap() {
+            PlaceDescriptor::Dense(v) => v,
+            PlaceDescriptor::Bow(_) => unreachable!(),
+        };
+        let train: Vec<f32> = sets.iter().flat_map(|f| describe(&raw, f)).collect();
+        let pca =
+            loopd_index::PcaWhitening::fit(&train, 512, loopd_index::WhiteningConfig::new(16))
+                .unwrap();
+        let raw_id = raw.model_id();
+        let w = raw.whitened(pca.clone()).unwrap();
+        assert_eq!(w.backend(), "disk-vlad");
+        assert!(w.model_id().starts_with(&raw_id) && w.model_id() != raw_id);
+        // Each descriptor is the whitening of the raw one (checked against the index crate's
+        // own apply on the raw VLAD, which the index tests check against an SVD).
+        let raw_again = disk_vlad(&mut rand_chacha::ChaCha8Rng::seed_from_u64(11));
+        let mut index = w.new_index(loopd_index::Scan::Full, Precision::F32);
+        for (i, f) in sets.iter().enumerate() {
+            let got = describe(&w, f);
+            let want = pca.apply(&describe(&raw_again, f)).unwrap();
+            assert_eq!(got.len(), 16);
+            assert!(got.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-6));
+            let key = PlaceKey {
+                session_id: "s".into(),
+                keyframe_id: i as u64,
+                ordinal: i,
+            };
+            index.add(key, &PlaceDescriptor::Dense(got)).unwrap();
+        }
+        // A whitened descriptor finds itself; a raw 512-D one is refused by the 16-D index.
+        let q = PlaceDescriptor::Dense(describe(&w, &sets[7]));
+        let hits = index.search(&q, 1, &|_| true).unwrap();
+        assert_eq!(hits[0].key.keyframe_id, 7);
+        assert!((hits[0].score - 1.0).abs() < 1e-5);
+        let raw_q = PlaceDescriptor::Dense(describe(&raw_again, &sets[7]));
+        assert!(index.search(&raw_q, 1, &|_| true).is_err());
+        // Whitening a model of another dimension is refused, naming both dimensions.
+        let other_dim: Vec<f32> = train.iter().take(256 * 30).copied().collect();
+        let other =
+            loopd_index::PcaWhitening::fit(&other_dim, 256, loopd_index::WhiteningConfig::new(4))
+                .unwrap();
+        let err = disk_vlad(&mut rng)
+            .whitened(other)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("256-D") && err.contains("512-D"), "{err}");
     }
 
     #[test]

@@ -49,6 +49,36 @@ fn test_vocabulary() -> &'static Path {
     })
 }
 
+/// A 24-D PCA-whitening of the test vocabulary's 2048-D disk-vlad descriptors, fitted once per
+/// test run by `loopd vocab whiten` on every 4th Gardens Point night_right image (a traversal the
+/// tests that use it do not stream).
+fn test_whitening() -> &'static Path {
+    static PCA: OnceLock<PathBuf> = OnceLock::new();
+    PCA.get_or_init(|| {
+        let out = test_vocabulary().with_file_name("disk-vlad-16-pca24.bin");
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_loopd"))
+            .args(["vocab", "whiten", "--backend", "disk-vlad", "--vocab"])
+            .arg(test_vocabulary())
+            .args([
+                "--dim",
+                "24",
+                "--every",
+                "4",
+                "--disk-max-side",
+                "320",
+                "--images",
+            ])
+            .arg(shared_data().join("gardens_point_walking/night_right"))
+            .arg("--out")
+            .arg(&out)
+            .env("LOOPD_LOG", "warn")
+            .status()
+            .expect("run loopd vocab whiten");
+        assert!(status.success(), "loopd vocab whiten failed");
+        out
+    })
+}
+
 /// Pipeline settings small enough for CI.
 fn pipeline_args(suppression: &str) -> Vec<String> {
     vec![
@@ -684,6 +714,10 @@ fn gardens_point_keyframe(session: &str, traversal: &str, k: u64) -> pb::Keyfram
 /// matrix) still recognises the shared places. Gardens Point day_left and day_right walk the same
 /// path on either side of it, aligned frame by frame; every 20th frame is a keyframe, so a true
 /// place has the same frame index (the dataset's tolerance is ±2 frames).
+///
+/// Retrieval runs on PCA-whitened descriptors (`[pipeline] whitening`, 2048 → 24 dimensions; the
+/// other pipeline tests use raw ones): the store must hold 24-D descriptors under the whitened
+/// model's id, and the places must still be found.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sessions_without_odometry_recognise_shared_places_by_the_two_view_check() {
     let dir = tempfile::tempdir().unwrap();
@@ -695,6 +729,7 @@ async fn sessions_without_odometry_recognise_shared_places_by_the_two_view_check
 [pipeline]
 backend = "disk-vlad"
 vocabulary = "{}"
+whitening = "{}"
 temporal_exclusion = 10
 consecutive_hits = 1
 suppression_radius = 0.0
@@ -705,7 +740,8 @@ fixed = 0.0
 disk_max_side = 480
 two_view_min_inliers = 40
 "#,
-            test_vocabulary().display()
+            test_vocabulary().display(),
+            test_whitening().display()
         ),
     )
     .unwrap();
@@ -808,6 +844,27 @@ two_view_min_inliers = 40
     // No metric transform: the sessions stay unaligned.
     assert!(map.sessions.iter().all(|s| !s.aligned), "{map:?}");
     server.shutdown().await;
+    // Every keyframe's stored descriptor is the whitened one: 24 values under a model id that
+    // names the whitening.
+    let db = rusqlite::Connection::open(dir.path().join("data").join("loopd.sqlite3")).unwrap();
+    let rows: Vec<(String, i64, i64, i64)> = db
+        .prepare("SELECT model_id, dim, length(data), COUNT(*) FROM descriptors GROUP BY model_id, dim, length(data)")
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    let (model, dim, bytes, count) = &rows[0];
+    assert!(
+        model.starts_with("disk-vlad:") && model.contains(":pca"),
+        "{model}"
+    );
+    assert_eq!(
+        (*dim, *bytes, *count),
+        (24, 24 * 4, 2 * n as i64),
+        "{rows:?}"
+    );
 }
 
 /// A TUM-layout folder whose `rgb.txt` plays fr1_rpy frames `0..n` forward and then backward

@@ -245,6 +245,15 @@ impl FlatIndex {
         k: usize,
         filter: &QueryFilter<'_>,
     ) -> Result<Vec<Hit>, IndexError> {
+        // One query of exactly `dim` values: a longer slice would be read as a batch.
+        self.check_settings(settings)?;
+        if query.len() != self.settings.dim {
+            return Err(IndexError::DimensionMismatch {
+                what: "query",
+                expected: self.settings.dim,
+                got: query.len(),
+            });
+        }
         let mut all = self.search_batch(settings, query, k, std::slice::from_ref(filter))?;
         Ok(all.pop().unwrap_or_default())
     }

@@ -181,6 +181,16 @@ fn mismatched_settings_are_refused() {
         index.search(&sid, &rows[..DIM - 1], 3, &QueryFilter::none()),
         Err(IndexError::DimensionMismatch { .. })
     ));
+    // A single query of several rows' length (a descriptor of a larger dimension) is refused,
+    // not read as a batch.
+    assert_eq!(
+        index.search(&sid, &rows[..2 * DIM], 3, &QueryFilter::none()),
+        Err(IndexError::DimensionMismatch {
+            what: "query",
+            expected: DIM,
+            got: 2 * DIM
+        })
+    );
     let mut nan = rows[..DIM].to_vec();
     nan[7] = f32::NAN;
     assert_eq!(

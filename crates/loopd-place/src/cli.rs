@@ -16,6 +16,7 @@ use crate::kmeans::{KMeansConfig, kmeans_cosine};
 use crate::vlad::l2_normalize;
 use crate::vocab::Vocabulary;
 use crate::weights::HostTensor;
+use crate::whiten::{Whitened, load_whitening};
 
 /// Global descriptor backends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -67,6 +68,10 @@ pub struct BackendArgs {
     /// Device: `cpu` or `wgpu` (with the `wgpu` feature).
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// PCA-whitening applied to every descriptor (a file from `loopd vocab whiten`).
+    /// `loopd eval vpr` takes several and reports each beside the raw descriptors.
+    #[arg(long, num_args = 1..)]
+    pub whitening: Vec<PathBuf>,
 }
 
 /// Parses a resize rule (`long-side:1024`, `480x640`, `none`).
@@ -136,8 +141,22 @@ impl BackendArgs {
         s
     }
 
-    /// Builds the descriptor backend.
+    /// Builds the descriptor backend, whitened when `--whitening` is given.
     pub fn build(&self) -> anyhow::Result<Box<dyn GlobalDescriptor>> {
+        let raw = self.build_raw()?;
+        let path = match self.whitening.as_slice() {
+            [] => return Ok(raw),
+            [one] => one,
+            _ => bail!(
+                "one --whitening file per descriptor backend (only `eval vpr` compares several)"
+            ),
+        };
+        let pca = load_whitening(path, raw.model_id().dim)?;
+        Ok(Box::new(Whitened::new(raw, pca)?))
+    }
+
+    /// Builds the descriptor backend without `--whitening`.
+    pub fn build_raw(&self) -> anyhow::Result<Box<dyn GlobalDescriptor>> {
         let vocab = || {
             self.vocab
                 .as_deref()
@@ -236,6 +255,95 @@ pub enum VocabKind {
 pub enum VocabCommand {
     /// Trains a vocabulary on the local descriptors of image folders.
     Build(VocabBuildArgs),
+    /// Fits a PCA-whitening of a backend's global descriptors on image folders.
+    Whiten(VocabWhitenArgs),
+}
+
+/// `loopd vocab whiten`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct VocabWhitenArgs {
+    /// Image folders (all their jpg/png files): use images that will not be queried.
+    #[arg(long, num_args = 1.., required = true)]
+    pub images: Vec<PathBuf>,
+    /// Use every n-th image of each folder.
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// Output dimension d (at most the number of training images − 1); a list fits one
+    /// whitening per value from the same descriptors.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub dim: Vec<usize>,
+    /// Eigenvalue regulariser ε / λ₁ (0: plain whitening; 1 weighs every kept component within
+    /// √2 of the first, close to a plain PCA projection); a list fits one per value. Default 1:
+    /// on Gardens Point disk-vlad it gave the best or a tied recall@1 at 6 of 8 (dimension,
+    /// traversal) cases, and 0.001 lost up to 18 points at d = 192 (tools/bench-vpr-whitening.sh).
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub regularizer: Vec<f64>,
+    /// Output file (loopd's binary PCA format). With several dims or regularisers each goes
+    /// to `STEM-d{d}-r{regularizer}.EXT` beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+/// Runs `loopd vocab whiten`: describes every training image with the raw backend, fits
+/// [`loopd_index::PcaWhitening`] and writes it.
+pub fn run_vocab_whiten(args: &VocabWhitenArgs) -> anyhow::Result<()> {
+    if !args.backend.whitening.is_empty() {
+        bail!("--whitening is the output of `loopd vocab whiten`, not an input: use --out");
+    }
+    let backend = args.backend.build_raw()?;
+    let mut files = Vec::new();
+    for dir in &args.images {
+        files.extend(list_images(dir)?.into_iter().step_by(args.every.max(1)));
+    }
+    let dim = backend.model_id().dim;
+    let max_dim = args.dim.iter().copied().max().unwrap_or(0);
+    if files.len() <= max_dim {
+        bail!(
+            "--dim {max_dim} needs more than {max_dim} training images, found {} (add folders or lower --every)",
+            files.len()
+        );
+    }
+    let train: Vec<f32> = describe_files(backend.as_ref(), &files, "descriptors")?
+        .into_iter()
+        .flatten()
+        .collect();
+    let several = args.dim.len() * args.regularizer.len() > 1;
+    for &d in &args.dim {
+        for &r in &args.regularizer {
+            let mut cfg = loopd_index::WhiteningConfig::new(d);
+            cfg.regularizer = r;
+            let pca = loopd_index::PcaWhitening::fit(&train, dim, cfg)?;
+            let out = if several {
+                let stem = args
+                    .out
+                    .file_stem()
+                    .and_then(|s| s.to_str())
+                    .unwrap_or("pca");
+                let name = match args.out.extension().and_then(|e| e.to_str()) {
+                    Some(ext) => format!("{stem}-d{d}-r{r}.{ext}"),
+                    None => format!("{stem}-d{d}-r{r}"),
+                };
+                args.out.with_file_name(name)
+            } else {
+                args.out.clone()
+            };
+            std::fs::write(&out, pca.to_bytes())
+                .with_context(|| format!("writing {}", out.display()))?;
+            let ev = pca.eigenvalues();
+            println!(
+                "wrote {} ({dim} → {d} dimensions, regulariser {r}, from {} images of {}; eigenvalues {:.3e} … {:.3e}; id {:016x})",
+                out.display(),
+                files.len(),
+                backend.model_id().backend,
+                ev.first().copied().unwrap_or(0.0),
+                ev.last().copied().unwrap_or(0.0),
+                pca.id()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// `loopd vocab build`.
@@ -274,7 +382,10 @@ pub struct VocabBuildArgs {
 
 /// Runs `loopd vocab ...`.
 pub fn run_vocab(cmd: VocabCommand) -> anyhow::Result<()> {
-    let VocabCommand::Build(args) = cmd;
+    let args = match cmd {
+        VocabCommand::Build(args) => args,
+        VocabCommand::Whiten(args) => return run_vocab_whiten(&args),
+    };
     if args.kind == VocabKind::Bovw {
         return loopd_bovw::cli::run_vocab_build(&loopd_bovw::cli::VocabBuildArgs {
             images: args.images,
@@ -377,10 +488,18 @@ pub struct EvalVprArgs {
 }
 
 fn describe_all(backend: &dyn GlobalDescriptor, dir: &Path) -> anyhow::Result<Vec<Vec<f32>>> {
-    let files = list_images(dir)?;
-    let pb = progress(files.len(), &dir.display().to_string());
+    describe_files(backend, &list_images(dir)?, &dir.display().to_string())
+}
+
+/// Describes `files` in order, with a progress bar labelled `what`.
+fn describe_files(
+    backend: &dyn GlobalDescriptor,
+    files: &[PathBuf],
+    what: &str,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    let pb = progress(files.len(), what);
     let mut out = Vec::with_capacity(files.len());
-    for f in &files {
+    for f in files {
         out.push(
             backend
                 .describe(&open_image(f)?)
@@ -397,9 +516,13 @@ pub fn run_eval_vpr(args: EvalVprArgs) -> anyhow::Result<()> {
     eval_vpr(&args).map(|_| ())
 }
 
-/// Evaluates and prints; returns recall@k (in `args.ks` order) per query folder.
+/// Evaluates and prints; returns recall@k (in `args.ks` order) per query folder, raw first and
+/// then once per `--whitening` file.
 pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> {
     if args.backend.backend == BackendKind::Bovw {
+        if !args.backend.whitening.is_empty() {
+            bail!("--whitening applies to dense descriptors (anyloc, disk-vlad), not to bovw");
+        }
         // Bag-of-words vectors are sparse and scored by DBoW2's L1 score, so they are evaluated
         // by loopd-bovw's inverted-file database rather than the dense VLAD path.
         let vocab =
@@ -417,7 +540,24 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
         }
         return Ok(Vec::new());
     }
-    let backend = args.backend.build()?;
+    // Describe once with the raw backend; each whitening is applied to the same descriptors.
+    let backend = args.backend.build_raw()?;
+    let raw_dim = backend.model_id().dim;
+    let mut variants: Vec<(String, Option<loopd_index::PcaWhitening>)> = vec![("raw".into(), None)];
+    for path in &args.backend.whitening {
+        variants.push((
+            path.display().to_string(),
+            Some(load_whitening(path, raw_dim)?),
+        ));
+    }
+    let whiten = |pca: &Option<loopd_index::PcaWhitening>,
+                  x: &[Vec<f32>]|
+     -> anyhow::Result<Vec<Vec<f32>>> {
+        match pca {
+            None => Ok(x.to_vec()),
+            Some(p) => x.iter().map(|v| Ok(p.apply(v)?)).collect(),
+        }
+    };
     let mut table = Vec::new();
     let db = describe_all(backend.as_ref(), &args.db)?;
     let gt = GroundTruth::load(&args.gt, db.len())?;
@@ -430,15 +570,28 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
     );
     for q in &args.query {
         let queries = describe_all(backend.as_ref(), q)?;
-        let (recalls, n) = recall_at_k(&db, &queries, &gt, &args.ks)?;
-        let cells: Vec<String> = args
-            .ks
-            .iter()
-            .zip(&recalls)
-            .map(|(k, r)| format!("R@{k} {:.1}%", r * 100.0))
-            .collect();
-        println!("query {} ({n} queries): {}", q.display(), cells.join("  "));
-        table.push((q.clone(), recalls));
+        for (label, pca) in &variants {
+            let (recalls, n) =
+                recall_at_k(&whiten(pca, &db)?, &whiten(pca, &queries)?, &gt, &args.ks)?;
+            let cells: Vec<String> = args
+                .ks
+                .iter()
+                .zip(&recalls)
+                .map(|(k, r)| format!("R@{k} {:.1}%", r * 100.0))
+                .collect();
+            let dim = pca.as_ref().map_or(raw_dim, |p| p.out_dim());
+            let descriptors = if variants.len() > 1 {
+                format!(" [{label}: {dim}-D]")
+            } else {
+                String::new()
+            };
+            println!(
+                "query {} ({n} queries){descriptors}: {}",
+                q.display(),
+                cells.join("  ")
+            );
+            table.push((q.clone(), recalls));
+        }
     }
     Ok(table)
 }

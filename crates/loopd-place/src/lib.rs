@@ -9,6 +9,7 @@
 //!   cosine [`vlad`] over 32 centres). AnyLoc's vocabularies:
 //!   `https://github.com/AnyLoc/DINO/releases/download/v1/dinov2_vitg14_l31_value_c32_{indoor,urban,aerial,structured,unstructured,global}_c_centers.pt`.
 //! * [`kmeans`]: cosine k-means as fast_pytorch_kmeans 0.1.6, for new vocabularies.
+//! * [`whiten`]: PCA-whitening of any backend's descriptors to a lower dimension.
 //! * [`descriptor`]: the [`GlobalDescriptor`] trait and the [`DescriptorModelId`] stored
 //!   with every descriptor.
 //!
@@ -28,6 +29,7 @@ pub mod torch_tensor;
 pub mod vlad;
 pub mod vocab;
 pub mod weights;
+pub mod whiten;
 
 pub use descriptor::{DescriptorModelId, GlobalDescriptor};
 pub use error::{PlaceError, Result};
