@@ -389,6 +389,10 @@ pub struct PipelineStatus {
     pub idle: bool,
     /// Backend in use.
     pub backend: String,
+    /// Descriptor model id (empty when off).
+    pub descriptor_model: String,
+    /// Values per dense descriptor as stored (after whitening); 0 for bovw or when off.
+    pub descriptor_dim: u32,
 }
 
 /// One session of a map.

@@ -122,13 +122,22 @@ impl PlaceModel {
         }
     }
 
+    /// Values per dense descriptor (after whitening); `None` for bovw.
+    pub fn dense_dim(&self) -> Option<usize> {
+        match self {
+            PlaceModel::Dense(d) => Some(d.model_id().dim),
+            PlaceModel::DiskVlad { vlad, .. } => Some(vlad.output_dim()),
+            PlaceModel::Whitened { pca, .. } => Some(pca.out_dim()),
+            PlaceModel::Bovw { .. } => None,
+        }
+    }
+
     /// Wraps a dense model in PCA-whitening; errors if `pca` takes another dimension than the
     /// model makes, or the model is bovw (whose bag-of-words vectors are sparse).
     pub fn whitened(self, pca: loopd_index::PcaWhitening) -> Result<Self> {
-        let dim = match &self {
-            PlaceModel::Dense(d) => d.model_id().dim,
-            PlaceModel::DiskVlad { vlad, .. } => vlad.output_dim(),
-            PlaceModel::Bovw { .. } | PlaceModel::Whitened { .. } => {
+        let dim = match (&self, self.dense_dim()) {
+            (PlaceModel::Dense(_) | PlaceModel::DiskVlad { .. }, Some(dim)) => dim,
+            _ => {
                 return Err(Error::FailedPrecondition(format!(
                     "[pipeline] whitening applies to anyloc and disk-vlad descriptors, not to {}: \
                      set whitening = \"\"",
@@ -225,11 +234,9 @@ impl PlaceModel {
                 entries: Vec::new(),
             }
         };
-        match self {
-            PlaceModel::DiskVlad { vlad, .. } => dense(vlad.output_dim()),
-            PlaceModel::Dense(d) => dense(d.model_id().dim),
-            PlaceModel::Whitened { pca, .. } => dense(pca.out_dim()),
-            PlaceModel::Bovw { .. } => PlaceIndex::Bow {
+        match self.dense_dim() {
+            Some(dim) => dense(dim),
+            None => PlaceIndex::Bow {
                 db: BowDatabase::new(),
                 entries: Vec::new(),
             },

@@ -247,12 +247,18 @@ fn describe(sh: &Shared, local: &mut Local, info: &SessionInfo, sid: &str, id: u
         return Ok(());
     };
     let img = decode(&bytes)?;
-    let t = Instant::now();
-    let f = extract(sh, m, &img, &info.intrinsics)?;
-    sh.observe("disk", t.elapsed().as_secs_f64());
-    let fbytes = f
-        .to_bytes(DescriptorEncoding::F16)
-        .map_err(|e| Error::Internal(format!("features: {e}")))?;
+    // DISK runs once per keyframe: a keyframe described again for another place model (a new
+    // vocabulary or whitening, another dense backend) reuses its stored local features.
+    let fbytes = match sh.store.local_features(sid, id, &m.local_model_id)? {
+        Some(bytes) => bytes,
+        None => {
+            let t = Instant::now();
+            let f = extract(sh, m, &img, &info.intrinsics)?;
+            sh.observe("disk", t.elapsed().as_secs_f64());
+            f.to_bytes(DescriptorEncoding::F16)
+                .map_err(|e| Error::Internal(format!("features: {e}")))?
+        }
+    };
     // What is stored (f16-rounded) is what every later step uses, so a restart sees the same.
     let f = FeatureSet::from_bytes(&fbytes).map_err(|e| Error::Internal(e.to_string()))?;
     let t = Instant::now();

@@ -369,6 +369,8 @@ impl Service {
                 revision: c.revision,
                 idle: p.idle(&sid, &session.map),
                 backend: p.backend().to_string(),
+                descriptor_model: p.model_id(),
+                descriptor_dim: p.models().and_then(|m| m.place.dense_dim()).unwrap_or(0) as u32,
             })
         })
         .await

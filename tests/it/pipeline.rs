@@ -717,15 +717,17 @@ fn gardens_point_keyframe(session: &str, traversal: &str, k: u64) -> pb::Keyfram
 ///
 /// Retrieval runs on PCA-whitened descriptors (`[pipeline] whitening`, 2048 → 24 dimensions; the
 /// other pipeline tests use raw ones): the store must hold 24-D descriptors under the whitened
-/// model's id, and the places must still be found.
+/// model's id, and the places must still be found. Restarted without the whitening, the server
+/// describes the stored keyframes again under the raw model, from their stored DISK features.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sessions_without_odometry_recognise_shared_places_by_the_two_view_check() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("two-view.toml");
-    std::fs::write(
-        &file,
-        format!(
-            r#"
+    let write_config = |name: &str, whitening: &Path| {
+        let file = dir.path().join(name);
+        std::fs::write(
+            &file,
+            format!(
+                r#"
 [pipeline]
 backend = "disk-vlad"
 vocabulary = "{}"
@@ -740,15 +742,17 @@ fixed = 0.0
 disk_max_side = 480
 two_view_min_inliers = 40
 "#,
-            test_vocabulary().display(),
-            test_whitening().display()
-        ),
-    )
-    .unwrap();
+                test_vocabulary().display(),
+                whitening.display()
+            ),
+        )
+        .unwrap();
+        loopd::config::Config::load(Some(&file))
+            .expect("test config parses")
+            .pipeline
+    };
     let mut cfg = config(&dir.path().join("data"));
-    cfg.pipeline = loopd::config::Config::load(Some(&file))
-        .expect("test config parses")
-        .pipeline;
+    cfg.pipeline = write_config("two-view.toml", test_whitening());
     let server = loopd::server::start(&cfg).await.expect("start");
     let mut client = grpc(server.grpc_addr).await;
     let intrinsics = pb::CameraIntrinsics {
@@ -843,6 +847,10 @@ two_view_min_inliers = 40
     assert_eq!(map.inter_session_loops, 0, "{map:?}");
     // No metric transform: the sessions stay unaligned.
     assert!(map.sessions.iter().all(|s| !s.aligned), "{map:?}");
+    // The status names the whitened model and its dimension.
+    let st = status(&mut client, &ids[0]).await;
+    assert!(st.descriptor_model.contains(":pca"), "{st:?}");
+    assert_eq!((st.descriptor_dim, st.described), (24, n), "{st:?}");
     server.shutdown().await;
     // Every keyframe's stored descriptor is the whitened one: 24 values under a model id that
     // names the whitening.
@@ -865,6 +873,38 @@ two_view_min_inliers = 40
         (24, 24 * 4, 2 * n as i64),
         "{rows:?}"
     );
+    drop(db);
+
+    // Without the whitening the restarted server describes every keyframe again under the raw
+    // model (2048-D), from the DISK features it stored: DISK does not run again.
+    cfg.pipeline = write_config("two-view-raw.toml", Path::new(""));
+    let server = loopd::server::start(&cfg).await.expect("restart");
+    let mut client = grpc(server.grpc_addr).await;
+    for sid in &ids {
+        wait_for(&mut client, sid, 600, "the raw descriptors", |s| {
+            s.idle && s.described == n
+        })
+        .await;
+    }
+    let st = status(&mut client, &ids[1]).await;
+    assert!(!st.descriptor_model.contains(":pca"), "{st:?}");
+    assert_eq!(st.descriptor_dim, 2048, "{st:?}");
+    let metrics = reqwest::get(format!("http://{}/metrics", server.http_addr))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let count = |stage: &str| {
+        let key = format!("loopd_pipeline_stage_duration_seconds_count{{stage=\"{stage}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(&key))
+            .map_or(0.0, |v| v.trim().parse::<f64>().unwrap())
+    };
+    assert_eq!(count("describe"), 2.0 * n as f64, "{metrics}");
+    assert_eq!(count("disk"), 0.0, "{metrics}");
+    server.shutdown().await;
 }
 
 /// A TUM-layout folder whose `rgb.txt` plays fr1_rpy frames `0..n` forward and then backward

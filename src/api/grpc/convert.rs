@@ -245,6 +245,8 @@ pub fn pipeline_status_out(s: &domain::PipelineStatus) -> pb::PipelineStatus {
         revision: s.revision,
         idle: s.idle,
         backend: s.backend.clone(),
+        descriptor_model: s.descriptor_model.clone(),
+        descriptor_dim: s.descriptor_dim,
     }
 }
 
