@@ -230,6 +230,9 @@ pub struct Overrides {
     /// DINOv2 weights (anyloc).
     #[arg(long, env = "LOOPD_DINOV2_WEIGHTS")]
     pub dinov2_weights: Option<String>,
+    /// PCA-whitening file of dense descriptors (`loopd vocab whiten`; "" for raw).
+    #[arg(long, env = "LOOPD_WHITENING")]
+    pub whitening: Option<String>,
     /// Threshold mode: adaptive or fixed.
     #[arg(long, env = "LOOPD_THRESHOLD_MODE")]
     pub threshold_mode: Option<String>,
@@ -356,6 +359,9 @@ impl Config {
         if let Some(v) = &o.dinov2_weights {
             c.pipeline.dinov2_weights = v.clone();
         }
+        if let Some(v) = &o.whitening {
+            c.pipeline.whitening = v.clone();
+        }
         if let Some(v) = &o.threshold_mode {
             c.pipeline.threshold.mode = match v.as_str() {
                 "adaptive" => crate::pipeline::threshold::ThresholdMode::Adaptive,
@@ -401,7 +407,7 @@ mod tests {
         assert_eq!(c.server.http_addr, "0.0.0.0:9000".parse().unwrap());
         assert_eq!(c.server.grpc_addr, "127.0.0.1:50051".parse().unwrap());
         let o = Overrides {
-            config: Some(path),
+            config: Some(path.clone()),
             http_addr: Some("127.0.0.1:1".parse().unwrap()),
             ..Default::default()
         };
@@ -409,6 +415,16 @@ mod tests {
             Config::resolve(&o).unwrap().server.http_addr,
             "127.0.0.1:1".parse().unwrap()
         );
+        // The pipeline's file paths too (whitening: "" in the defaults, the file's, the flag's).
+        assert_eq!(Config::defaults().unwrap().pipeline.whitening, "");
+        std::fs::write(&path, "[pipeline]\nwhitening = \"a.bin\"\n").unwrap();
+        let mut o = Overrides {
+            config: Some(path),
+            ..Default::default()
+        };
+        assert_eq!(Config::resolve(&o).unwrap().pipeline.whitening, "a.bin");
+        o.whitening = Some("b.bin".into());
+        assert_eq!(Config::resolve(&o).unwrap().pipeline.whitening, "b.bin");
     }
 
     #[test]
