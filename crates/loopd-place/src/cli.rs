@@ -511,6 +511,17 @@ fn describe_files(
     Ok(out)
 }
 
+/// `x` whitened by `pca`, or `x` itself (borrowed) for the raw descriptors.
+fn whiten<'a>(
+    pca: &Option<loopd_index::PcaWhitening>,
+    x: &'a [Vec<f32>],
+) -> anyhow::Result<std::borrow::Cow<'a, [Vec<f32>]>> {
+    Ok(match pca {
+        None => std::borrow::Cow::Borrowed(x),
+        Some(p) => std::borrow::Cow::Owned(x.iter().map(|v| p.apply(v)).collect::<Result<_, _>>()?),
+    })
+}
+
 /// Runs `loopd eval vpr`, printing recall@k per query set.
 pub fn run_eval_vpr(args: EvalVprArgs) -> anyhow::Result<()> {
     eval_vpr(&args).map(|_| ())
@@ -550,14 +561,6 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
             Some(load_whitening(path, raw_dim)?),
         ));
     }
-    let whiten = |pca: &Option<loopd_index::PcaWhitening>,
-                  x: &[Vec<f32>]|
-     -> anyhow::Result<Vec<Vec<f32>>> {
-        match pca {
-            None => Ok(x.to_vec()),
-            Some(p) => x.iter().map(|v| Ok(p.apply(v)?)).collect(),
-        }
-    };
     let mut table = Vec::new();
     let db = describe_all(backend.as_ref(), &args.db)?;
     let gt = GroundTruth::load(&args.gt, db.len())?;
@@ -568,11 +571,15 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
         args.db.display(),
         db.len()
     );
+    // Each variant's database, whitened once for every query folder.
+    let dbs = variants
+        .iter()
+        .map(|(_, pca)| whiten(pca, &db))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     for q in &args.query {
         let queries = describe_all(backend.as_ref(), q)?;
-        for (label, pca) in &variants {
-            let (recalls, n) =
-                recall_at_k(&whiten(pca, &db)?, &whiten(pca, &queries)?, &gt, &args.ks)?;
+        for ((label, pca), db) in variants.iter().zip(&dbs) {
+            let (recalls, n) = recall_at_k(db, &whiten(pca, &queries)?, &gt, &args.ks)?;
             let cells: Vec<String> = args
                 .ks
                 .iter()
