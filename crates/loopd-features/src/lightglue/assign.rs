@@ -61,6 +61,90 @@ impl Assignment {
     }
 }
 
+impl Assignment {
+    /// [`Assignment::log_scores`] on row-major host descriptors `x0` `[m, 256]`, `x1`
+    /// `[n, 256]` (CPU device only): both projections in one linear layer, `S` as one faer
+    /// GEMM on all threads, and the two log-softmaxes as `log_softmax_rows(S)ᵢⱼ = Sᵢⱼ − rᵢ −
+    /// ln Σⱼ e^{Sᵢⱼ − rᵢ}` (`rᵢ` the row maximum, as PyTorch) and its column counterpart, whose
+    /// maxima and sums come from one read of `S` each, in blocks of rows spread over the
+    /// threads.
+    pub(crate) fn log_scores_host(&self, x0: &[f32], x1: &[f32]) -> Vec<f32> {
+        use rayon::prelude::*;
+
+        use super::softmax_cpu::{exp_sums, row_and_column_max};
+
+        let (m, n) = (x0.len() / DIM, x1.len() / DIM);
+        let x = [x0, x1].concat();
+        let mut md = self
+            .final_proj
+            .forward_host(&x)
+            .expect("host tokens come with host weights");
+        let s = (DIM as f32).powf(-0.25);
+        md.iter_mut().for_each(|v| *v *= s);
+        let (md0, md1) = md.split_at(m * DIM);
+        let mut sim = vec![0.0f32; m * n];
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_row_major_slice_mut(&mut sim, m, n),
+            faer::Accum::Replace,
+            faer::MatRef::from_row_major_slice(md0, m, DIM),
+            faer::MatRef::from_row_major_slice(md1, n, DIM).transpose(),
+            1.0,
+            faer::Par::rayon(0),
+        );
+        let block = ROWS_PER_TASK * n;
+        let maxima: Vec<(Vec<f32>, Vec<f32>)> = sim
+            .par_chunks(block)
+            .map(|b| row_and_column_max(b, n))
+            .collect();
+        let row_max: Vec<f32> = maxima.iter().flat_map(|(r, _)| r.iter().copied()).collect();
+        let mut col_max = vec![f32::NEG_INFINITY; n];
+        for (_, c) in &maxima {
+            for (a, &b) in col_max.iter_mut().zip(c) {
+                *a = a.max(b);
+            }
+        }
+        let sums: Vec<(Vec<f32>, Vec<f32>)> = sim
+            .par_chunks(block)
+            .zip(row_max.par_chunks(ROWS_PER_TASK))
+            .map(|(b, rm)| exp_sums(b, rm, &col_max))
+            .collect();
+        let mut col_sum = vec![0.0f32; n];
+        for (_, c) in &sums {
+            for (a, &b) in col_sum.iter_mut().zip(c) {
+                *a += b;
+            }
+        }
+        // logσ(z) = −(max(−z, 0) + ln(1 + e^{−|z|})), as PyTorch's log_sigmoid.
+        let log_sigmoid = |z: f32| -((-z).max(0.0) + (-z.abs()).exp().ln_1p());
+        let z = self
+            .matchability
+            .forward_host(&x)
+            .expect("host tokens come with host weights");
+        let row_off: Vec<f32> = sums
+            .iter()
+            .flat_map(|(r, _)| r.iter().copied())
+            .zip(&row_max)
+            .zip(&z[..m])
+            .map(|((sum, &mx), &z)| log_sigmoid(z) - mx - sum.ln())
+            .collect();
+        let col_off: Vec<f32> = col_sum
+            .iter()
+            .zip(&col_max)
+            .zip(&z[m..])
+            .map(|((&sum, &mx), &z)| log_sigmoid(z) - mx - sum.ln())
+            .collect();
+        sim.par_chunks_mut(n).zip(&row_off).for_each(|(row, &ro)| {
+            for (v, &co) in row.iter_mut().zip(&col_off) {
+                *v = (*v + ro) + (*v + co);
+            }
+        });
+        sim
+    }
+}
+
+/// Rows of `S` per task of [`Assignment::log_scores_host`].
+const ROWS_PER_TASK: usize = 64;
+
 /// Mutual-nearest matches in a row-major `m × n` log-assignment matrix: `(i, j, exp P[i,j])`
 /// for every mutual pair with score above `threshold`, in increasing `i`.
 pub fn filter_matches(p: &[f32], m: usize, n: usize, threshold: f32) -> Vec<(usize, usize, f32)> {

@@ -1,13 +1,14 @@
-//! LightGlue's attention on the host (burn's CPU device): heads run in parallel, each with the
+//! LightGlue's attention on the host (burn's CPU device), also DINOv2's: per head the
 //! similarity as one single-threaded faer GEMM, the softmax in place, the weighted sum as a
 //! second GEMM, and the softmax's normalisation applied to the (small) result rather than to the
-//! matrix. One task per head keeps a head's similarity matrix in one core's cache and costs one
-//! fork–join per block instead of one per GEMM and softmax pass (at 512 points a GEMM is only
-//! ~17 MFLOP).
+//! matrix. Tasks (a head's block of query rows) run in parallel; a block's similarities stay in
+//! one core's cache between the two GEMMs and the softmax.
 //!
-//! Inputs are row-major `[heads, n, d]` (burn's layout after `split_heads`).
+//! The heads are read where the projection put them and written where the output projection
+//! reads them: row-major `[n, heads·d]` matrices whose columns `[h·d, (h+1)·d)` are head `h`
+//! (faer views with a row stride), so no copy splits or merges heads.
 //! * self: `out_h = softmax_rows(s · Q_h K_hᵀ) V_h`;
-//! * cross: `S_h = A_h B_hᵀ`, `m₀_h = softmax_rows(S_h) V1_h`, `m₁_h = softmax_rows(S_hᵀ) V0_h`.
+//! * cross: `S_h = A_h B_hᵀ`, `m₀_h = softmax_rows(s · S_h) V1_h`, `m₁_h = softmax_rows(s · S_hᵀ) V0_h`.
 //!
 //! Softmax is `exp(x − max) / Σ exp(x − max)` with the max over the same row (or column), as
 //! PyTorch computes it; cross-attention's column maxima are reached block by block (see
@@ -16,15 +17,12 @@
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-fn heads_of<'a>(
-    x: &'a [f32],
-    heads: usize,
-    n: usize,
-    d: usize,
-) -> impl Iterator<Item = MatRef<'a, f32>> {
-    debug_assert_eq!(x.len(), heads * n * d);
-    x.chunks(n * d)
-        .map(move |h| MatRef::from_row_major_slice(h, n, d))
+use super::softmax_cpu::{exp_rows, exp_rows_and_columns, row_and_column_max};
+
+/// Head `h` (columns `[h·d, (h+1)·d)`) of the row-major `[n, stride]` matrix `x`, starting at
+/// column `offset`.
+fn head(x: &[f32], n: usize, stride: usize, offset: usize, d: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice_with_stride(&x[offset..], n, d, stride)
 }
 
 /// `dst = lhs · rhsᵀ` (row-major `n × m`), on the calling thread.
@@ -34,15 +32,36 @@ fn gemm_nt(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
     faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs.transpose(), 1.0, Par::Seq);
 }
 
-/// `dst = lhs · rhs`, `lhs` given as a row-major `n × k` slice or its transpose, on the
-/// calling thread.
-fn gemm(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
-    let dst = MatMut::from_row_major_slice_mut(dst, lhs.nrows(), rhs.ncols());
-    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+/// `dst (+)= lhs · rhs` on the calling thread.
+fn gemm(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+    faer::linalg::matmul::matmul(dst, accum, lhs, rhs, 1.0, Par::Seq);
 }
 
-/// Lanes of the explicit partial sums and maxima (one AVX-512 register of f32).
-const LANES: usize = 16;
+/// The `d`-column blocks of `out` (one per head), each split into blocks of `rows` rows:
+/// `(head, first row, view)`, disjoint, for parallel tasks.
+fn head_blocks(
+    out: MatMut<'_, f32>,
+    heads: usize,
+    d: usize,
+    rows: usize,
+) -> Vec<(usize, usize, MatMut<'_, f32>)> {
+    let n = out.nrows();
+    let mut tasks = Vec::with_capacity(heads * n.div_ceil(rows.max(1)));
+    let mut rest = out;
+    for h in 0..heads {
+        let (cols, r) = rest.split_at_col_mut(d);
+        rest = r;
+        let (mut left, mut r0) = (cols, 0);
+        while r0 < n {
+            let take = rows.min(n - r0);
+            let (blk, r) = left.split_at_row_mut(take);
+            left = r;
+            tasks.push((h, r0, blk));
+            r0 += take;
+        }
+    }
+    tasks
+}
 
 /// `e^x` for f32 with Cephes' `expf` polynomial: `x = k·ln 2 + r`, `|r| ≤ ln 2 / 2`,
 /// `e^r = 1 + r + r²·P(r)`, `e^x = 2^k·e^r`; relative error ≈ 1e-7 (2 ulp). Inputs below −87
@@ -77,237 +96,145 @@ pub fn exp_f32(x: f32) -> f32 {
     if x < -87.0 { 0.0 } else { er * two_k }
 }
 
-#[inline(always)]
-fn max_of(v: &[f32]) -> f32 {
-    let mut m = [f32::NEG_INFINITY; LANES];
-    let mut it = v.chunks_exact(LANES);
-    for c in &mut it {
-        for (a, &x) in m.iter_mut().zip(c) {
-            *a = if x > *a { x } else { *a };
-        }
-    }
-    let tail = it
-        .remainder()
-        .iter()
-        .copied()
-        .fold(f32::NEG_INFINITY, f32::max);
-    m.iter().copied().fold(tail, f32::max)
-}
-
-/// `row ← exp(scale·(row − max))`; returns the sum.
-#[inline(always)]
-fn exp_row(row: &mut [f32], max: f32, scale: f32) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let mut it = row.chunks_exact_mut(LANES);
-    for c in &mut it {
-        for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
-            *v = exp_f32(scale * (*v - max));
-            *a += *v;
-        }
-    }
-    let mut sum = 0.0f32;
-    for v in it.into_remainder() {
-        *v = exp_f32(scale * (*v - max));
-        sum += *v;
-    }
-    acc.iter().sum::<f32>() + sum
-}
-
-/// The softmax passes below run under `pulp::Arch::dispatch`, which compiles their
-/// `with_simd` bodies (and the `#[inline(always)]` helpers) with the host's widest f32 SIMD.
-/// Plain indexed loops only: an iterator adapter that LLVM does not inline would be compiled
-/// without those target features.
-struct ExpRows<'a> {
-    chunk: &'a mut [f32],
-    cols: usize,
-    scale: f32,
-}
-
-impl pulp::WithSimd for ExpRows<'_> {
-    type Output = Vec<f32>;
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
-        let mut sums = Vec::with_capacity(self.chunk.len() / self.cols);
-        for row in self.chunk.chunks_mut(self.cols) {
-            let max = max_of(row);
-            sums.push(exp_row(row, max, self.scale));
-        }
-        sums
-    }
-}
-
-/// Column maxima of a block of rows.
-struct ColumnMax<'a> {
-    chunk: &'a [f32],
-    cols: usize,
-}
-
-impl pulp::WithSimd for ColumnMax<'_> {
-    type Output = Vec<f32>;
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
-        let cols = self.cols;
-        let mut m = vec![f32::NEG_INFINITY; cols];
-        for row in self.chunk.chunks(cols) {
-            for j in 0..cols {
-                m[j] = if row[j] > m[j] { row[j] } else { m[j] };
-            }
-        }
-        m
-    }
-}
-
-/// `dst = exp(src − max)` per column for a block of rows; returns the block's column sums.
-struct ExpColumns<'a> {
-    dst: &'a mut [f32],
-    src: &'a [f32],
-    max: &'a [f32],
-}
-
-impl pulp::WithSimd for ExpColumns<'_> {
-    type Output = Vec<f32>;
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) -> Vec<f32> {
-        let cols = self.max.len();
-        let mut sum = vec![0.0f32; cols];
-        for (drow, row) in self.dst.chunks_mut(cols).zip(self.src.chunks(cols)) {
-            for j in 0..cols {
-                let e = exp_f32(row[j] - self.max[j]);
-                drow[j] = e;
-                sum[j] += e;
-            }
-        }
-        sum
-    }
-}
-
-/// In place, each row `r` of the row-major `rows × cols` matrix `s` becomes
-/// `exp(scale·(r − max r))`; returns the row sums.
-fn exp_rows(s: &mut [f32], cols: usize, scale: f32) -> Vec<f32> {
-    pulp::Arch::new().dispatch(ExpRows {
-        chunk: s,
-        cols,
-        scale,
-    })
-}
-
-/// Divide row `r` of the row-major `out` (`d` columns) by `sums[r]`.
-fn normalise_rows(out: &mut [f32], d: usize, sums: &[f32]) {
-    for (row, &s) in out.chunks_mut(d).zip(sums) {
+/// Divide row `r` of `out` by `sums[r]`.
+fn normalise_rows(mut out: MatMut<'_, f32>, sums: &[f32]) {
+    for (r, &s) in sums.iter().enumerate() {
         let inv = 1.0 / s;
-        for v in row {
+        for v in out.as_mut().row_mut(r).iter_mut() {
             *v *= inv;
         }
     }
 }
 
-/// Self-attention: `q`, `k`, `v` `[heads, n, d]` → `[heads, n, d]`, heads in parallel.
+/// Self-attention of `qkv` (row-major `[n, 3·heads·d]`, columns `[q | k | v]`, each the heads
+/// side by side) into `out` (row-major `[n, heads·d]`, the heads side by side).
 pub fn self_attention(
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
+    qkv: &[f32],
     (heads, n, d): (usize, usize, usize),
     scale: f32,
-) -> Vec<f32> {
-    let mut out = vec![0.0f32; heads * n * d];
-    let inputs: Vec<_> = heads_of(q, heads, n, d)
-        .zip(heads_of(k, heads, n, d))
-        .zip(heads_of(v, heads, n, d))
-        .collect();
-    out.par_chunks_mut(n * d)
-        .zip(inputs)
-        .for_each(|(oh, ((qh, kh), vh))| {
-            // Blocks of query rows: a block's similarity rows stay in a core's cache between
-            // the two GEMMs and the softmax (the softmax is per row, so the blocks are
-            // independent), and long sequences give more tasks than heads.
-            oh.par_chunks_mut(SELF_ROWS * d)
-                .enumerate()
-                .for_each(|(bi, ob)| {
-                    let rows = ob.len() / d;
-                    let qb = qh.subrows(bi * SELF_ROWS, rows);
-                    let mut s = vec![0.0f32; rows * n];
-                    gemm_nt(&mut s, qb, kh);
-                    let sums = exp_rows(&mut s, n, scale);
-                    gemm(ob, MatRef::from_row_major_slice(&s, rows, n), vh);
-                    normalise_rows(ob, d, &sums);
-                });
+    out: &mut [f32],
+) {
+    let c = heads * d;
+    assert_eq!(qkv.len(), n * 3 * c, "qkv is [n, 3·heads·d]");
+    assert_eq!(out.len(), n * c, "out is [n, heads·d]");
+    if n == 0 {
+        return;
+    }
+    let part = |p: usize, h: usize| head(qkv, n, 3 * c, p * c + h * d, d);
+    let out = MatMut::from_row_major_slice_mut(out, n, c);
+    head_blocks(out, heads, d, SELF_ROWS)
+        .into_par_iter()
+        .for_each(|(h, r0, mut ob)| {
+            let rows = ob.nrows();
+            with_scratch(rows * n, |s| {
+                gemm_nt(s, part(0, h).subrows(r0, rows), part(1, h));
+                let sums = exp_rows(s, n, scale);
+                let sm = MatRef::from_row_major_slice(s, rows, n);
+                gemm(ob.as_mut(), Accum::Replace, sm, part(2, h));
+                normalise_rows(ob, &sums);
+            });
         });
-    out
+}
+
+thread_local! {
+    /// Each thread's similarity block, kept between calls (at most `2 · 128 · n` values: 2 MiB
+    /// at 2048 points): a fresh `vec![0.0; ·]` per block zeroed a megabyte the GEMM then
+    /// overwrote, and the allocator handed back pages that the kernel cleared again.
+    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on this thread's scratch buffer of at least `len` values (contents unspecified).
+/// `f` must not run rayon tasks: a task stolen while waiting could ask for the buffer again.
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with_borrow_mut(|v| {
+        if v.len() < len {
+            v.resize(len, 0.0);
+        }
+        f(&mut v[..len])
+    })
 }
 
 /// Query rows per task of [`self_attention`] (a 128 × 2048 f32 block of similarities is 1 MiB).
 const SELF_ROWS: usize = 128;
 
-/// Cross-attention of `a` (`[heads, n, d]`, image 0) and `b` (`[heads, m, d]`, image 1) with
-/// values `v0`, `v1`: returns `(m₀ [heads, n, d], m₁ [heads, m, d])`, heads in parallel. The
-/// similarity is used unscaled (the callers scale `a` and `b`).
+/// Cross-attention between image 0's `n` and image 1's `m` points, heads in parallel. `qk` and
+/// `v` are row-major `[n + m, heads·d]` (image 0's rows, then image 1's; the heads side by
+/// side), and so is `out`: `m₀` in its first `n` rows, `m₁` in the others. The similarity is
+/// `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`; here the product is scaled inside
+/// the exponential, which PyTorch's result equals up to rounding).
 ///
 /// Each head walks `S = A Bᵀ` in blocks of [`CROSS_ROWS`] rows, so a block of similarities stays
 /// in a core's cache instead of the whole `n × m` matrix passing through memory several times:
-/// * `m₀` needs whole rows, which a block has: `m₀ = softmax_rows(S_blk) V1` as in self-attention.
-/// * `m₁ = softmax_cols(S)ᵀ V0` needs whole columns; it is accumulated online, as flash
+/// * `m₀` needs whole rows, which a block has: `m₀ = softmax_rows(s·S_blk) V1` as in self-attention.
+/// * `m₁ = softmax_cols(s·S)ᵀ V0` needs whole columns; it is accumulated online, as flash
 ///   attention does for rows: with the running column maximum `μⱼ`, sum `zⱼ` and unnormalised
 ///   `accⱼ`, a block with column maxima `μ'ⱼ ≥ μⱼ` first rescales `zⱼ` and `accⱼ` by
-///   `e^{μⱼ − μ'ⱼ}`, then adds `Σᵢ e^{Sᵢⱼ − μ'ⱼ}` and `Σᵢ e^{Sᵢⱼ − μ'ⱼ} V0ᵢ`; at the end
+///   `e^{s(μⱼ − μ'ⱼ)}`, then adds `Σᵢ e^{s(Sᵢⱼ − μ'ⱼ)}` and `Σᵢ e^{s(Sᵢⱼ − μ'ⱼ)} V0ᵢ`; at the end
 ///   `m₁ⱼ = accⱼ / zⱼ`. `μ` ends as the column's maximum, so the terms are PyTorch's up to rounding.
 pub(crate) fn cross_attention(
-    a: &[f32],
-    b: &[f32],
-    v0: &[f32],
-    v1: &[f32],
+    qk: &[f32],
+    v: &[f32],
     (heads, n, m, d): (usize, usize, usize, usize),
-) -> (Vec<f32>, Vec<f32>) {
-    let (mut m0, mut m1) = (vec![0.0f32; heads * n * d], vec![0.0f32; heads * m * d]);
-    let inputs: Vec<_> = heads_of(a, heads, n, d)
-        .zip(heads_of(b, heads, m, d))
-        .zip(heads_of(v0, heads, n, d))
-        .zip(heads_of(v1, heads, m, d))
-        .collect();
-    let arch = pulp::Arch::new();
-    m0.par_chunks_mut(n * d)
-        .zip(m1.par_chunks_mut(m * d))
-        .zip(inputs)
-        .for_each(|((m0h, m1h), (((ah, bh), v0h), v1h))| {
+    scale: f32,
+    out: &mut [f32],
+) {
+    let c = heads * d;
+    assert_eq!(qk.len(), (n + m) * c, "qk is [n + m, heads·d]");
+    assert_eq!(v.len(), (n + m) * c, "v is [n + m, heads·d]");
+    assert_eq!(out.len(), (n + m) * c, "out is [n + m, heads·d]");
+    if n == 0 || m == 0 {
+        // No keys to attend to (the matcher stops before this; PyTorch would give NaN).
+        out.fill(0.0);
+        return;
+    }
+    let (qk0, qk1) = qk.split_at(n * c);
+    let (v0, v1) = v.split_at(n * c);
+    let (o0, o1) = out.split_at_mut(n * c);
+    let m0 = head_blocks(MatMut::from_row_major_slice_mut(o0, n, c), heads, d, n);
+    let m1 = head_blocks(MatMut::from_row_major_slice_mut(o1, m, c), heads, d, m);
+    m0.into_par_iter()
+        .zip(m1)
+        .for_each(|((h, _, mut m0h), (_, _, mut m1h))| {
+            let (ah, bh) = (head(qk0, n, c, h * d, d), head(qk1, m, c, h * d, d));
+            let (v0h, v1h) = (head(v0, n, c, h * d, d), head(v1, m, c, h * d, d));
+            m1h.fill(0.0);
             let rows_max = CROSS_ROWS.min(n);
-            let (mut s, mut e) = (vec![0.0f32; rows_max * m], vec![0.0f32; rows_max * m]);
-            let mut col_max = vec![f32::NEG_INFINITY; m];
-            let mut col_sum = vec![0.0f32; m];
-            for (bi, m0b) in m0h.chunks_mut(CROSS_ROWS * d).enumerate() {
-                let rows = m0b.len() / d;
-                let (s, e) = (&mut s[..rows * m], &mut e[..rows * m]);
-                gemm_nt(s, ah.subrows(bi * CROSS_ROWS, rows), bh);
-                // Columns: raise the running maxima, rescale what was summed under the old ones.
-                let block_max = arch.dispatch(ColumnMax { chunk: s, cols: m });
-                for (j, &bm) in block_max.iter().enumerate() {
-                    if bm > col_max[j] {
-                        let alpha = exp_f32(col_max[j] - bm);
-                        col_max[j] = bm;
-                        col_sum[j] *= alpha;
-                        for v in &mut m1h[j * d..(j + 1) * d] {
-                            *v *= alpha;
+            with_scratch(2 * rows_max * m, |scratch| {
+                let (s, e) = scratch.split_at_mut(rows_max * m);
+                let mut col_max = vec![f32::NEG_INFINITY; m];
+                let mut col_sum = vec![0.0f32; m];
+                let mut r0 = 0;
+                while r0 < n {
+                    let rows = CROSS_ROWS.min(n - r0);
+                    let (s, e) = (&mut s[..rows * m], &mut e[..rows * m]);
+                    gemm_nt(s, ah.subrows(r0, rows), bh);
+                    // One read for the maxima: the rows' are final, the columns' raise the
+                    // running maxima, and what was summed under the old ones is rescaled.
+                    let (row_max, block_max) = row_and_column_max(s, m);
+                    for (j, &bm) in block_max.iter().enumerate() {
+                        if bm > col_max[j] {
+                            let alpha = exp_f32(scale * (col_max[j] - bm));
+                            col_max[j] = bm;
+                            col_sum[j] *= alpha;
+                            for v in m1h.as_mut().row_mut(j).iter_mut() {
+                                *v *= alpha;
+                            }
                         }
                     }
+                    // One read for both exponentials: `e` by columns, `s` in place by rows.
+                    let row_sums =
+                        exp_rows_and_columns(s, e, &row_max, &col_max, scale, &mut col_sum);
+                    let eb = MatRef::from_row_major_slice(e, rows, m).transpose();
+                    gemm(m1h.as_mut(), Accum::Add, eb, v0h.subrows(r0, rows));
+                    let mut m0b = m0h.as_mut().subrows_mut(r0, rows);
+                    let sm = MatRef::from_row_major_slice(s, rows, m);
+                    gemm(m0b.as_mut(), Accum::Replace, sm, v1h);
+                    normalise_rows(m0b, &row_sums);
+                    r0 += rows;
                 }
-                let sums = arch.dispatch(ExpColumns {
-                    dst: e,
-                    src: s,
-                    max: &col_max,
-                });
-                for (z, add) in col_sum.iter_mut().zip(sums) {
-                    *z += add;
-                }
-                let v0b = v0h.subrows(bi * CROSS_ROWS, rows);
-                let m1mat = MatMut::from_row_major_slice_mut(m1h, m, d);
-                let eb = MatRef::from_row_major_slice(e, rows, m).transpose();
-                faer::linalg::matmul::matmul(m1mat, Accum::Add, eb, v0b, 1.0, Par::Seq);
-                // Rows: complete in the block.
-                let row_sums = exp_rows(s, m, 1.0);
-                gemm(m0b, MatRef::from_row_major_slice(s, rows, m), v1h);
-                normalise_rows(m0b, d, &row_sums);
-            }
-            normalise_rows(m1h, d, &col_sum);
+                normalise_rows(m1h, &col_sum);
+            });
         });
-    (m0, m1)
 }
 
 /// Rows of `S` per block of [`cross_attention`] (a 128 × 2048 f32 block is 1 MiB; 32 and 64 rows
@@ -393,6 +320,40 @@ mod tests {
         assert!((f64::from(exp_f32(-86.9)) / f64::from(-86.9f32).exp() - 1.0).abs() < 2.5e-7);
     }
 
+    /// `[heads, n, d]` head-major values as the row-major `[n, heads·d]` layout.
+    fn interleave(x: &[f32], heads: usize, n: usize, d: usize) -> Vec<f32> {
+        let mut out = vec![0.0f32; x.len()];
+        for h in 0..heads {
+            for i in 0..n {
+                out[(i * heads + h) * d..][..d].copy_from_slice(&x[(h * n + i) * d..][..d]);
+            }
+        }
+        out
+    }
+
+    /// Head `h` of a row-major `[rows, heads·d]` result as `[rows, d]`.
+    fn head_of(x: &[f32], heads: usize, d: usize, h: usize) -> Vec<f32> {
+        x.chunks(heads * d)
+            .flat_map(|row| row[h * d..(h + 1) * d].iter().copied())
+            .collect()
+    }
+
+    /// Cross-attention on `[heads, ·, d]` inputs, through the packed layout.
+    fn cross(
+        a: &[f32],
+        b: &[f32],
+        v0: &[f32],
+        v1: &[f32],
+        (heads, n, m, d): (usize, usize, usize, usize),
+        scale: f32,
+    ) -> Vec<f32> {
+        let qk = [interleave(a, heads, n, d), interleave(b, heads, m, d)].concat();
+        let v = [interleave(v0, heads, n, d), interleave(v1, heads, m, d)].concat();
+        let mut out = vec![f32::NAN; qk.len()];
+        cross_attention(&qk, &v, (heads, n, m, d), scale, &mut out);
+        out
+    }
+
     /// Cross-attention's online column softmax when every block raises every column's maximum
     /// far above the last (rows of `a` grow in scale down the image, so the rescaling factors
     /// reach e^-30 and below), and when the largest values come first (nothing to rescale).
@@ -414,13 +375,15 @@ mod tests {
                 })
                 .collect();
             let (b, v0, v1) = (pseudo(m * d, 7), pseudo(n * d, 8), pseudo(m * d, 9));
-            let (m0, m1) = cross_attention(&a, &b, &v0, &v1, (heads, n, m, d));
-            assert_close(&m0, &reference(&a, &b, &v1, n, m, d, 1.0));
-            assert_close(&m1, &reference(&b, &a, &v0, m, n, d, 1.0));
+            let out = cross(&a, &b, &v0, &v1, (heads, n, m, d), 0.8);
+            let (m0, m1) = out.split_at(n * d);
+            assert_close(m0, &reference(&a, &b, &v1, n, m, d, 0.8));
+            assert_close(m1, &reference(&b, &a, &v0, m, n, d, 0.8));
         }
     }
 
-    /// n = 300 query rows: three blocks of `SELF_ROWS`, the last one partial.
+    /// n = 300 query rows: three blocks of `SELF_ROWS`, the last one partial; two heads read
+    /// from and written to the packed layout.
     #[test]
     fn attention_equals_the_definition() {
         let (heads, n, m, d) = (2usize, 300usize, 45usize, 8usize);
@@ -429,16 +392,29 @@ mod tests {
             pseudo(heads * n * d, 2),
             pseudo(heads * n * d, 3),
         );
-        let out = self_attention(&q, &k, &v, (heads, n, d), 0.35);
+        let qkv = [
+            interleave(&q, heads, n, d),
+            interleave(&k, heads, n, d),
+            interleave(&v, heads, n, d),
+        ];
+        let packed: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                qkv.iter()
+                    .flat_map(move |x| x[i * heads * d..(i + 1) * heads * d].iter().copied())
+            })
+            .collect();
+        let mut out = vec![f32::NAN; n * heads * d];
+        self_attention(&packed, (heads, n, d), 0.35, &mut out);
         for h in 0..heads {
             let r = |x: &[f32]| x[h * n * d..(h + 1) * n * d].to_vec();
             assert_close(
-                &out[h * n * d..(h + 1) * n * d],
+                &head_of(&out, heads, d, h),
                 &reference(&r(&q), &r(&k), &r(&v), n, n, d, 0.35),
             );
         }
         let (b, v1) = (pseudo(heads * m * d, 4), pseudo(heads * m * d, 5));
-        let (m0, m1) = cross_attention(&q, &b, &v, &v1, (heads, n, m, d));
+        let out = cross(&q, &b, &v, &v1, (heads, n, m, d), 1.0);
+        let (m0, m1) = out.split_at(n * heads * d);
         for h in 0..heads {
             let (ah, vh) = (
                 &q[h * n * d..(h + 1) * n * d],
@@ -449,11 +425,11 @@ mod tests {
                 &v1[h * m * d..(h + 1) * m * d],
             );
             assert_close(
-                &m0[h * n * d..(h + 1) * n * d],
+                &head_of(m0, heads, d, h),
                 &reference(ah, bh, v1h, n, m, d, 1.0),
             );
             assert_close(
-                &m1[h * m * d..(h + 1) * m * d],
+                &head_of(m1, heads, d, h),
                 &reference(bh, ah, vh, m, n, d, 1.0),
             );
         }
@@ -475,10 +451,13 @@ mod timing {
             let x: Vec<f32> = (0..heads * n * d)
                 .map(|i| ((i * 7919) % 1001) as f32 / 1000.0 - 0.5)
                 .collect();
+            let qk = [x.clone(), x.clone()].concat();
+            let mut out = vec![0.0f32; qk.len()];
             let mut ms: Vec<f64> = (0..15)
                 .map(|_| {
                     let t = std::time::Instant::now();
-                    std::hint::black_box(cross_attention(&x, &x, &x, &x, (heads, n, n, d)));
+                    cross_attention(&qk, &qk, (heads, n, n, d), 1.0, &mut out);
+                    std::hint::black_box(&out);
                     t.elapsed().as_secs_f64() * 1e3
                 })
                 .collect();

@@ -1,126 +1,194 @@
 //! Row-wise pieces of LightGlue's blocks on the host (burn's CPU device), on row-major
-//! `[n, d]` slices: head splitting with the rotary encoding, layer norm and the exact GELU.
+//! `[n, d]` slices: the rotary encoding in place, layer norm and the exact GELU.
 //! They let a whole block run with one download and one upload; the math is the one stated
 //! in `layers.rs`.
 
 use rayon::prelude::*;
 
-use super::attention_cpu::exp_f32;
-use super::layers::{DIM, HEAD_DIM, HEADS};
+use pulp::Simd;
 
-/// Columns `[offset, offset + 256)` of the row-major `[n, stride]` matrix `x` as
-/// `[heads, n, 64]`, each vector multiplied by `scale` and, with `rotary = Some((cos, sin))`
-/// (`[n, 64]` each), rotated: `t·cos + rotate_half(t)·sin` with
-/// `rotate_half(t)₂ᵢ = −t₂ᵢ₊₁`, `rotate_half(t)₂ᵢ₊₁ = t₂ᵢ`.
-pub(crate) fn split_heads(
-    x: &[f32],
-    n: usize,
-    stride: usize,
-    offset: usize,
-    scale: f32,
-    rotary: Option<(&[f32], &[f32])>,
-) -> Vec<f32> {
-    let mut out = vec![0.0f32; HEADS * n * HEAD_DIM];
-    for i in 0..n {
-        let row = &x[i * stride + offset..i * stride + offset + DIM];
-        for h in 0..HEADS {
-            let t = &row[h * HEAD_DIM..(h + 1) * HEAD_DIM];
-            let dst = &mut out[(h * n + i) * HEAD_DIM..(h * n + i + 1) * HEAD_DIM];
-            match rotary {
-                Some((cos, sin)) => {
-                    let (c, s) = (
-                        &cos[i * HEAD_DIM..][..HEAD_DIM],
-                        &sin[i * HEAD_DIM..][..HEAD_DIM],
-                    );
-                    for p in 0..HEAD_DIM / 2 {
-                        let (a, b) = (t[2 * p], t[2 * p + 1]);
-                        dst[2 * p] = (a * c[2 * p] - b * s[2 * p]) * scale;
-                        dst[2 * p + 1] = (b * c[2 * p + 1] + a * s[2 * p + 1]) * scale;
-                    }
-                }
-                None => {
-                    for (d, &v) in dst.iter_mut().zip(t) {
-                        *d = v * scale;
-                    }
+use super::attention_cpu::exp_f32;
+use super::layers::{DIM, HEAD_DIM};
+use super::softmax_cpu::{LaneFn, exp2, map_lanes};
+
+/// In place, the rotary encoding of the queries and keys of a row-major `[n, 3·256]` matrix
+/// `[q | k | v]` (heads of 64 side by side): each head's vector `t` of row `i` becomes
+/// `t·cos + rotate_half(t)·sin` with that row's `(cos, sin)` (`[n, 64]` each),
+/// `rotate_half(t)₂ᵢ = −t₂ᵢ₊₁`, `rotate_half(t)₂ᵢ₊₁ = t₂ᵢ`. Rows in parallel; the values stay
+/// where the attention reads them.
+pub(crate) fn rotate_qk(qkv: &mut [f32], (cos, sin): (&[f32], &[f32])) {
+    qkv.par_chunks_mut(3 * DIM)
+        .zip(cos.par_chunks(HEAD_DIM).zip(sin.par_chunks(HEAD_DIM)))
+        .for_each(|(row, (c, s))| {
+            for t in row[..2 * DIM].chunks_exact_mut(HEAD_DIM) {
+                for p in 0..HEAD_DIM / 2 {
+                    let (a, b) = (t[2 * p], t[2 * p + 1]);
+                    t[2 * p] = a * c[2 * p] - b * s[2 * p];
+                    t[2 * p + 1] = b * c[2 * p + 1] + a * s[2 * p + 1];
                 }
             }
-        }
-    }
-    out
-}
-
-/// `[heads, n, 64]` → row-major `[n, 256]`.
-pub(crate) fn merge_heads(x: &[f32], n: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; n * DIM];
-    for h in 0..HEADS {
-        for i in 0..n {
-            out[i * DIM + h * HEAD_DIM..i * DIM + (h + 1) * HEAD_DIM]
-                .copy_from_slice(&x[(h * n + i) * HEAD_DIM..(h * n + i + 1) * HEAD_DIM]);
-        }
-    }
-    out
+        });
 }
 
 /// In place per row of `d` values: `y = (x − mean) / sqrt(var + 1e-5) · γ + β`, biased
 /// variance (PyTorch's `LayerNorm`), followed by the exact GELU `y·Φ(y)`. Rows in parallel;
-/// each block of rows under `pulp` dispatch so the erf vectorises.
+/// each block of rows in `pulp`'s vector operations ([`norm_row`], [`gelu_simd`]).
 pub(crate) fn layer_norm_gelu(x: &mut [f32], gamma: &[f32], beta: &[f32]) {
     let d = gamma.len();
     x.par_chunks_mut(d * 16).for_each(|rows| {
-        pulp::Arch::new().dispatch(NormGelu { rows, gamma, beta });
+        pulp::Arch::new().dispatch(NormRows {
+            rows,
+            gamma,
+            beta,
+            eps: 1e-5,
+            gelu: true,
+        });
     });
 }
 
-struct NormGelu<'a> {
+/// `(x − mean) / sqrt(var + eps) · γ + β` per row of `x` `[n, C]` (`C = γ.len()`), biased
+/// variance as PyTorch's `LayerNorm`; rows in parallel, each in `pulp`'s vector operations.
+pub fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32) -> Vec<f32> {
+    let d = gamma.len();
+    let mut y = x.to_vec();
+    y.par_chunks_mut(d * 16).for_each(|rows| {
+        pulp::Arch::new().dispatch(NormRows {
+            rows,
+            gamma,
+            beta,
+            eps,
+            gelu: false,
+        });
+    });
+    y
+}
+
+struct NormRows<'a> {
     rows: &'a mut [f32],
     gamma: &'a [f32],
     beta: &'a [f32],
+    eps: f32,
+    gelu: bool,
 }
 
-impl pulp::WithSimd for NormGelu<'_> {
+impl pulp::WithSimd for NormRows<'_> {
     type Output = ();
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        let d = self.gamma.len();
-        for row in self.rows.chunks_mut(d) {
-            let mut mean = 0.0f32;
-            for &v in row.iter() {
-                mean += v;
-            }
-            mean /= d as f32;
-            let mut var = 0.0f32;
-            for &v in row.iter() {
-                var += (v - mean) * (v - mean);
-            }
-            let inv = 1.0 / (var / d as f32 + 1e-5).sqrt();
-            for ((v, &g), &b) in row.iter_mut().zip(self.gamma).zip(self.beta) {
-                let y = (*v - mean) * inv * g + b;
-                *v = 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2));
-            }
+    fn with_simd<S: Simd>(self, simd: S) {
+        for row in self.rows.chunks_mut(self.gamma.len()) {
+            norm_row(simd, row, self.gamma, self.beta, self.eps, self.gelu);
         }
+    }
+}
+
+/// Sum of `v` in four registers of partial sums (a scalar running sum is one dependent
+/// addition per value: 3–4 cycles each).
+#[inline(always)]
+fn sum_simd<S: Simd>(
+    simd: S,
+    v: &[f32],
+    f: impl Fn(S::f32s) -> S::f32s,
+    g: impl Fn(f32) -> f32,
+) -> f32 {
+    let (body, tail) = S::as_simd_f32s(v);
+    let mut acc = [simd.splat_f32s(0.0); 4];
+    let mut quads = body.chunks_exact(4);
+    for q in &mut quads {
+        for t in 0..4 {
+            acc[t] = simd.add_f32s(acc[t], f(q[t]));
+        }
+    }
+    for &x in quads.remainder() {
+        acc[0] = simd.add_f32s(acc[0], f(x));
+    }
+    let acc = simd.add_f32s(simd.add_f32s(acc[0], acc[1]), simd.add_f32s(acc[2], acc[3]));
+    simd.reduce_sum_f32s(acc) + tail.iter().map(|&x| g(x)).sum::<f32>()
+}
+
+/// One row of [`NormRows`]: mean, then the biased variance around it (two passes, as
+/// PyTorch's CPU kernel), then `(x − mean)·inv·γ + β` and optionally the GELU.
+#[inline(always)]
+fn norm_row<S: Simd>(simd: S, row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32, gelu: bool) {
+    let d = row.len() as f32;
+    let mean = sum_simd(simd, row, |v| v, |v| v) / d;
+    let m = simd.splat_f32s(mean);
+    let var = sum_simd(
+        simd,
+        row,
+        |v| {
+            let c = simd.sub_f32s(v, m);
+            simd.mul_f32s(c, c)
+        },
+        |v| (v - mean) * (v - mean),
+    ) / d;
+    let inv = 1.0 / (var + eps).sqrt();
+    let iv = simd.splat_f32s(inv);
+    let (body, tail) = S::as_mut_simd_f32s(row);
+    let (g_body, g_tail) = S::as_simd_f32s(gamma);
+    let (b_body, b_tail) = S::as_simd_f32s(beta);
+    for ((v, &g), &b) in body.iter_mut().zip(g_body).zip(b_body) {
+        let y = simd.mul_add_f32s(simd.mul_f32s(simd.sub_f32s(*v, m), iv), g, b);
+        *v = if gelu { gelu_simd(simd, y) } else { y };
+    }
+    for ((v, &g), &b) in tail.iter_mut().zip(g_tail).zip(b_tail) {
+        let y = (*v - mean) * inv * g + b;
+        *v = if gelu {
+            0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2))
+        } else {
+            y
+        };
     }
 }
 
 /// In place, the exact GELU `x·Φ(x) = x/2·(1 + erf(x/√2))` of every value, in parallel blocks,
-/// each under `pulp` dispatch so the erf vectorises.
+/// each in `pulp`'s vector operations.
 pub fn gelu(x: &mut [f32]) {
-    x.par_chunks_mut(4096).for_each(|chunk| {
-        pulp::Arch::new().dispatch(Gelu { chunk });
-    });
+    x.par_chunks_mut(4096).for_each(map_lanes::<GeluFn>);
 }
 
-struct Gelu<'a> {
-    chunk: &'a mut [f32],
-}
+struct GeluFn;
 
-impl pulp::WithSimd for Gelu<'_> {
-    type Output = ();
+impl LaneFn for GeluFn {
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        for v in self.chunk.iter_mut() {
-            *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
-        }
+    fn apply<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
+        gelu_simd(simd, x)
     }
+}
+
+/// `x/2·(1 + erf(x/√2))` on a register.
+#[inline(always)]
+fn gelu_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
+    let e = erf_simd(
+        simd,
+        simd.mul_f32s(x, simd.splat_f32s(std::f32::consts::FRAC_1_SQRT_2)),
+    );
+    simd.mul_f32s(
+        simd.mul_f32s(simd.splat_f32s(0.5), x),
+        simd.add_f32s(simd.splat_f32s(1.0), e),
+    )
+}
+
+/// [`erf`] on a register: the same formula in fused multiply–adds, `e^{−x²}` by
+/// [`exp2`] of `−x²·log₂e`, the sign copied from `x` by its bit.
+#[inline(always)]
+pub(crate) fn erf_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
+    let sp = |v: f32| simd.splat_f32s(v);
+    let bits = simd.transmute_u32s_f32s(x);
+    let sign = simd.and_u32s(bits, simd.splat_u32s(0x8000_0000));
+    let a = simd.transmute_f32s_u32s(simd.and_u32s(bits, simd.splat_u32s(0x7fff_ffff)));
+    let t = simd.div_f32s(sp(1.0), simd.mul_add_f32s(a, sp(0.327_591_1), sp(1.0)));
+    let mut p = sp(1.061_405_4);
+    p = simd.mul_add_f32s(p, t, sp(-1.453_152));
+    p = simd.mul_add_f32s(p, t, sp(1.421_413_8));
+    p = simd.mul_add_f32s(p, t, sp(-0.284_496_72));
+    p = simd.mul_add_f32s(p, t, sp(0.254_829_6));
+    let p = simd.mul_f32s(p, t);
+    let e = exp2(
+        simd,
+        simd.mul_f32s(simd.mul_f32s(a, a), sp(-std::f32::consts::LOG2_E)),
+    );
+    let y = simd.negate_mul_add_f32s(p, e, sp(1.0));
+    simd.transmute_f32s_u32s(simd.or_u32s(simd.transmute_u32s_f32s(y), sign))
 }
 
 /// `erf` as PyTorch's vectorised CPU kernel computes it (Abramowitz & Stegun 7.1.26:
@@ -138,6 +206,7 @@ pub fn erf(x: f32) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    use super::super::layers::HEADS;
     use super::*;
 
     /// Against erf's series: A&S 7.1.26's published bound (1.5e-7) plus the f32 rounding of `1 − t·P(t)·e^{−x²}` (≤ 5 ulp of 1).
@@ -147,6 +216,80 @@ mod tests {
             let x = i as f64 / 1000.0;
             let err = (f64::from(erf(x as f32)) - libm_erf(x)).abs();
             assert!(err < 6e-7, "erf({x}): error {err:e}");
+        }
+    }
+
+    struct ErfFn;
+
+    impl LaneFn for ErfFn {
+        #[inline(always)]
+        fn apply<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
+            erf_simd(simd, x)
+        }
+    }
+
+    /// The vector erf against the series, with the scalar one's bound plus exp2's 2.5e-7
+    /// relative error on `t·P(t)·e^{−x²}` (≤ 0.26); −0 keeps its sign.
+    #[test]
+    fn vector_erf_is_within_the_published_bound() {
+        let mut x: Vec<f32> = (-4000..=4000).map(|i| i as f32 / 1000.0).collect();
+        x.push(-0.0);
+        let mut y = x.clone();
+        map_lanes::<ErfFn>(&mut y);
+        for (&x, &y) in x.iter().zip(&y) {
+            let err = (f64::from(y) - libm_erf(f64::from(x))).abs();
+            assert!(err < 6e-7 + 0.26 * 2.5e-7, "erf({x}): error {err:e}");
+        }
+        let at_neg_zero = y[y.len() - 1];
+        assert!(
+            at_neg_zero.is_sign_negative() && at_neg_zero.abs() < 1e-6,
+            "{at_neg_zero}"
+        );
+    }
+
+    /// LayerNorm + GELU and plain LayerNorm against the definition in f64, on rows whose length
+    /// leaves a tail after the SIMD registers, with an offset that a one-pass variance would
+    /// lose precision on.
+    #[test]
+    fn layer_norm_and_gelu_follow_the_definition() {
+        let (n, d) = (5usize, 45usize);
+        let x: Vec<f32> = (0..n * d)
+            .map(|i| 100.0 + ((i * 37) % 23) as f32 * 0.25 - 2.0)
+            .collect();
+        let gamma: Vec<f32> = (0..d).map(|j| 0.5 + j as f32 * 0.01).collect();
+        let beta: Vec<f32> = (0..d).map(|j| j as f32 * 0.02 - 0.3).collect();
+        let plain = layer_norm(&x, &gamma, &beta, 1e-6);
+        let mut fused = x.clone();
+        layer_norm_gelu(&mut fused, &gamma, &beta);
+        let mut g = plain.clone();
+        gelu(&mut g);
+        for i in 0..n {
+            let row: Vec<f64> = x[i * d..(i + 1) * d]
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect();
+            let mean = row.iter().sum::<f64>() / d as f64;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d as f64;
+            for j in 0..d {
+                let z = (row[j] - mean) / var.sqrt();
+                let norm = |eps: f64| {
+                    (row[j] - mean) / (var + eps).sqrt() * f64::from(gamma[j]) + f64::from(beta[j])
+                };
+                let gelu_of = |y: f64| 0.5 * y * (1.0 + libm_erf(y / 2f64.sqrt()));
+                let k = i * d + j;
+                assert!(
+                    (f64::from(plain[k]) - norm(1e-6)).abs() < 2e-5 * (1.0 + z.abs()),
+                    "norm {k}"
+                );
+                assert!(
+                    (f64::from(fused[k]) - gelu_of(norm(1e-5))).abs() < 3e-5 * (1.0 + z.abs()),
+                    "fused {k}"
+                );
+                assert!(
+                    (f64::from(g[k]) - gelu_of(f64::from(plain[k]))).abs() < 1e-6 * (1.0 + z.abs()),
+                    "gelu {k}"
+                );
+            }
         }
     }
 
@@ -161,32 +304,33 @@ mod tests {
     }
 
     #[test]
-    fn rotary_split_and_merge_follow_the_definition() {
+    fn rotary_encoding_of_queries_and_keys_follows_the_definition() {
         let n = 3;
-        let x: Vec<f32> = (0..n * 2 * DIM).map(|i| (i % 17) as f32 - 8.0).collect();
+        let x: Vec<f32> = (0..n * 3 * DIM).map(|i| (i % 17) as f32 - 8.0).collect();
         let cos: Vec<f32> = (0..n * HEAD_DIM)
             .map(|i| ((i % 5) as f32 * 0.3).cos())
             .collect();
         let sin: Vec<f32> = (0..n * HEAD_DIM)
             .map(|i| ((i % 5) as f32 * 0.3).sin())
             .collect();
-        let heads = split_heads(&x, n, 2 * DIM, DIM, 0.5, Some((&cos, &sin)));
+        let mut y = x.clone();
+        rotate_qk(&mut y, (&cos, &sin));
         for i in 0..n {
-            for h in 0..HEADS {
-                for d in 0..HEAD_DIM {
-                    let t = |k: usize| x[i * 2 * DIM + DIM + h * HEAD_DIM + k];
-                    let rot = if d % 2 == 0 { -t(d + 1) } else { t(d - 1) };
-                    let want = (t(d) * cos[i * HEAD_DIM + d] + rot * sin[i * HEAD_DIM + d]) * 0.5;
-                    assert!((heads[(h * n + i) * HEAD_DIM + d] - want).abs() < 1e-5);
+            for part in 0..2 {
+                for h in 0..HEADS {
+                    for d in 0..HEAD_DIM {
+                        let t = |k: usize| x[i * 3 * DIM + part * DIM + h * HEAD_DIM + k];
+                        let rot = if d % 2 == 0 { -t(d + 1) } else { t(d - 1) };
+                        let want = t(d) * cos[i * HEAD_DIM + d] + rot * sin[i * HEAD_DIM + d];
+                        let got = y[i * 3 * DIM + part * DIM + h * HEAD_DIM + d];
+                        assert!((got - want).abs() < 1e-5, "{i} {part} {h} {d}");
+                    }
                 }
             }
-        }
-        let plain = split_heads(&x, n, 2 * DIM, DIM, 1.0, None);
-        let merged = merge_heads(&plain, n);
-        for i in 0..n {
+            // The values are not encoded.
             assert_eq!(
-                &merged[i * DIM..(i + 1) * DIM],
-                &x[i * 2 * DIM + DIM..(i + 1) * 2 * DIM]
+                &y[i * 3 * DIM + 2 * DIM..(i + 1) * 3 * DIM],
+                &x[i * 3 * DIM + 2 * DIM..(i + 1) * 3 * DIM]
             );
         }
     }

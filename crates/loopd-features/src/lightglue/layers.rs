@@ -190,18 +190,17 @@ impl SelfBlock {
     ) -> (Vec<f32>, Vec<f32>) {
         let (n0, n1) = (x0.len() / DIM, x1.len() / DIM);
         let x = [x0, x1].concat();
-        let qkv = host_linear(&self.wqkv, &x);
-        let (qkv0, qkv1) = qkv.split_at(n0 * 3 * DIM);
+        let mut qkv = host_linear(&self.wqkv, &x);
+        let (qkv0, qkv1) = qkv.split_at_mut(n0 * 3 * DIM);
         let scale = (HEAD_DIM as f32).powf(-0.5);
-        let attend = |qkv: &[f32], n: usize, rotary: (&[f32], &[f32])| {
-            let q = host_ops::split_heads(qkv, n, 3 * DIM, 0, 1.0, Some(rotary));
-            let k = host_ops::split_heads(qkv, n, 3 * DIM, DIM, 1.0, Some(rotary));
-            let v = host_ops::split_heads(qkv, n, 3 * DIM, 2 * DIM, 1.0, None);
-            let heads = attention_cpu::self_attention(&q, &k, &v, (HEADS, n, HEAD_DIM), scale);
-            host_ops::merge_heads(&heads, n)
+        let mut heads = vec![0.0f32; (n0 + n1) * DIM];
+        let (h0, h1) = heads.split_at_mut(n0 * DIM);
+        let attend = |qkv: &mut [f32], n: usize, rotary: (&[f32], &[f32]), out: &mut [f32]| {
+            host_ops::rotate_qk(qkv, rotary);
+            attention_cpu::self_attention(qkv, (HEADS, n, HEAD_DIM), scale, out);
         };
-        let (h0, h1) = rayon::join(|| attend(qkv0, n0, r0), || attend(qkv1, n1, r1));
-        let message = host_linear(&self.out_proj, &[h0, h1].concat());
+        rayon::join(|| attend(qkv0, n0, r0, h0), || attend(qkv1, n1, r1, h1));
+        let message = host_linear(&self.out_proj, &heads);
         split_rows(self.ffn.residual_host(&x, &message), n0)
     }
 }
@@ -275,18 +274,12 @@ impl CrossBlock {
     /// linear layers and the FFN run once on the stacked rows of both images.
     pub(crate) fn forward_host(&self, x0: &[f32], x1: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let (n, m) = (x0.len() / DIM, x1.len() / DIM);
-        let s = (HEAD_DIM as f32).powf(-0.25);
         let x = [x0, x1].concat();
         let (qk, v) = (host_linear(&self.to_qk, &x), host_linear(&self.to_v, &x));
-        let heads = |y: &[f32], rows: usize, scale: f32| {
-            host_ops::split_heads(y, rows, DIM, 0, scale, None)
-        };
-        let (qk0, qk1) = qk.split_at(n * DIM);
-        let (vv0, vv1) = v.split_at(n * DIM);
-        let (a, b) = (heads(qk0, n, s), heads(qk1, m, s));
-        let (v0, v1) = (heads(vv0, n, 1.0), heads(vv1, m, 1.0));
-        let (m0, m1) = attention_cpu::cross_attention(&a, &b, &v0, &v1, (HEADS, n, m, HEAD_DIM));
-        let message = [host_ops::merge_heads(&m0, n), host_ops::merge_heads(&m1, m)].concat();
+        // Both sides scaled by d^-¼ in the reference: the similarity by d^-½.
+        let scale = (HEAD_DIM as f32).powf(-0.5);
+        let mut message = vec![0.0f32; (n + m) * DIM];
+        attention_cpu::cross_attention(&qk, &v, (HEADS, n, m, HEAD_DIM), scale, &mut message);
         let message = host_linear(&self.to_out, &message);
         split_rows(self.ffn.residual_host(&x, &message), n)
     }

@@ -14,6 +14,7 @@ pub mod assign;
 pub(crate) mod attention_cpu;
 pub(crate) mod host_ops;
 pub mod layers;
+mod softmax_cpu;
 mod tokens;
 
 use std::path::Path;
@@ -287,8 +288,13 @@ impl LightGlue {
             });
         }
         let (k0, k1) = (ind0.len(), ind1.len());
-        let p = self.assignment[last]
-            .log_scores(d0.into_tensor(&self.device), d1.into_tensor(&self.device))?;
+        let assignment = &self.assignment[last];
+        let p = match (d0.host_x(), d1.host_x()) {
+            (Some(x0), Some(x1)) => assignment.log_scores_host(x0, x1),
+            _ => {
+                assignment.log_scores(d0.into_tensor(&self.device), d1.into_tensor(&self.device))?
+            }
+        };
         let found = filter_matches(&p, k0, k1, config.filter_threshold);
         let pairs = found
             .iter()

@@ -171,6 +171,14 @@ impl Tokens {
         }
     }
 
+    /// The descriptors `[n, 256]` when the tokens are on the host.
+    pub(crate) fn host_x(&self) -> Option<&[f32]> {
+        match self {
+            Self::Host { x, .. } => Some(x),
+            Self::Device { .. } => None,
+        }
+    }
+
     /// The descriptors as a tensor on `device`.
     pub(crate) fn into_tensor(self, device: &Device) -> Tensor<2> {
         match self {

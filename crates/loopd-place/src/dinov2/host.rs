@@ -9,7 +9,7 @@
 //! burn-flex runs the same block with a pass over memory per elementwise operation and a
 //! single-threaded matmul; here each row is normalised, activated and added in one pass.
 
-use loopd_features::host_kernels::{exp_f32, gelu, linear, self_attention};
+use loopd_features::host_kernels::{exp_f32, gelu, layer_norm, linear, self_attention};
 use rayon::prelude::*;
 
 use crate::dinov2::config::{DinoV2Config, FfnKind};
@@ -49,25 +49,10 @@ impl HostNorm {
         }
     }
 
-    /// `(x − mean) / √(var + eps) · γ + β` per row of `x` `[n, C]`, rows in parallel.
+    /// `(x − mean) / √(var + eps) · γ + β` per row of `x` `[n, C]`, rows in parallel
+    /// (loopd-features' vectorised host kernel).
     pub(crate) fn forward(&self, x: &[f32], eps: f32) -> Vec<f32> {
-        let c = self.gamma.len();
-        let mut y = vec![0.0f32; x.len()];
-        y.par_chunks_mut(c * 8)
-            .zip(x.par_chunks(c * 8))
-            .for_each(|(yr, xr)| {
-                for (yrow, xrow) in yr.chunks_mut(c).zip(xr.chunks(c)) {
-                    let mean = xrow.iter().sum::<f32>() / c as f32;
-                    let var = xrow.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
-                    let inv = 1.0 / (var + eps).sqrt();
-                    for (((o, &v), &g), &b) in
-                        yrow.iter_mut().zip(xrow).zip(&self.gamma).zip(&self.beta)
-                    {
-                        *o = (v - mean) * inv * g + b;
-                    }
-                }
-            });
-        y
+        layer_norm(x, &self.gamma, &self.beta, eps)
     }
 }
 
@@ -110,27 +95,10 @@ impl HostBlockParams {
         let heads = cfg.num_heads;
         let hd = cfg.head_dim();
         let qkv = self.qkv(x, cfg);
-        // [n, 3C] → q, k, v as [heads, n, hd].
-        let split = |part: usize| {
-            let mut out = vec![0.0f32; n * c];
-            out.par_chunks_mut(n * hd).enumerate().for_each(|(h, dst)| {
-                for (i, row) in dst.chunks_mut(hd).enumerate() {
-                    let off = i * 3 * c + part * c + h * hd;
-                    row.copy_from_slice(&qkv[off..off + hd]);
-                }
-            });
-            out
-        };
-        let (q, k, v) = (split(0), split(1), split(2));
-        drop(qkv);
-        let a = self_attention(&q, &k, &v, (heads, n, hd), 1.0 / (hd as f32).sqrt());
+        // The attention reads the heads from `[n, 3C]` and writes them side by side.
         let mut merged = vec![0.0f32; n * c];
-        merged.par_chunks_mut(c).enumerate().for_each(|(i, row)| {
-            for h in 0..heads {
-                row[h * hd..(h + 1) * hd]
-                    .copy_from_slice(&a[(h * n + i) * hd..(h * n + i + 1) * hd]);
-            }
-        });
+        self_attention(&qkv, (heads, n, hd), 1.0 / (hd as f32).sqrt(), &mut merged);
+        drop(qkv);
         let p = self.proj.forward(&merged);
         add_scaled(x, &p, &self.ls1);
         let h = self.norm2.forward(x, cfg.layer_norm_eps as f32);
