@@ -59,9 +59,7 @@ impl Assignment {
         let p = log_softmax(sim.clone(), 1) + log_softmax(sim, 0) + z0 + z1;
         download(p)
     }
-}
 
-impl Assignment {
     /// [`Assignment::log_scores`] on row-major host descriptors `x0` `[m, 256]`, `x1`
     /// `[n, 256]` (CPU device only): both projections in one linear layer, `S` as one faer
     /// GEMM on all threads, and the two log-softmaxes as `log_softmax_rows(S)ᵢⱼ = Sᵢⱼ − rᵢ −

@@ -7,7 +7,6 @@ use rayon::prelude::*;
 
 use pulp::Simd;
 
-use super::attention_cpu::exp_f32;
 use super::layers::{DIM, HEAD_DIM};
 use super::softmax_cpu::{LaneFn, exp2, map_lanes};
 
@@ -130,13 +129,15 @@ fn norm_row<S: Simd>(simd: S, row: &mut [f32], gamma: &[f32], beta: &[f32], eps:
         let y = simd.mul_add_f32s(simd.mul_f32s(simd.sub_f32s(*v, m), iv), g, b);
         *v = if gelu { gelu_simd(simd, y) } else { y };
     }
-    for ((v, &g), &b) in tail.iter_mut().zip(g_tail).zip(b_tail) {
-        let y = (*v - mean) * inv * g + b;
-        *v = if gelu {
-            0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2))
-        } else {
-            y
-        };
+    if !tail.is_empty() {
+        // The same path through partial loads; the padding lanes are never stored.
+        let (g, b) = (
+            simd.partial_load_f32s(g_tail),
+            simd.partial_load_f32s(b_tail),
+        );
+        let v = simd.partial_load_f32s(tail);
+        let y = simd.mul_add_f32s(simd.mul_f32s(simd.sub_f32s(v, m), iv), g, b);
+        simd.partial_store_f32s(tail, if gelu { gelu_simd(simd, y) } else { y });
     }
 }
 
@@ -168,8 +169,10 @@ fn gelu_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
     )
 }
 
-/// [`erf`] on a register: the same formula in fused multiply–adds, `e^{−x²}` by
-/// [`exp2`] of `−x²·log₂e`, the sign copied from `x` by its bit.
+/// `erf` on a register as PyTorch's vectorised CPU kernel computes it (Abramowitz & Stegun
+/// 7.1.26: `erf(x) = sign(x)·(1 − t·P(t)·e^{−x²})`, `t = 1 / (1 + 0.3275911·|x|)`; absolute
+/// error ≤ 1.5e-7), in fused multiply–adds, `e^{−x²}` by [`exp2`] of `−x²·log₂e`, the sign
+/// copied from `x` by its bit.
 #[inline(always)]
 pub(crate) fn erf_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
     let sp = |v: f32| simd.splat_f32s(v);
@@ -191,33 +194,10 @@ pub(crate) fn erf_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
     simd.transmute_f32s_u32s(simd.or_u32s(simd.transmute_u32s_f32s(y), sign))
 }
 
-/// `erf` as PyTorch's vectorised CPU kernel computes it (Abramowitz & Stegun 7.1.26:
-/// `erf(x) = sign(x)·(1 − t·P(t)·e^{−x²})`, `t = 1 / (1 + 0.3275911·|x|)`; absolute error
-/// ≤ 1.5e-7).
-#[inline(always)]
-pub fn erf(x: f32) -> f32 {
-    let a = x.abs();
-    let t = 1.0 / (1.0 + 0.327_591_1 * a);
-    let p = ((((1.061_405_4 * t - 1.453_152) * t + 1.421_413_8) * t - 0.284_496_72) * t
-        + 0.254_829_6)
-        * t;
-    (1.0 - p * exp_f32(-a * a)).copysign(x)
-}
-
 #[cfg(test)]
 mod tests {
     use super::super::layers::HEADS;
     use super::*;
-
-    /// Against erf's series: A&S 7.1.26's published bound (1.5e-7) plus the f32 rounding of `1 − t·P(t)·e^{−x²}` (≤ 5 ulp of 1).
-    #[test]
-    fn erf_is_within_the_published_bound() {
-        for i in -4000..=4000 {
-            let x = i as f64 / 1000.0;
-            let err = (f64::from(erf(x as f32)) - libm_erf(x)).abs();
-            assert!(err < 6e-7, "erf({x}): error {err:e}");
-        }
-    }
 
     struct ErfFn;
 
@@ -228,8 +208,9 @@ mod tests {
         }
     }
 
-    /// The vector erf against the series, with the scalar one's bound plus exp2's 2.5e-7
-    /// relative error on `t·P(t)·e^{−x²}` (≤ 0.26); −0 keeps its sign.
+    /// The vector erf against the series: A&S 7.1.26's published bound (1.5e-7) plus the f32
+    /// rounding of `1 − t·P(t)·e^{−x²}` (≤ 5 ulp of 1), plus exp2's 2.5e-7 relative error on
+    /// `t·P(t)·e^{−x²}` (≤ 0.26); −0 keeps its sign.
     #[test]
     fn vector_erf_is_within_the_published_bound() {
         let mut x: Vec<f32> = (-4000..=4000).map(|i| i as f32 / 1000.0).collect();

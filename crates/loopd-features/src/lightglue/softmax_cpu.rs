@@ -309,18 +309,17 @@ impl pulp::WithSimd for ExpSums<'_> {
             }
             let mut sum = simd.reduce_sum_f32s(acc);
             if !tail.is_empty() {
+                // Stored to the stack so that the padding lanes (exp of −max, not 0) are not summed.
+                let mut buf = [0.0f32; 16];
+                let buf = &mut buf[..tail.len()];
                 let v = simd.partial_load_f32s(tail);
-                let mut ec = vec![0.0f32; tail.len()];
-                simd.partial_store_f32s(
-                    &mut ec,
-                    exp_shifted(simd, v, simd.partial_load_f32s(mc_tail), la),
-                );
-                for (z, x) in z_tail.iter_mut().zip(ec) {
+                let ec = exp_shifted(simd, v, simd.partial_load_f32s(mc_tail), la);
+                simd.partial_store_f32s(buf, ec);
+                for (z, &x) in z_tail.iter_mut().zip(buf.iter()) {
                     *z += x;
                 }
-                let mut er = vec![0.0f32; tail.len()];
-                simd.partial_store_f32s(&mut er, exp_shifted(simd, v, mr, la));
-                sum += er.iter().sum::<f32>();
+                simd.partial_store_f32s(buf, exp_shifted(simd, v, mr, la));
+                sum += buf.iter().sum::<f32>();
             }
             row_sums.push(sum);
         }
