@@ -72,8 +72,11 @@ fn disk_flops(w: usize, h: usize) -> f64 {
         .sum()
 }
 
-/// LightGlue matmul FLOPs with the points active at each layer (from the prune counters).
-fn lightglue_flops(prune0: &[u8], prune1: &[u8], layers: usize) -> f64 {
+/// LightGlue matmul FLOPs with the points active at each layer (from the prune counters), as
+/// the reference runs them; with `folded`, less the message projections (`out_proj`, `to_out`:
+/// 2·256² per point and block) that loopd's host path folds into the FFN's first layer.
+fn lightglue_flops(prune0: &[u8], prune1: &[u8], layers: usize, folded: bool) -> f64 {
+    let projection = if folded { 0.0 } else { 1.0 };
     let d = 256.0;
     let active = |p: &[u8], i: usize| p.iter().filter(|&&c| usize::from(c) > i).count() as f64;
     let (m, n) = (prune0.len() as f64, prune1.len() as f64);
@@ -85,11 +88,11 @@ fn lightglue_flops(prune0: &[u8], prune1: &[u8], layers: usize) -> f64 {
         for x in [n0, n1] {
             f += 2.0 * x * d * 3.0 * d
                 + 4.0 * x * x * d
-                + 2.0 * x * d * d
+                + 2.0 * x * d * d * projection
                 + 2.0 * x * (2.0 * d) * (2.0 * d)
                 + 2.0 * x * 2.0 * d * d;
         }
-        f += 2.0 * (n0 + n1) * d * d * 3.0 + 6.0 * n0 * n1 * d;
+        f += 2.0 * (n0 + n1) * d * d * (2.0 + projection) + 6.0 * n0 * n1 * d;
         f += 2.0 * (n0 + n1) * ((2.0 * d) * (2.0 * d) + 2.0 * d * d);
     }
     f + 2.0 * (n0 + n1) * d * d + 2.0 * n0 * n1 * d
@@ -179,7 +182,8 @@ fn main() -> anyhow::Result<()> {
             t,
             m.layers_run,
             m.pairs.len(),
-            lightglue_flops(&m.prune0, &m.prune1, m.layers_run),
+            lightglue_flops(&m.prune0, &m.prune1, m.layers_run, false),
+            lightglue_flops(&m.prune0, &m.prune1, m.layers_run, true),
         ));
     }
     let rust_peak = peak_rss_mib();
@@ -232,7 +236,7 @@ fn main() -> anyhow::Result<()> {
             );
         }
     }
-    for (i, (k, t, layers, nm, f)) in rust_lg.iter().enumerate() {
+    for (i, (k, t, layers, nm, f, _)) in rust_lg.iter().enumerate() {
         let e = &py["lightglue"][i];
         let tp = e["seconds"].as_f64().unwrap_or(f64::NAN);
         println!(
@@ -248,6 +252,22 @@ fn main() -> anyhow::Result<()> {
     println!(
         "| peak RSS (MiB) | {rust_peak:.0} (after DISK {after_disk:.0}) | {pp:.0} | {:.2} | | | | |",
         rust_peak / pp
+    );
+    let own: Vec<String> = rust_lg
+        .iter()
+        .map(|(k, t, _, _, f, run)| {
+            format!(
+                "{k}: {:.1} of {:.1} GFLOP, Rust/roofline {:.2}",
+                run / 1e9,
+                f / 1e9,
+                t / (run / rate)
+            )
+        })
+        .collect();
+    println!(
+        "\nLightGlue's GFLOP and roofline above are the reference's work. loopd folds each block's \
+         message projection into its FFN and runs less; against its own FLOPs: {}.",
+        own.join("; ")
     );
     Ok(())
 }

@@ -114,6 +114,21 @@ impl Linear {
         let (w, b) = self.host.as_ref()?;
         Some(linear(x, w, b))
     }
+
+    /// [`Linear::forward_host`] on the first `in` columns of the row-major `x` whose rows are
+    /// `ld ≥ in` values apart.
+    pub(crate) fn forward_host_strided(&self, x: &[f32], ld: usize) -> Option<Vec<f32>> {
+        let (w, b) = self.host.as_ref()?;
+        Some(linear_strided(x, ld, w, b))
+    }
+
+    /// The host weights: `W` as row-major `[in, out]` and the bias `[out]` (zeros when the layer
+    /// has none); `None` off the CPU device.
+    pub(crate) fn host_weights(&self) -> Option<(&[f32], &[f32])> {
+        self.host
+            .as_ref()
+            .map(|(w, b)| (w.as_slice(), b.as_slice()))
+    }
 }
 
 /// `y = b + x W` on the host for row-major `x` `[n, in]`, `W` `[in, out]` and `b` `[out]`, as faer
@@ -126,20 +141,30 @@ impl Linear {
 /// thread. Larger weights (DINOv2 B/14's 768 ↔ 3072, 9 MiB) keep faer's split, which packs
 /// `W` once: splitting 530 × 3072 → 768 was 8 % slower.
 pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+    linear_strided(x, w.len() / b.len(), w, b)
+}
+
+/// [`linear`] on the first `in` columns of `x`, whose `n` rows are `ld ≥ in` values apart
+/// (`x.len() = n·ld`).
+pub(crate) fn linear_strided(x: &[f32], ld: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
     use rayon::prelude::*;
     let (n_out, n_in) = (b.len(), w.len() / b.len());
-    let n = x.len() / n_in;
+    assert!(
+        ld >= n_in && x.len().is_multiple_of(ld),
+        "x is [n, ld ≥ in]"
+    );
+    let n = x.len() / ld;
     // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
     let mut y: Vec<f32> = Vec::with_capacity(n * n_out);
     for _ in 0..n {
         y.extend_from_slice(b);
     }
     let gemm = |y: &mut [f32], x: &[f32], par| {
-        let rows = x.len() / n_in;
+        let rows = x.len() / ld;
         faer::linalg::matmul::matmul(
             faer::MatMut::from_row_major_slice_mut(y, rows, n_out),
             faer::Accum::Add,
-            faer::MatRef::from_row_major_slice(x, rows, n_in),
+            faer::MatRef::from_row_major_slice_with_stride(x, rows, n_in, ld),
             faer::MatRef::from_row_major_slice(w, n_in, n_out),
             1.0,
             par,
@@ -149,7 +174,7 @@ pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
     if n_in * n_out <= SPLIT_MAX_WEIGHTS && threads > 1 && n >= threads * SPLIT_MIN_ROWS {
         let rows = n.div_ceil(threads);
         y.par_chunks_mut(rows * n_out)
-            .zip(x.par_chunks(rows * n_in))
+            .zip(x.par_chunks(rows * ld))
             .for_each(|(y, x)| gemm(y, x, faer::Par::Seq));
     } else {
         gemm(&mut y, x, faer::Par::rayon(0));

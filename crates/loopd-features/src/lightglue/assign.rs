@@ -92,7 +92,7 @@ impl Assignment {
         let block = ROWS_PER_TASK * n;
         let maxima: Vec<(Vec<f32>, Vec<f32>)> = sim
             .par_chunks(block)
-            .map(|b| row_and_column_max(b, n))
+            .map(|b| row_and_column_max(b, n, n))
             .collect();
         let row_max: Vec<f32> = maxima.iter().flat_map(|(r, _)| r.iter().copied()).collect();
         let mut col_max = vec![f32::NEG_INFINITY; n];

@@ -25,10 +25,25 @@ fn head(x: &[f32], n: usize, stride: usize, offset: usize, d: usize) -> MatRef<'
     MatRef::from_row_major_slice_with_stride(&x[offset..], n, d, stride)
 }
 
-/// `dst = lhs · rhsᵀ` (row-major `n × m`), on the calling thread.
-fn gemm_nt(dst: &mut [f32], lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+/// The row-major `nrows × ncols` view of `slice` whose rows are `ld ≥ ncols` values apart.
+///
+/// Made as the transpose of a column-major view: faer 0.24.4's
+/// `MatMut::from_row_major_slice_with_stride_mut` checks the row-major bounds but builds a
+/// column-major view (row stride 1), which writes outside them (faer-rs pull request #267,
+/// open). `MatRef::from_row_major_slice_with_stride` is right and stays in use.
+pub(crate) fn row_major_mut(
+    slice: &mut [f32],
+    nrows: usize,
+    ncols: usize,
+    ld: usize,
+) -> MatMut<'_, f32> {
+    MatMut::from_column_major_slice_with_stride_mut(slice, ncols, nrows, ld).transpose_mut()
+}
+
+/// `dst = lhs · rhsᵀ` (row-major `n × m`, row stride `ld`), on the calling thread.
+fn gemm_nt(dst: &mut [f32], ld: usize, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
     let (n, m) = (lhs.nrows(), rhs.nrows());
-    let dst = MatMut::from_row_major_slice_mut(dst, n, m);
+    let dst = row_major_mut(dst, n, m, ld);
     faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs.transpose(), 1.0, Par::Seq);
 }
 
@@ -108,26 +123,37 @@ fn normalise_rows(mut out: MatMut<'_, f32>, sums: &[f32]) {
 
 /// Self-attention of `qkv` (row-major `[n, 3·heads·d]`, columns `[q | k | v]`, each the heads
 /// side by side) into `out` (row-major `[n, heads·d]`, the heads side by side).
-pub fn self_attention(
+pub fn self_attention(qkv: &[f32], dims: (usize, usize, usize), scale: f32, out: &mut [f32]) {
+    let (heads, n, d) = dims;
+    assert_eq!(out.len(), n * heads * d, "out is [n, heads·d]");
+    self_attention_into(
+        qkv,
+        dims,
+        scale,
+        MatMut::from_row_major_slice_mut(out, n, heads * d),
+    );
+}
+
+/// [`self_attention`] into a view `out` `[n, heads·d]` with any strides.
+pub(crate) fn self_attention_into(
     qkv: &[f32],
     (heads, n, d): (usize, usize, usize),
     scale: f32,
-    out: &mut [f32],
+    out: MatMut<'_, f32>,
 ) {
     let c = heads * d;
     assert_eq!(qkv.len(), n * 3 * c, "qkv is [n, 3·heads·d]");
-    assert_eq!(out.len(), n * c, "out is [n, heads·d]");
+    assert_eq!((out.nrows(), out.ncols()), (n, c), "out is [n, heads·d]");
     if n == 0 {
         return;
     }
     let part = |p: usize, h: usize| head(qkv, n, 3 * c, p * c + h * d, d);
-    let out = MatMut::from_row_major_slice_mut(out, n, c);
     head_blocks(out, heads, d, SELF_ROWS)
         .into_par_iter()
         .for_each(|(h, r0, mut ob)| {
             let rows = ob.nrows();
             with_scratch(rows * n, |s| {
-                gemm_nt(s, part(0, h).subrows(r0, rows), part(1, h));
+                gemm_nt(s, n, part(0, h).subrows(r0, rows), part(1, h));
                 let sums = exp_rows(s, n, scale);
                 let sm = MatRef::from_row_major_slice(s, rows, n);
                 gemm(ob.as_mut(), Accum::Replace, sm, part(2, h));
@@ -159,7 +185,8 @@ const SELF_ROWS: usize = 128;
 
 /// Cross-attention between image 0's `n` and image 1's `m` points, heads in parallel. `qk` and
 /// `v` are row-major `[n + m, heads·d]` (image 0's rows, then image 1's; the heads side by
-/// side), and so is `out`: `m₀` in its first `n` rows, `m₁` in the others. The similarity is
+/// side), and `out` is `[n + m, heads·d]` (any strides): `m₀` in its first `n` rows, `m₁` in
+/// the others. The similarity is
 /// `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`; here the product is scaled inside
 /// the exponential, which PyTorch's result equals up to rounding).
 ///
@@ -176,12 +203,16 @@ pub(crate) fn cross_attention(
     v: &[f32],
     (heads, n, m, d): (usize, usize, usize, usize),
     scale: f32,
-    out: &mut [f32],
+    mut out: MatMut<'_, f32>,
 ) {
     let c = heads * d;
     assert_eq!(qk.len(), (n + m) * c, "qk is [n + m, heads·d]");
     assert_eq!(v.len(), (n + m) * c, "v is [n + m, heads·d]");
-    assert_eq!(out.len(), (n + m) * c, "out is [n + m, heads·d]");
+    assert_eq!(
+        (out.nrows(), out.ncols()),
+        (n + m, c),
+        "out is [n + m, heads·d]"
+    );
     if n == 0 || m == 0 {
         // No keys to attend to (the matcher stops before this; PyTorch would give NaN).
         out.fill(0.0);
@@ -189,9 +220,10 @@ pub(crate) fn cross_attention(
     }
     let (qk0, qk1) = qk.split_at(n * c);
     let (v0, v1) = v.split_at(n * c);
-    let (o0, o1) = out.split_at_mut(n * c);
-    let m0 = head_blocks(MatMut::from_row_major_slice_mut(o0, n, c), heads, d, n);
-    let m1 = head_blocks(MatMut::from_row_major_slice_mut(o1, m, c), heads, d, m);
+    let (o0, o1) = out.split_at_row_mut(n);
+    let m0 = head_blocks(o0, heads, d, n);
+    let m1 = head_blocks(o1, heads, d, m);
+    let ld = padded_stride(m);
     m0.into_par_iter()
         .zip(m1)
         .for_each(|((h, _, mut m0h), (_, _, mut m1h))| {
@@ -199,18 +231,18 @@ pub(crate) fn cross_attention(
             let (v0h, v1h) = (head(v0, n, c, h * d, d), head(v1, m, c, h * d, d));
             m1h.fill(0.0);
             let rows_max = CROSS_ROWS.min(n);
-            with_scratch(2 * rows_max * m, |scratch| {
-                let (s, e) = scratch.split_at_mut(rows_max * m);
+            with_scratch(2 * rows_max * ld, |scratch| {
+                let (s, e) = scratch.split_at_mut(rows_max * ld);
                 let mut col_max = vec![f32::NEG_INFINITY; m];
                 let mut col_sum = vec![0.0f32; m];
                 let mut r0 = 0;
                 while r0 < n {
                     let rows = CROSS_ROWS.min(n - r0);
-                    let (s, e) = (&mut s[..rows * m], &mut e[..rows * m]);
-                    gemm_nt(s, ah.subrows(r0, rows), bh);
+                    let (s, e) = (&mut s[..rows * ld], &mut e[..rows * ld]);
+                    gemm_nt(s, ld, ah.subrows(r0, rows), bh);
                     // One read for the maxima: the rows' are final, the columns' raise the
                     // running maxima, and what was summed under the old ones is rescaled.
-                    let (row_max, block_max) = row_and_column_max(s, m);
+                    let (row_max, block_max) = row_and_column_max(s, m, ld);
                     for (j, &bm) in block_max.iter().enumerate() {
                         if bm > col_max[j] {
                             let alpha = exp_f32(scale * (col_max[j] - bm));
@@ -222,12 +254,17 @@ pub(crate) fn cross_attention(
                         }
                     }
                     // One read for both exponentials: `e` by columns, `s` in place by rows.
-                    let row_sums =
-                        exp_rows_and_columns(s, e, &row_max, &col_max, scale, &mut col_sum);
-                    let eb = MatRef::from_row_major_slice(e, rows, m).transpose();
+                    let row_sums = exp_rows_and_columns(
+                        (&mut *s, &mut *e, ld),
+                        &row_max,
+                        &col_max,
+                        scale,
+                        &mut col_sum,
+                    );
+                    let eb = MatRef::from_row_major_slice_with_stride(e, rows, m, ld).transpose();
                     gemm(m1h.as_mut(), Accum::Add, eb, v0h.subrows(r0, rows));
                     let mut m0b = m0h.as_mut().subrows_mut(r0, rows);
-                    let sm = MatRef::from_row_major_slice(s, rows, m);
+                    let sm = MatRef::from_row_major_slice_with_stride(s, rows, m, ld);
                     gemm(m0b.as_mut(), Accum::Replace, sm, v1h);
                     normalise_rows(m0b, &row_sums);
                     r0 += rows;
@@ -235,6 +272,16 @@ pub(crate) fn cross_attention(
                 normalise_rows(m1h, &col_sum);
             });
         });
+}
+
+/// The row stride of a block of `cols` similarities: `cols` rounded up to 16 values (64 bytes),
+/// and 16 more when that is a multiple of 64 values. The column-wise product `Eᵀ V0` reads a
+/// block down its columns, and with a stride of a multiple of 256 bytes those values share a
+/// few cache sets: at 128 × 2048 that GEMM ran at 74 GFLOP/s on one core, with the stride 2064
+/// at 88 (1536: 81 against 87).
+fn padded_stride(cols: usize) -> usize {
+    let ld = cols.next_multiple_of(16);
+    if ld.is_multiple_of(64) { ld + 16 } else { ld }
 }
 
 /// Rows of `S` per block of [`cross_attention`] (a 128 × 2048 f32 block is 1 MiB; 32 and 64 rows
@@ -349,9 +396,14 @@ mod tests {
     ) -> Vec<f32> {
         let qk = [interleave(a, heads, n, d), interleave(b, heads, m, d)].concat();
         let v = [interleave(v0, heads, n, d), interleave(v1, heads, m, d)].concat();
-        let mut out = vec![f32::NAN; qk.len()];
-        cross_attention(&qk, &v, (heads, n, m, d), scale, &mut out);
-        out
+        // Written through a view with a wider row stride, as the blocks write into the FFN's
+        // input; the padding must stay untouched.
+        let (c, ld) = (heads * d, heads * d + 3);
+        let mut out = vec![f32::NAN; (n + m) * ld];
+        let view = row_major_mut(&mut out, n + m, c, ld);
+        cross_attention(&qk, &v, (heads, n, m, d), scale, view);
+        assert!(out.chunks(ld).all(|r| r[c..].iter().all(|v| v.is_nan())));
+        out.chunks(ld).flat_map(|r| r[..c].to_vec()).collect()
     }
 
     /// Cross-attention's online column softmax when every block raises every column's maximum
@@ -456,7 +508,8 @@ mod timing {
             let mut ms: Vec<f64> = (0..15)
                 .map(|_| {
                     let t = std::time::Instant::now();
-                    cross_attention(&qk, &qk, (heads, n, n, d), 1.0, &mut out);
+                    let o = MatMut::from_row_major_slice_mut(&mut out, 2 * n, heads * d);
+                    cross_attention(&qk, &qk, (heads, n, n, d), 1.0, o);
                     std::hint::black_box(&out);
                     t.elapsed().as_secs_f64() * 1e3
                 })

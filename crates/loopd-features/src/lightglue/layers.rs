@@ -14,6 +14,7 @@
 
 use burn::tensor::activation::{gelu, softmax};
 use burn::tensor::{Device, Tensor};
+use faer::MatMut;
 
 use super::{attention_cpu, host_ops};
 use crate::error::Result;
@@ -121,20 +122,27 @@ impl Ffn {
         })
     }
 
-    /// [`Ffn::residual`] on row-major host values (CPU device only).
-    fn residual_host(&self, x: &[f32], message: &[f32]) -> Vec<f32> {
-        let mut cat = Vec::with_capacity(2 * x.len());
-        for (a, b) in x.chunks(DIM).zip(message.chunks(DIM)) {
-            cat.extend_from_slice(a);
-            cat.extend_from_slice(b);
-        }
-        let mut h = host_linear(&self.l0, &cat);
+    /// [`Ffn::residual`] of both images on the host (CPU device only), from the stacked rows
+    /// `[x | h]` (`[n₀ + n₁, 512]`, see [`stack_with_room`]) of the block's input `x` and its
+    /// attention heads `h`, with the block's message projection folded into the first layer
+    /// (`first`); `x₀`, `x₁` are the two images' inputs. Gives each image's `x + FFN([x, P h])`.
+    fn residual_host(
+        &self,
+        first: &FoldedInput,
+        xh: &[f32],
+        (x0, x1): (&[f32], &[f32]),
+    ) -> (Vec<f32>, Vec<f32>) {
+        let mut h = crate::nn::linear(xh, &first.w, &first.b);
         host_ops::layer_norm_gelu(&mut h, &self.norm.host.0, &self.norm.host.1);
-        let mut y = host_linear(&self.l3, &h);
-        for (o, &v) in y.iter_mut().zip(x) {
-            *o += v;
-        }
-        y
+        let (h0, h1) = h.split_at(x0.len() / DIM * 2 * DIM);
+        let out = |h: &[f32], x: &[f32]| {
+            let mut y = host_linear(&self.l3, h);
+            for (o, &v) in y.iter_mut().zip(x) {
+                *o += v;
+            }
+            y
+        };
+        (out(h0, x0), out(h1, x1))
     }
 
     /// `x + FFN([x, message])`.
@@ -144,12 +152,70 @@ impl Ffn {
     }
 }
 
+/// The first FFN layer of a block with the block's message projection `P` folded in, for the
+/// host path. The block computes `x + FFN([x | P h])` (`h` the attention heads, `P h = h Wₚ +
+/// bₚ`), and the FFN starts with `[x | P h] W₀ + b₀ = x W₀ₓ + h (Wₚ W₀ₘ) + (bₚ W₀ₘ + b₀)`,
+/// `W₀ₓ`, `W₀ₘ` the first and last 256 rows of `W₀` (`[in, out]` layout). So it is one layer
+/// `[x | h] W' + b'` with `W' = [W₀ₓ ; Wₚ W₀ₘ]` and `b' = b₀ + bₚ W₀ₘ`: the projection's
+/// GEMM (2·256² FLOPs per point) is not run, and the heads are written where the FFN reads them.
+/// The products are formed once, in f64.
+#[derive(Debug, Clone)]
+struct FoldedInput {
+    /// `W'` `[512, 512]`, row-major `[in, out]`.
+    w: Vec<f32>,
+    /// `b'` `[512]`.
+    b: Vec<f32>,
+}
+
+impl FoldedInput {
+    /// `None` off the CPU device (no host weights).
+    fn new(projection: &Linear, first: &Linear) -> Option<Self> {
+        use faer::Mat;
+        let (wp, bp) = projection.host_weights()?;
+        let (w0, b0) = first.host_weights()?;
+        let out = 2 * DIM;
+        let (w0x, w0m) = w0.split_at(DIM * out);
+        let w0m = Mat::<f64>::from_fn(DIM, out, |k, o| f64::from(w0m[k * out + o]));
+        let wp = Mat::<f64>::from_fn(DIM + 1, DIM, |i, k| {
+            f64::from(if i < DIM { wp[i * DIM + k] } else { bp[k] })
+        });
+        // Rows 0..256: Wₚ W₀ₘ; row 256: bₚ W₀ₘ.
+        let folded = wp * w0m;
+        let mut w = w0x.to_vec();
+        w.extend((0..DIM * out).map(|v| folded[(v / out, v % out)] as f32));
+        let b = (0..out)
+            .map(|o| (f64::from(b0[o]) + folded[(DIM, o)]) as f32)
+            .collect();
+        Some(Self { w, b })
+    }
+}
+
+/// The rows of `x₀` then `x₁` (`[·, 256]` each), each followed by 256 zeros: `[x | ·]` as
+/// `[n₀ + n₁, 512]`, the FFN's input once the attention has written its heads on the right.
+fn stack_with_room(x0: &[f32], x1: &[f32]) -> Vec<f32> {
+    let mut xh = Vec::with_capacity(2 * (x0.len() + x1.len()));
+    for row in x0.chunks_exact(DIM).chain(x1.chunks_exact(DIM)) {
+        xh.extend_from_slice(row);
+        xh.extend_from_slice(&[0.0; DIM]);
+    }
+    xh
+}
+
+/// The right half `[n, 256]` of a [`stack_with_room`] buffer.
+fn right_half(xh: &mut [f32]) -> MatMut<'_, f32> {
+    let n = xh.len() / (2 * DIM);
+    let start = DIM.min(xh.len());
+    attention_cpu::row_major_mut(&mut xh[start..], n, DIM, 2 * DIM)
+}
+
 /// Self-attention block.
 #[derive(Debug, Clone)]
 pub struct SelfBlock {
     wqkv: Linear,
     out_proj: Linear,
     ffn: Ffn,
+    /// `out_proj` folded into the FFN's first layer (CPU device).
+    folded: Option<FoldedInput>,
 }
 
 impl SelfBlock {
@@ -157,10 +223,13 @@ impl SelfBlock {
         let w = ck.get(&format!("{prefix}.Wqkv.weight"), &[3 * DIM, DIM])?;
         let b = ck.get(&format!("{prefix}.Wqkv.bias"), &[3 * DIM])?;
         let (w, b) = deinterleave_qkv(&w.values, &b.values);
+        let out_proj = Linear::load(ck, &format!("{prefix}.out_proj"), DIM, DIM, true, device)?;
+        let ffn = Ffn::load(ck, prefix, device)?;
         Ok(Self {
             wqkv: Linear::from_torch(&w, Some(&b), DIM, 3 * DIM, device),
-            out_proj: Linear::load(ck, &format!("{prefix}.out_proj"), DIM, DIM, true, device)?,
-            ffn: Ffn::load(ck, prefix, device)?,
+            folded: FoldedInput::new(&out_proj, &ffn.l0),
+            out_proj,
+            ffn,
         })
     }
 
@@ -188,33 +257,31 @@ impl SelfBlock {
         (x0, r0): (&[f32], (&[f32], &[f32])),
         (x1, r1): (&[f32], (&[f32], &[f32])),
     ) -> (Vec<f32>, Vec<f32>) {
+        let folded = self.folded.as_ref().expect(HOST_WEIGHTS);
         let (n0, n1) = (x0.len() / DIM, x1.len() / DIM);
-        let x = [x0, x1].concat();
-        let mut qkv = host_linear(&self.wqkv, &x);
+        let mut xh = stack_with_room(x0, x1);
+        let mut qkv = self
+            .wqkv
+            .forward_host_strided(&xh, 2 * DIM)
+            .expect(HOST_WEIGHTS);
         let (qkv0, qkv1) = qkv.split_at_mut(n0 * 3 * DIM);
         let scale = (HEAD_DIM as f32).powf(-0.5);
-        let mut heads = vec![0.0f32; (n0 + n1) * DIM];
-        let (h0, h1) = heads.split_at_mut(n0 * DIM);
-        let attend = |qkv: &mut [f32], n: usize, rotary: (&[f32], &[f32]), out: &mut [f32]| {
+        let (h0, h1) = right_half(&mut xh).split_at_row_mut(n0);
+        let attend = |qkv: &mut [f32], n: usize, rotary: (&[f32], &[f32]), out| {
             host_ops::rotate_qk(qkv, rotary);
-            attention_cpu::self_attention(qkv, (HEADS, n, HEAD_DIM), scale, out);
+            attention_cpu::self_attention_into(qkv, (HEADS, n, HEAD_DIM), scale, out);
         };
         rayon::join(|| attend(qkv0, n0, r0, h0), || attend(qkv1, n1, r1, h1));
-        let message = host_linear(&self.out_proj, &heads);
-        split_rows(self.ffn.residual_host(&x, &message), n0)
+        self.ffn.residual_host(folded, &xh, (x0, x1))
     }
 }
 
-/// Rows `[0, n0)` and the rest of a row-major `[·, 256]` matrix.
-fn split_rows(mut y: Vec<f32>, n0: usize) -> (Vec<f32>, Vec<f32>) {
-    let y1 = y.split_off(n0 * DIM);
-    (y, y1)
-}
+/// The broken invariant if a host path meets a layer without host weights.
+const HOST_WEIGHTS: &str = "layers on the CPU device keep host weights";
 
 /// A linear layer of a block loaded on the CPU device (which keeps host weights).
 fn host_linear(l: &Linear, x: &[f32]) -> Vec<f32> {
-    l.forward_host(x)
-        .expect("layers on the CPU device keep host weights")
+    l.forward_host(x).expect(HOST_WEIGHTS)
 }
 
 /// Reorder `Wqkv` rows from PyTorch's `(head, dim, {q,k,v})` layout (row `h·192 + d·3 + c`) to
@@ -242,15 +309,20 @@ pub struct CrossBlock {
     to_v: Linear,
     to_out: Linear,
     ffn: Ffn,
+    /// `to_out` folded into the FFN's first layer (CPU device).
+    folded: Option<FoldedInput>,
 }
 
 impl CrossBlock {
     pub(crate) fn load(ck: &Checkpoint, prefix: &str, device: &Device) -> Result<Self> {
+        let to_out = Linear::load(ck, &format!("{prefix}.to_out"), DIM, DIM, true, device)?;
+        let ffn = Ffn::load(ck, prefix, device)?;
         Ok(Self {
             to_qk: Linear::load(ck, &format!("{prefix}.to_qk"), DIM, DIM, true, device)?,
             to_v: Linear::load(ck, &format!("{prefix}.to_v"), DIM, DIM, true, device)?,
-            to_out: Linear::load(ck, &format!("{prefix}.to_out"), DIM, DIM, true, device)?,
-            ffn: Ffn::load(ck, prefix, device)?,
+            folded: FoldedInput::new(&to_out, &ffn.l0),
+            to_out,
+            ffn,
         })
     }
 
@@ -273,15 +345,16 @@ impl CrossBlock {
     /// [`CrossBlock::forward`] on row-major host values `x0` `[n, 256]`, `x1` `[m, 256]`. The
     /// linear layers and the FFN run once on the stacked rows of both images.
     pub(crate) fn forward_host(&self, x0: &[f32], x1: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let folded = self.folded.as_ref().expect(HOST_WEIGHTS);
         let (n, m) = (x0.len() / DIM, x1.len() / DIM);
-        let x = [x0, x1].concat();
-        let (qk, v) = (host_linear(&self.to_qk, &x), host_linear(&self.to_v, &x));
+        let mut xh = stack_with_room(x0, x1);
+        let project = |l: &Linear| l.forward_host_strided(&xh, 2 * DIM).expect(HOST_WEIGHTS);
+        let (qk, v) = (project(&self.to_qk), project(&self.to_v));
         // Both sides scaled by d^-¼ in the reference: the similarity by d^-½.
         let scale = (HEAD_DIM as f32).powf(-0.5);
-        let mut message = vec![0.0f32; (n + m) * DIM];
-        attention_cpu::cross_attention(&qk, &v, (HEADS, n, m, HEAD_DIM), scale, &mut message);
-        let message = host_linear(&self.to_out, &message);
-        split_rows(self.ffn.residual_host(&x, &message), n)
+        let heads = right_half(&mut xh);
+        attention_cpu::cross_attention(&qk, &v, (HEADS, n, m, HEAD_DIM), scale, heads);
+        self.ffn.residual_host(folded, &xh, (x0, x1))
     }
 }
 
@@ -294,6 +367,61 @@ pub(crate) fn upload_kpts(kpts: &[[f32; 2]], device: &Device) -> Tensor<2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `[x | P h] W₀ + b₀` computed as written (in f64) equals the folded layer `[x | h] W' + b'`
+    /// on the stacked buffer that the blocks build, for arbitrary weights and inputs.
+    #[test]
+    fn folded_projection_equals_projection_then_ffn_input() {
+        let device = Device::flex();
+        let vals = |len: usize, seed: usize| -> Vec<f32> {
+            (0..len)
+                .map(|i| (((i + seed) * 7919 % 2003) as f32 / 2003.0 - 0.5) * 0.2)
+                .collect()
+        };
+        let (wp, bp) = (vals(DIM * DIM, 1), vals(DIM, 2));
+        let (w0, b0) = (vals(4 * DIM * DIM, 3), vals(2 * DIM, 4));
+        let projection = Linear::from_torch(&wp, Some(&bp), DIM, DIM, &device);
+        let first = Linear::from_torch(&w0, Some(&b0), 2 * DIM, 2 * DIM, &device);
+        let folded = FoldedInput::new(&projection, &first).expect("CPU device");
+        let (x0, x1) = (vals(3 * DIM, 5), vals(2 * DIM, 6));
+        let h = vals(5 * DIM, 7);
+        let mut xh = stack_with_room(&x0, &x1);
+        let mut right = right_half(&mut xh);
+        for i in 0..5 {
+            for j in 0..DIM {
+                right[(i, j)] = h[i * DIM + j];
+            }
+        }
+        let got = crate::nn::linear(&xh, &folded.w, &folded.b);
+        let x: Vec<f32> = [x0, x1].concat();
+        for i in 0..5 {
+            // PyTorch's weights are [out, in]: y_o = b_o + Σ_i W[o][i] x_i.
+            let message: Vec<f64> = (0..DIM)
+                .map(|o| {
+                    f64::from(bp[o])
+                        + (0..DIM)
+                            .map(|k| f64::from(wp[o * DIM + k]) * f64::from(h[i * DIM + k]))
+                            .sum::<f64>()
+                })
+                .collect();
+            let input: Vec<f64> = x[i * DIM..(i + 1) * DIM]
+                .iter()
+                .map(|&v| f64::from(v))
+                .chain(message)
+                .collect();
+            for o in 0..2 * DIM {
+                let want = f64::from(b0[o])
+                    + (0..2 * DIM)
+                        .map(|k| f64::from(w0[o * 2 * DIM + k]) * input[k])
+                        .sum::<f64>();
+                let g = f64::from(got[i * 2 * DIM + o]);
+                assert!(
+                    (g - want).abs() < 1e-5 * (1.0 + want.abs()),
+                    "{i} {o}: {g} vs {want}"
+                );
+            }
+        }
+    }
 
     /// The reference takes `Wqkv(x).unflatten(-1, (heads, -1, 3))` and reads `[..., 0|1|2]` as
     /// q|k|v. Check our reordered rows against that reading on an arbitrary matrix.

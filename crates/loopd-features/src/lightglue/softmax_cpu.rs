@@ -166,6 +166,7 @@ pub(crate) fn exp_rows(s: &mut [f32], cols: usize, scale: f32) -> Vec<f32> {
 struct RowColumnMax<'a> {
     s: &'a [f32],
     cols: usize,
+    ld: usize,
 }
 
 impl pulp::WithSimd for RowColumnMax<'_> {
@@ -174,9 +175,9 @@ impl pulp::WithSimd for RowColumnMax<'_> {
     fn with_simd<S: Simd>(self, simd: S) -> (Vec<f32>, Vec<f32>) {
         let cols = self.cols;
         let mut col = vec![f32::NEG_INFINITY; cols];
-        let mut rows = Vec::with_capacity(self.s.len() / cols);
-        for row in self.s.chunks(cols) {
-            let (body, tail) = S::as_simd_f32s(row);
+        let mut rows = Vec::with_capacity(self.s.len().div_ceil(self.ld));
+        for row in self.s.chunks(self.ld) {
+            let (body, tail) = S::as_simd_f32s(&row[..cols]);
             let (cbody, ctail) = S::as_mut_simd_f32s(&mut col);
             // One register of partial maxima: `max` has a latency of one cycle, and an array
             // indexed by the column's parity would live on the stack.
@@ -196,14 +197,17 @@ impl pulp::WithSimd for RowColumnMax<'_> {
     }
 }
 
-/// The row maxima and the column maxima of the row-major `rows × cols` block `s`, in one read.
-pub(crate) fn row_and_column_max(s: &[f32], cols: usize) -> (Vec<f32>, Vec<f32>) {
-    pulp::Arch::new().dispatch(RowColumnMax { s, cols })
+/// The row maxima and the column maxima of the row-major `rows × cols` block `s` (row stride
+/// `ld ≥ cols`), in one read.
+pub(crate) fn row_and_column_max(s: &[f32], cols: usize, ld: usize) -> (Vec<f32>, Vec<f32>) {
+    debug_assert!(ld >= cols && s.len().is_multiple_of(ld));
+    pulp::Arch::new().dispatch(RowColumnMax { s, cols, ld })
 }
 
 struct ExpRowsAndColumns<'a> {
     s: &'a mut [f32],
     e: &'a mut [f32],
+    ld: usize,
     row_max: &'a [f32],
     col_max: &'a [f32],
     scale: f32,
@@ -220,13 +224,13 @@ impl pulp::WithSimd for ExpRowsAndColumns<'_> {
         let mut row_sums = Vec::with_capacity(self.row_max.len());
         for ((srow, erow), &rm) in self
             .s
-            .chunks_mut(cols)
-            .zip(self.e.chunks_mut(cols))
+            .chunks_mut(self.ld)
+            .zip(self.e.chunks_mut(self.ld))
             .zip(self.row_max)
         {
             let mr = simd.splat_f32s(rm);
-            let (s_body, s_tail) = S::as_mut_simd_f32s(srow);
-            let (e_body, e_tail) = S::as_mut_simd_f32s(erow);
+            let (s_body, s_tail) = S::as_mut_simd_f32s(&mut srow[..cols]);
+            let (e_body, e_tail) = S::as_mut_simd_f32s(&mut erow[..cols]);
             let (z_body, z_tail) = S::as_mut_simd_f32s(self.col_sum);
             let mut acc = simd.splat_f32s(0.0);
             for (((v, e), z), &mc) in s_body
@@ -261,21 +265,22 @@ impl pulp::WithSimd for ExpRowsAndColumns<'_> {
 /// For the row-major `rows × cols` block `s` with the given row and column maxima, in one read:
 /// `e[i][j] = exp(scale·(s[i][j] − col_max[j]))`, added into `col_sum[j]`, and in place
 /// `s[i][j] ← exp(scale·(s[i][j] − row_max[i]))`; returns the row sums of the latter
-/// (`scale > 0`).
+/// (`scale > 0`). `s` and `e` have the row stride `ld ≥ cols`.
 pub(crate) fn exp_rows_and_columns(
-    s: &mut [f32],
-    e: &mut [f32],
+    (s, e, ld): (&mut [f32], &mut [f32], usize),
     row_max: &[f32],
     col_max: &[f32],
     scale: f32,
     col_sum: &mut [f32],
 ) -> Vec<f32> {
-    debug_assert_eq!(s.len(), row_max.len() * col_max.len());
+    debug_assert_eq!(s.len(), row_max.len() * ld);
+    debug_assert!(ld >= col_max.len());
     debug_assert_eq!(e.len(), s.len());
     debug_assert_eq!(col_sum.len(), col_max.len());
     pulp::Arch::new().dispatch(ExpRowsAndColumns {
         s,
         e,
+        ld,
         row_max,
         col_max,
         scale,
@@ -431,7 +436,15 @@ mod tests {
             assert!(close_sum(sums[i], want.iter().sum()), "row sum {i}");
         }
 
-        let (rmax, cmax) = row_and_column_max(&s0, cols);
+        // The strided passes on a copy whose padding (row stride `ld > cols`) holds a value
+        // that would be every maximum if it were read, and must come out unchanged.
+        let ld = cols + 3;
+        const PAD: f32 = 1e30;
+        let mut padded = vec![PAD; rows * ld];
+        for i in 0..rows {
+            padded[i * ld..i * ld + cols].copy_from_slice(&s0[i * cols..(i + 1) * cols]);
+        }
+        let (rmax, cmax) = row_and_column_max(&padded, cols, ld);
         for i in 0..rows {
             let want = (0..cols)
                 .map(|j| s0[i * cols + j])
@@ -457,10 +470,18 @@ mod tests {
                 .sum();
             assert!(close_sum(scol[j], want), "exp_sums col {j}");
         }
-        let mut s = s0.clone();
-        let mut e = vec![0.0f32; rows * cols];
+        let mut s = padded;
+        let mut e = vec![PAD; rows * ld];
         let mut zsum = vec![1.0f32; cols];
-        let row_sums = exp_rows_and_columns(&mut s, &mut e, &rmax, &cmax, scale, &mut zsum);
+        let row_sums = exp_rows_and_columns((&mut s, &mut e, ld), &rmax, &cmax, scale, &mut zsum);
+        for i in 0..rows {
+            assert!(s[i * ld + cols..(i + 1) * ld].iter().all(|&v| v == PAD));
+            assert!(e[i * ld + cols..(i + 1) * ld].iter().all(|&v| v == PAD));
+        }
+        // Back to the dense layout for the checks below.
+        let dense =
+            |x: &[f32]| -> Vec<f32> { x.chunks(ld).flat_map(|r| r[..cols].to_vec()).collect() };
+        let (s, e) = (dense(&s), dense(&e));
         for j in 0..cols {
             let mut z = 1.0f64;
             for i in 0..rows {
