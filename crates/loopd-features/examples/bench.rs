@@ -5,7 +5,8 @@
 //!
 //! Prints one table; ratios are Rust / PyTorch (< 1 = Rust faster) and Rust / roofline.
 //! The roofline is `FLOPs / R`, with `R` the rate of a 1024³ f32 faer matmul at the same thread count
-//! (the fastest of 9 runs, measured before and after the Rust cases; the higher rate is used).
+//! (the fastest of 9 runs, measured before each Rust case and after the last; the highest rate is
+//! used).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -154,11 +155,15 @@ fn main() -> anyhow::Result<()> {
     let dir = ModelsDir::resolve(None);
     let disk = Disk::from_models_dir(&dir, &device)?;
     let glue = LightGlue::from_models_dir(&dir, &device)?;
-    let rate_before = faer_rate(threads);
+    // The roofline's rate is measured before every case and once at the end, and the highest is
+    // used: on a shared machine a single measurement can fall in a slow moment (one run here
+    // measured 166 GFLOP/s where the others measured 185), which would flatter every ratio.
+    let mut rates = vec![faer_rate(threads)];
 
     let burn_conv = disk.clone().with_burn_conv();
     let mut rust_disk = Vec::new();
     for p in [&img640, &img960a] {
+        rates.push(faer_rate(threads));
         let img = RgbF32::open(p)?;
         let (t, _) = time(reps, || disk.extract(&img, &DiskConfig::default()));
         let (tb, _) = time(reps, || burn_conv.extract(&img, &DiskConfig::default()));
@@ -173,6 +178,7 @@ fn main() -> anyhow::Result<()> {
             ..Default::default()
         };
         let (fa, fb) = (disk.extract(&a, &cfg)?, disk.extract(&b, &cfg)?);
+        rates.push(faer_rate(threads));
         let (t, m) = time(reps, || {
             glue.match_features((&fa).into(), (&fb).into(), &LightGlueConfig::default())
         });
@@ -187,7 +193,9 @@ fn main() -> anyhow::Result<()> {
         ));
     }
     let rust_peak = peak_rss_mib();
-    let rate = rate_before.max(faer_rate(threads));
+    rates.push(faer_rate(threads));
+    let rate = rates.iter().copied().fold(0.0, f64::max);
+    let slowest = rates.iter().copied().fold(f64::INFINITY, f64::min);
 
     let script = root.join("tools/reference/disk_lightglue/bench_reference.py");
     let mut cmd = Command::new(&python);
@@ -216,8 +224,11 @@ fn main() -> anyhow::Result<()> {
     let py: serde_json::Value = serde_json::from_slice(&out.stdout)?;
 
     println!(
-        "loopd-features bench: {threads} threads, median of {reps}; faer 1024³ f32 matmul: {:.1} GFLOP/s",
-        rate / 1e9
+        "loopd-features bench: {threads} threads, median of {reps}; faer 1024³ f32 matmul: {:.1} GFLOP/s \
+         (highest of {} measurements, lowest {:.1})",
+        rate / 1e9,
+        rates.len(),
+        slowest / 1e9
     );
     println!(
         "| case | Rust (s) | PyTorch (s) | Rust/PyTorch | GFLOP | roofline (s) | Rust/roofline | layers Rust/Py |"
