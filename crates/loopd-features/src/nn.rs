@@ -230,17 +230,28 @@ mod tests {
             let b: Vec<f32> = (0..n_out).map(|i| value(i, 0.7)).collect();
             let y = linear(&x, &w, &b);
             assert_eq!(y.len(), n * n_out);
+            // The same rows read through a wider row stride, the padding NaN (read, it would
+            // spread into the result).
+            let ld = n_in + 5;
+            let mut xs = vec![f32::NAN; n * ld];
+            for (dst, src) in xs.chunks_mut(ld).zip(x.chunks(n_in)) {
+                dst[..n_in].copy_from_slice(src);
+            }
+            let ys = linear_strided(&xs, ld, &w, &b);
+            assert_eq!(ys.len(), n * n_out);
             for i in 0..n {
                 for j in 0..n_out {
                     let want = f64::from(b[j])
                         + (0..n_in)
                             .map(|k| f64::from(x[i * n_in + k]) * f64::from(w[k * n_out + j]))
                             .sum::<f64>();
-                    let got = f64::from(y[i * n_out + j]);
-                    assert!(
-                        (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
-                        "{n}×{n_in}→{n_out} [{i},{j}]: {got} vs {want}"
-                    );
+                    for (got, path) in [(y[i * n_out + j], ""), (ys[i * n_out + j], "strided ")] {
+                        let got = f64::from(got);
+                        assert!(
+                            (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                            "{path}{n}×{n_in}→{n_out} [{i},{j}]: {got} vs {want}"
+                        );
+                    }
                 }
             }
         }

@@ -163,8 +163,8 @@ pub(crate) fn self_attention_into(
 }
 
 thread_local! {
-    /// Each thread's similarity block, kept between calls (at most `2 · 128 · n` values: 2 MiB
-    /// at 2048 points): a fresh `vec![0.0; ·]` per block zeroed a megabyte the GEMM then
+    /// Each thread's similarity block, kept between calls (at most `2 · 128 · ld` values, `ld`
+    /// the padded row stride: about 2 MiB at 2048 points): a fresh `vec![0.0; ·]` per block zeroed a megabyte the GEMM then
     /// overwrote, and the allocator handed back pages that the kernel cleared again.
     static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
@@ -186,9 +186,9 @@ const SELF_ROWS: usize = 128;
 /// Cross-attention between image 0's `n` and image 1's `m` points, heads in parallel. `qk` and
 /// `v` are row-major `[n + m, heads·d]` (image 0's rows, then image 1's; the heads side by
 /// side), and `out` is `[n + m, heads·d]` (any strides): `m₀` in its first `n` rows, `m₁` in
-/// the others. The similarity is
-/// `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`; here the product is scaled inside
-/// the exponential, which PyTorch's result equals up to rounding).
+/// the others. The similarity is `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`;
+/// here the product is scaled inside the exponential, which PyTorch's result equals up to
+/// rounding).
 ///
 /// Each head walks `S = A Bᵀ` in blocks of [`CROSS_ROWS`] rows, so a block of similarities stays
 /// in a core's cache instead of the whole `n × m` matrix passing through memory several times:
