@@ -96,6 +96,8 @@ pub enum IndexPrecision {
     F32,
     /// [`loopd_index::Precision::F16`].
     F16,
+    /// [`loopd_index::Precision::Int8`].
+    Int8,
 }
 
 impl From<IndexPrecision> for loopd_index::Precision {
@@ -103,6 +105,7 @@ impl From<IndexPrecision> for loopd_index::Precision {
         match p {
             IndexPrecision::F32 => loopd_index::Precision::F32,
             IndexPrecision::F16 => loopd_index::Precision::F16,
+            IndexPrecision::Int8 => loopd_index::Precision::Int8,
         }
     }
 }
@@ -529,6 +532,11 @@ mod tests {
         assert_eq!(
             loopd_index::Precision::from(c.index_precision),
             loopd_index::Precision::F16
+        );
+        let c = pipeline_key("index_precision", "int8", "i4");
+        assert_eq!(
+            loopd_index::Precision::from(c.index_precision),
+            loopd_index::Precision::Int8
         );
     }
 }

@@ -5,6 +5,8 @@
 //! * `LOOPD_BENCH_SIZES` (default `10000,100000,1000000`), `LOOPD_BENCH_DIMS` (default `512,12288`);
 //! * `LOOPD_BENCH_QUERIES` (default 20) single queries timed per combo, batch of 64 queries;
 //! * `LOOPD_BENCH_SCANS` (default `full,int8`): which scans ([`loopd_index::Scan`]) to time;
+//! * `LOOPD_BENCH_PRECISIONS` (default `f32,f16,int8`): which storage
+//!   ([`loopd_index::Precision`]) to time;
 //! * `LOOPD_BENCH_BLOCK_KIB`: the scan's block size ([`loopd_index::SearchOptions::block_bytes`]).
 //!
 //! Reference column: a straightforward single-threaded scalar scan (dot product per row, then a
@@ -63,6 +65,12 @@ fn main() {
     let nq = env_list("LOOPD_BENCH_QUERIES", "20")[0].max(1);
     let scans = std::env::var("LOOPD_BENCH_SCANS").unwrap_or_else(|_| "full,int8".into());
     let scans: Vec<&str> = scans.split(',').map(str::trim).collect();
+    let precisions =
+        std::env::var("LOOPD_BENCH_PRECISIONS").unwrap_or_else(|_| "f32,f16,int8".into());
+    let precisions: Vec<String> = precisions
+        .split(',')
+        .map(|p| p.trim().to_ascii_lowercase())
+        .collect();
     let batch = 64usize;
     let k = 10usize;
     println!(
@@ -80,15 +88,15 @@ fn main() {
                 (Precision::F16, Scan::Full),
                 (Precision::F32, Scan::Int8Bounded),
                 (Precision::F16, Scan::Int8Bounded),
+                (Precision::Int8, Scan::Full),
+                (Precision::Int8, Scan::Int8Bounded),
             ] {
-                if !scans.contains(&scan_name(scan)) {
+                if !scans.contains(&scan_name(scan))
+                    || !precisions.contains(&format!("{precision:?}").to_ascii_lowercase())
+                {
                     continue;
                 }
-                let code_bytes = match scan {
-                    Scan::Full => 0,
-                    Scan::Int8Bounded => n * (dim + 12),
-                };
-                let value_bytes = n * dim * precision.bytes_per_value() + code_bytes;
+                let value_bytes = n * stored_bytes_per_row(precision, scan, dim);
                 let need_gib = (value_bytes + n * dim * 4 / 16) as f64 / (1u64 << 30) as f64;
                 if need_gib > mem_gib {
                     println!(
@@ -112,9 +120,21 @@ fn scan_name(scan: Scan) -> &'static str {
 }
 
 fn storage_name(precision: Precision, scan: Scan) -> String {
-    match scan {
-        Scan::Full => format!("{precision:?}"),
-        Scan::Int8Bounded => format!("{precision:?} + int8 scan"),
+    match (precision, scan) {
+        (_, Scan::Full) => format!("{precision:?}"),
+        (Precision::Int8, Scan::Int8Bounded) => "Int8, int8 scan".into(),
+        (_, Scan::Int8Bounded) => format!("{precision:?} + int8 scan"),
+    }
+}
+
+/// Bytes of values, codes and bounds per row (without id and group): int8 rows carry a
+/// 12-byte scale, norm and error, and the int8 scan of `f32`/`f16` rows adds `dim + 12` bytes
+/// of codes; int8 rows are their own codes.
+fn stored_bytes_per_row(precision: Precision, scan: Scan, dim: usize) -> usize {
+    match (precision, scan) {
+        (Precision::Int8, _) => dim + 12,
+        (_, Scan::Full) => dim * precision.bytes_per_value(),
+        (_, Scan::Int8Bounded) => dim * precision.bytes_per_value() + dim + 12,
     }
 }
 
@@ -190,9 +210,9 @@ fn run_combo(
         Some(r) => (format!("{r:.2}"), format!("{:.3}", ours / r)),
         None => ("-".into(), "-".into()),
     };
-    let scanned_bytes = match scan {
-        Scan::Full => n * dim * precision.bytes_per_value(),
-        Scan::Int8Bounded => n * (dim + 12),
+    let scanned_bytes = match (precision, scan) {
+        (Precision::Int8, _) | (_, Scan::Int8Bounded) => n * (dim + 12),
+        (_, Scan::Full) => n * dim * precision.bytes_per_value(),
     };
     let floor_4k = read_floor_ms(scanned_bytes, nq, false);
     let floor = read_floor_ms(scanned_bytes, nq, true);

@@ -38,22 +38,42 @@ const CODE_MAX: f32 = 127.0;
 
 /// Quantises `x` into `codes`; returns `[s, ‖x‖, ε]` with `‖x‖` and `ε` rounded up.
 fn quantize_into(x: &[f32], codes: &mut [i8]) -> [f32; 3] {
+    let scale = codes_of(x, codes);
+    meta_of(x, scale, codes)
+}
+
+/// Writes `c_j = round(x_j / s)` into `codes` and returns `s = max_j |x_j| / 127` (0 for a zero
+/// row, whose codes are all 0).
+fn codes_of(x: &[f32], codes: &mut [i8]) -> f32 {
     let max = x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     if max == 0.0 {
         codes.fill(0);
-        return [0.0, 0.0, 0.0];
+        return 0.0;
     }
-    let scale = max / CODE_MAX;
     let inv = CODE_MAX / max;
-    let (mut norm2, mut err2) = (0.0f64, 0.0f64);
     for (c, &v) in codes.iter_mut().zip(x) {
-        let q = (v * inv).round().clamp(-CODE_MAX, CODE_MAX);
-        *c = q as i8;
-        let r = f64::from(v) - f64::from(scale) * f64::from(q);
+        *c = (v * inv).round().clamp(-CODE_MAX, CODE_MAX) as i8;
+    }
+    max / CODE_MAX
+}
+
+/// `[s, ‖x‖, ε = ‖x − s·c‖]` of a row `x` with codes `c` at scale `s`, `‖x‖` and `ε` rounded up
+/// (the products `s·c_j` exact in `f64`).
+fn meta_of(x: &[f32], scale: f32, codes: &[i8]) -> [f32; 3] {
+    let (mut norm2, mut err2) = (0.0f64, 0.0f64);
+    for (&c, &v) in codes.iter().zip(x) {
+        let r = f64::from(v) - f64::from(scale) * f64::from(c);
         norm2 += f64::from(v) * f64::from(v);
         err2 += r * r;
     }
     [scale, round_up(norm2.sqrt()), round_up(err2.sqrt())]
+}
+
+/// The stored value of a code at scale `s`: `fl(s·c)`, the one expression that both
+/// [`Int8Codes::extend_stored`]'s bound terms and [`Int8Codes::dequantize`] use.
+#[inline(always)]
+fn stored_value(scale: f32, c: i8) -> f32 {
+    scale * f32::from(c)
 }
 
 /// The smallest `f32` not below `v` (with a relative margin for the `f64` sums above).
@@ -78,6 +98,43 @@ impl Int8Codes {
             self.codes.resize(start + dim, 0);
             let meta = quantize_into(x, &mut self.codes.as_mut_slice()[start..]);
             self.meta.extend_from_slice(&[meta]);
+        }
+    }
+
+    /// Appends rows that are *stored* as their codes ([`crate::Precision::Int8`]): the stored
+    /// row is `x̂_j = fl(s·c_j)`, what [`Int8Codes::dequantize`] returns, so the bound terms
+    /// describe `x̂` itself: `‖x̂‖`, and `ε = ‖x̂ − s·c‖`, which holds only the rounding of each
+    /// product to `f32` (≤ 2⁻²⁴·‖x̂‖). A search over these codes brackets the `f32` scores of
+    /// `x̂`, and its rescoring computes those scores.
+    pub(crate) fn extend_stored(&mut self, dim: usize, rows: &[f32]) {
+        let mut stored = vec![0.0f32; dim];
+        for x in rows.chunks_exact(dim) {
+            let start = self.codes.len();
+            self.codes.resize(start + dim, 0);
+            let codes = &mut self.codes.as_mut_slice()[start..];
+            let scale = codes_of(x, codes);
+            for (v, &c) in stored.iter_mut().zip(codes.iter()) {
+                *v = stored_value(scale, c);
+            }
+            let meta = meta_of(&stored, scale, codes);
+            self.meta.extend_from_slice(&[meta]);
+        }
+    }
+
+    /// The stored values `fl(s·c_j)` of rows `start..start+count`, row-major, into `out`
+    /// (resized to `count·dim`).
+    pub(crate) fn dequantize(&self, dim: usize, start: usize, count: usize, out: &mut Vec<f32>) {
+        out.resize(count * dim, 0.0);
+        let codes = &self.codes.as_slice()[start * dim..(start + count) * dim];
+        for ((row, c), r) in out
+            .chunks_exact_mut(dim.max(1))
+            .zip(codes.chunks_exact(dim.max(1)))
+            .zip(start..)
+        {
+            let scale = self.meta.as_slice()[r][0];
+            for (v, &c) in row.iter_mut().zip(c) {
+                *v = stored_value(scale, c);
+            }
         }
     }
 

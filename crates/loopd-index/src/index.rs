@@ -38,7 +38,7 @@ pub enum Scan {
     /// Every row scored from int8 codes with a per-row error bound; only the rows whose upper
     /// bound reaches the `k`-th best lower bound are rescored in `f32` (see `codes`). Reads one
     /// byte per component instead of two or four, and holds `dim + 12` bytes more per
-    /// descriptor. Rescored scores are plain 8-lane `f32` dot products, so they can differ from
+    /// descriptor ([`Precision::Int8`] rows are their own codes: nothing more). Rescored scores are plain 8-lane `f32` dot products, so they can differ from
     /// [`Scan::Full`]'s GEMM scores in the last bits.
     Int8Bounded,
 }
@@ -52,7 +52,9 @@ pub struct FlatIndex {
     settings: DescriptorSettings,
     settings_id: SettingsId,
     rows: Rows,
-    /// Int8 codes of every row when the scan is [`Scan::Int8Bounded`].
+    scan: Scan,
+    /// Int8 codes of every row when the scan is [`Scan::Int8Bounded`] and the rows are stored
+    /// in `f32` or `f16` (int8 rows are scanned where they are).
     codes: Option<Int8Codes>,
     ids: Vec<u64>,
     groups: Vec<u32>,
@@ -63,10 +65,12 @@ impl FlatIndex {
     /// An empty index for descriptors made with `settings`, stored in `precision`.
     pub fn new(settings: DescriptorSettings, precision: Precision) -> Self {
         let settings_id = settings.id();
+        let dim = settings.dim;
         Self {
             settings,
             settings_id,
-            rows: Rows::new(precision),
+            rows: Rows::new(precision, dim),
+            scan: Scan::Full,
             codes: None,
             ids: Vec::new(),
             groups: Vec::new(),
@@ -82,23 +86,28 @@ impl FlatIndex {
     /// Chooses how searches scan the rows; [`Scan::Int8Bounded`] quantises the rows already
     /// stored and every row added later.
     pub fn with_scan(mut self, scan: Scan) -> Self {
+        self.scan = scan;
         self.codes = match scan {
-            Scan::Full => None,
-            Scan::Int8Bounded => {
+            Scan::Int8Bounded if self.rows.codes().is_none() => {
                 let mut codes = Int8Codes::default();
                 codes.reserve(self.len(), self.settings.dim);
                 self.append_codes(&mut codes, 0, self.len());
                 Some(codes)
             }
+            _ => None,
         };
         self
     }
 
     pub fn scan(&self) -> Scan {
-        if self.codes.is_some() {
-            Scan::Int8Bounded
-        } else {
-            Scan::Full
+        self.scan
+    }
+
+    /// The codes an [`Scan::Int8Bounded`] search reads: its own, or the int8 rows themselves.
+    fn scan_codes(&self) -> Option<&Int8Codes> {
+        match self.scan {
+            Scan::Full => None,
+            Scan::Int8Bounded => self.codes.as_ref().or(self.rows.codes()),
         }
     }
 
@@ -145,7 +154,7 @@ impl FlatIndex {
     /// Reserves room for `additional` more descriptors (avoids regrowth copies when the final
     /// size is known).
     pub fn reserve(&mut self, additional: usize) {
-        self.rows.reserve(additional * self.settings.dim);
+        self.rows.reserve(additional, self.settings.dim);
         if let Some(codes) = &mut self.codes {
             codes.reserve(additional, self.settings.dim);
         }
@@ -153,15 +162,16 @@ impl FlatIndex {
         self.groups.reserve_exact(additional);
     }
 
-    /// Bytes held per stored descriptor: values plus 12 bytes of id and group, plus `dim + 12`
-    /// bytes of int8 codes, scale, norm and error with [`Scan::Int8Bounded`].
+    /// Bytes held per stored descriptor: values (for [`Precision::Int8`] with 12 bytes of
+    /// scale, norm and error) plus 12 bytes of id and group, plus `dim + 12` bytes of int8
+    /// codes, scale, norm and error with [`Scan::Int8Bounded`] over `f32` or `f16` rows.
     pub fn bytes_per_descriptor(&self) -> usize {
         let codes = if self.codes.is_some() {
             self.settings.dim + 12
         } else {
             0
         };
-        self.settings.dim * self.rows.precision().bytes_per_value() + 8 + 4 + codes
+        self.rows.bytes_per_row(self.settings.dim) + 8 + 4 + codes
     }
 
     /// Total heap bytes held (capacity, not length).
@@ -298,7 +308,7 @@ impl FlatIndex {
                 &filters[q]
             }
         };
-        if let Some(codes) = &self.codes {
+        if let Some(codes) = self.scan_codes() {
             return Ok(self.search_int8(codes, queries, k, &filter_of));
         }
 
@@ -435,10 +445,11 @@ impl FlatIndex {
             .zip(queries.chunks(dim))
             .map(|((lower, cands), q)| {
                 let cut = lower.threshold();
-                let rescore = |mut top: TopK, &(r, upper): &(u32, f32)| {
+                // The scratch holds an f16 or int8 row widened to f32.
+                let rescore = |(mut top, mut scratch): (TopK, Vec<f32>),
+                               &(r, upper): &(u32, f32)| {
                     if upper >= cut {
                         let r = r as usize;
-                        let mut scratch = Vec::new();
                         let x = self.rows.block(dim, r, 1, &mut scratch);
                         top.push(Hit {
                             id: self.ids[r],
@@ -446,15 +457,17 @@ impl FlatIndex {
                             score: dot_f32(x, q),
                         });
                     }
-                    top
+                    (top, scratch)
                 };
+                let init = || (TopK::new(k), Vec::new());
                 let top = if self.options.parallel && cands.len() > 4096 {
                     cands
                         .par_iter()
-                        .fold(|| TopK::new(k), rescore)
+                        .fold(init, rescore)
+                        .map(|(top, _)| top)
                         .reduce(|| TopK::new(k), TopK::merge)
                 } else {
-                    cands.iter().fold(TopK::new(k), rescore)
+                    cands.iter().fold(init(), rescore).0
                 };
                 top.into_sorted()
             })

@@ -3,7 +3,8 @@
 //! * [`FlatIndex`]: every stored descriptor is scored against the query as a blocked matrix
 //!   product `S = X_block · Qᵀ` (faer GEMM per block of rows, blocks spread over rayon threads),
 //!   so the answer is *exact* (no approximation beyond the storage precision).
-//! * Storage in `f32` or `f16` ([`Precision`]); scores are always accumulated in `f32`.
+//! * Storage in `f32`, `f16` or int8 codes with a scale per row ([`Precision`]); scores are
+//!   always accumulated in `f32`, of the values as stored.
 //! * [`Scan::Int8Bounded`]: the scan reads int8 codes and a per-row error bound, and rescores in
 //!   `f32` only the rows that can still be in the top `k`: the same exact answer from a quarter
 //!   (of `f32`) or half (of `f16`) of the bytes, prefetched ahead of the arithmetic.

@@ -9,14 +9,21 @@ pub enum Precision {
     F32,
     /// 2 bytes per component (IEEE binary16); relative rounding error ≤ 2⁻¹¹ per component.
     F16,
+    /// 1 byte per component and 12 per row: each row `x` is stored as `x̂ = s·c` with
+    /// `s = max_j |x_j| / 127` and `c_j = round(x_j / s) ∈ [−127, 127]` (symmetric scalar
+    /// quantisation, as faiss's `SQ8` but with one scale per row), so every component is within
+    /// `s/2` of its value. Searches return the exact top `k` of the `f32` scores of `x̂`. A
+    /// quarter of `f32`'s memory: 1M × 12 288 fits in 11.5 GiB.
+    Int8,
 }
 
 impl Precision {
-    /// Bytes per stored component.
+    /// Bytes per stored component (int8 rows hold 12 bytes more each: scale, norm, error).
     pub fn bytes_per_value(self) -> usize {
         match self {
             Precision::F32 => 4,
             Precision::F16 => 2,
+            Precision::Int8 => 1,
         }
     }
 }

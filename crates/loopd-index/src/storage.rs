@@ -1,22 +1,32 @@
-//! Row-major descriptor storage in `f32` or `f16`.
+//! Row-major descriptor storage in `f32`, `f16` or int8 codes.
 
 use half::f16;
 use half::slice::HalfFloatSliceExt;
 
 use crate::Precision;
+use crate::codes::Int8Codes;
 use crate::pages::HugePageVec;
 
 /// `n × dim` descriptors, row-major, in the chosen precision.
 pub(crate) enum Rows {
     F32(HugePageVec<f32>),
     F16(HugePageVec<f16>),
+    /// Each row as its int8 codes and scale (`x̂ = s·c`, see `codes`); `dim` components per row.
+    Int8 {
+        dim: usize,
+        codes: Int8Codes,
+    },
 }
 
 impl Rows {
-    pub(crate) fn new(precision: Precision) -> Self {
+    pub(crate) fn new(precision: Precision, dim: usize) -> Self {
         match precision {
             Precision::F32 => Rows::F32(HugePageVec::default()),
             Precision::F16 => Rows::F16(HugePageVec::default()),
+            Precision::Int8 => Rows::Int8 {
+                dim,
+                codes: Int8Codes::default(),
+            },
         }
     }
 
@@ -24,17 +34,27 @@ impl Rows {
         match self {
             Rows::F32(_) => Precision::F32,
             Rows::F16(_) => Precision::F16,
+            Rows::Int8 { .. } => Precision::Int8,
         }
     }
 
-    pub(crate) fn reserve(&mut self, values: usize) {
+    /// The codes when the rows are stored as int8 codes (a search scans them directly).
+    pub(crate) fn codes(&self) -> Option<&Int8Codes> {
         match self {
-            Rows::F32(v) => v.reserve_exact(values),
-            Rows::F16(v) => v.reserve_exact(values),
+            Rows::Int8 { codes, .. } => Some(codes),
+            _ => None,
         }
     }
 
-    /// Appends values (rounded to nearest for `f16`).
+    pub(crate) fn reserve(&mut self, rows: usize, dim: usize) {
+        match self {
+            Rows::F32(v) => v.reserve_exact(rows * dim),
+            Rows::F16(v) => v.reserve_exact(rows * dim),
+            Rows::Int8 { codes, .. } => codes.reserve(rows, dim),
+        }
+    }
+
+    /// Appends values (rounded to nearest for `f16`, quantised for int8).
     pub(crate) fn extend(&mut self, values: &[f32]) {
         match self {
             Rows::F32(v) => v.extend_from_slice(values),
@@ -43,11 +63,12 @@ impl Rows {
                 v.resize(start + values.len(), f16::ZERO);
                 v.as_mut_slice()[start..].convert_from_f32_slice(values);
             }
+            Rows::Int8 { dim, codes } => codes.extend_stored(*dim, values),
         }
     }
 
-    /// Rows `start..start+count` as `f32`: borrowed for `f32` storage, converted into
-    /// `scratch` for `f16` storage.
+    /// Rows `start..start+count` as `f32`: borrowed for `f32` storage, converted (`f16`) or
+    /// dequantised (int8, `fl(s·c_j)`) into `scratch` otherwise.
     pub(crate) fn block<'a>(
         &'a self,
         dim: usize,
@@ -66,6 +87,19 @@ impl Rows {
                 );
                 &scratch[..count * dim]
             }
+            Rows::Int8 { codes, .. } => {
+                codes.dequantize(dim, start, count, scratch);
+                &scratch[..count * dim]
+            }
+        }
+    }
+
+    /// Bytes held per row of `dim` components (values, and for int8 the scale, norm and error).
+    pub(crate) fn bytes_per_row(&self, dim: usize) -> usize {
+        match self {
+            Rows::F32(_) => 4 * dim,
+            Rows::F16(_) => 2 * dim,
+            Rows::Int8 { .. } => dim + 12,
         }
     }
 
@@ -74,6 +108,7 @@ impl Rows {
         match self {
             Rows::F32(v) => v.capacity() * 4,
             Rows::F16(v) => v.capacity() * 2,
+            Rows::Int8 { codes, .. } => codes.bytes(),
         }
     }
 }

@@ -39,11 +39,59 @@ fn clustered(n: usize, centres: usize, spread: f64, seed: u64) -> Vec<f32> {
     out
 }
 
+/// `n` random unit rows and 12 queries, and `n` clustered rows (4 centres) with 12 queries near
+/// the same centres, seeded from `seed`.
+fn random_and_clustered(n: usize, seed: u64) -> [(&'static str, Vec<f32>, Vec<f32>); 2] {
+    [
+        (
+            "random",
+            unit_vectors(n, DIM, seed),
+            unit_vectors(12, DIM, seed + 1),
+        ),
+        (
+            "clustered",
+            clustered(n, 4, 0.3, seed + 2),
+            clustered(12, 4, 0.3, seed + 9),
+        ),
+    ]
+}
+
 fn dot(a: &[f32], b: &[f32]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| f64::from(*x) * f64::from(*y))
         .sum()
+}
+
+/// The index's top 10 for each query under `filter` equals the brute-force top 10 of `rows`
+/// among those `keep` accepts (rows in order, scores within 1e-5 of the f64 dot products, groups
+/// as built); returns the expected rows per query.
+fn assert_brute_topk(
+    index: &FlatIndex,
+    sid: &SettingsId,
+    rows: &[f32],
+    queries: &[f32],
+    filter: &QueryFilter<'_>,
+    keep: &dyn Fn(usize) -> bool,
+    what: &str,
+) -> Vec<Vec<usize>> {
+    let got = index
+        .search_batch(sid, queries, 10, std::slice::from_ref(filter))
+        .unwrap();
+    let mut wants = Vec::new();
+    for (qi, (q, hits)) in queries.chunks(DIM).zip(&got).enumerate() {
+        let scores = brute_scores(rows, DIM, q);
+        let want = brute_topk(&scores, 10, keep);
+        let got_rows: Vec<usize> = hits.iter().map(|h| (h.id - 1000) as usize).collect();
+        assert_eq!(got_rows, want, "{what}, query {qi}, {filter:?}");
+        for h in hits {
+            let exact = scores[(h.id - 1000) as usize];
+            assert!((f64::from(h.score) - exact).abs() < 1e-5, "{what}");
+            assert_eq!(h.group, ((h.id - 1000) % 3) as u32);
+        }
+        wants.push(want);
+    }
+    wants
 }
 
 fn options() -> [SearchOptions; 3] {
@@ -75,36 +123,11 @@ fn int8_scan_on_f32_rows_returns_the_exact_topk() {
         &|r| !(r % 3 == 1 && (2300..=4700).contains(&(1000 + r))),
         &|r| (1000 + r) % 2 == 1,
     ];
-    for (name, rows, queries) in [
-        (
-            "random",
-            unit_vectors(5000, DIM, 11),
-            unit_vectors(12, DIM, 12),
-        ),
-        (
-            "clustered",
-            clustered(5000, 4, 0.3, 13),
-            clustered(12, 4, 0.3, 13 + 7),
-        ),
-    ] {
+    for (name, rows, queries) in random_and_clustered(5000, 11) {
         for opts in options() {
             let (index, sid) = build(Precision::F32, Scan::Int8Bounded, &rows, opts);
             for (filter, keep) in filters.iter().zip(keeps) {
-                let got = index
-                    .search_batch(&sid, &queries, 10, std::slice::from_ref(filter))
-                    .unwrap();
-                for (qi, (q, hits)) in queries.chunks(DIM).zip(&got).enumerate() {
-                    let scores = brute_scores(&rows, DIM, q);
-                    let want = brute_topk(&scores, 10, keep);
-                    let got_rows: Vec<usize> =
-                        hits.iter().map(|h| (h.id - 1000) as usize).collect();
-                    assert_eq!(got_rows, want, "{name}, query {qi}, {filter:?}");
-                    for h in hits {
-                        let exact = scores[(h.id - 1000) as usize];
-                        assert!((f64::from(h.score) - exact).abs() < 1e-5);
-                        assert_eq!(h.group, ((h.id - 1000) % 3) as u32);
-                    }
-                }
+                assert_brute_topk(&index, &sid, &rows, &queries, filter, keep, name);
             }
         }
     }
@@ -193,4 +216,55 @@ fn int8_scan_covers_rows_added_before_and_after_it_is_enabled() {
         .search(&sid, &[0.0; DIM], 2, &QueryFilter::none())
         .unwrap();
     assert_eq!(hits.iter().map(|h| h.id).collect::<Vec<_>>(), vec![0, 1]);
+}
+
+/// Int8 storage, written independently: `s = max|x|/127`, `c = round(x/s)`, `x̂ = s·c`.
+fn quantised(rows: &[f32]) -> Vec<f32> {
+    rows.chunks(DIM)
+        .flat_map(|x| {
+            let max = x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let s = max / 127.0;
+            x.iter()
+                .map(move |&v| if s == 0.0 { 0.0 } else { s * (v / s).round() })
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+/// Int8 storage: both scans return the brute-force top-k of the independently quantised rows
+/// (ids in order, scores within 1e-5 of their f64 dot products), with and without filters; the
+/// stored rows are the quantised ones, not the originals (on clustered rows the original top-k
+/// differs); memory is one byte per component plus 24 per row.
+#[test]
+fn int8_storage_returns_the_exact_topk_of_the_quantised_rows() {
+    let odd_only = |id: u64, _g: u32| id % 2 == 1;
+    let filters = [
+        QueryFilter::none(),
+        QueryFilter::none().with_predicate(&odd_only),
+    ];
+    let keeps: [&dyn Fn(usize) -> bool; 2] = [&|_| true, &|r| (1000 + r) % 2 == 1];
+    let mut differs_from_unquantised = 0;
+    for (name, mut rows, queries) in random_and_clustered(4000, 41) {
+        rows[17 * DIM..18 * DIM].fill(0.0); // a zero row stays zero
+        let stored = quantised(&rows);
+        for scan in [Scan::Full, Scan::Int8Bounded] {
+            for opts in options() {
+                let (index, sid) = build(Precision::Int8, scan, &rows, opts);
+                assert_eq!(index.bytes_per_descriptor(), DIM + 24);
+                for (filter, keep) in filters.iter().zip(keeps) {
+                    let what = format!("{name}, {scan:?}");
+                    let wants =
+                        assert_brute_topk(&index, &sid, &stored, &queries, filter, keep, &what);
+                    for (q, want) in queries.chunks(DIM).zip(wants) {
+                        let original = brute_topk(&brute_scores(&rows, DIM, q), 10, keep);
+                        differs_from_unquantised += usize::from(original != want);
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        differs_from_unquantised > 0,
+        "the test cannot tell x̂ from x"
+    );
 }

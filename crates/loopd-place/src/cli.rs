@@ -11,7 +11,7 @@ use crate::descriptor::GlobalDescriptor;
 use crate::device::device_from_name;
 use crate::dinov2::{Facet, PosEmbedInterpolation};
 use crate::disk_vlad::{DiskLocal, DiskVlad, DiskVladSettings};
-use crate::eval::{GroundTruth, list_images, recall_at_k};
+use crate::eval::{GroundTruth, list_images, recall_at_k, recall_at_k_indexed};
 use crate::kmeans::{KMeansConfig, kmeans_cosine};
 use crate::vlad::l2_normalize;
 use crate::vocab::Vocabulary;
@@ -483,6 +483,11 @@ pub struct EvalVprArgs {
     /// Recall cut-offs.
     #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
     pub ks: Vec<usize>,
+    /// Rank through the server's descriptor index stored in this precision (`f32`, `f16`,
+    /// `int8`; the `[pipeline] index_precision` setting) instead of exact f32 dot products: the
+    /// recall that storage precision leaves.
+    #[arg(long, value_parser = ["f32", "f16", "int8"])]
+    pub index_precision: Option<String>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
@@ -551,6 +556,11 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
         }
         return Ok(Vec::new());
     }
+    let index_precision = args.index_precision.as_deref().map(|p| match p {
+        "f16" => loopd_index::Precision::F16,
+        "int8" => loopd_index::Precision::Int8,
+        _ => loopd_index::Precision::F32,
+    });
     // Describe once with the raw backend; each whitening is applied to the same descriptors.
     let backend = args.backend.build_raw()?;
     let raw_dim = backend.model_id().dim;
@@ -579,7 +589,11 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
     for q in &args.query {
         let queries = describe_all(backend.as_ref(), q)?;
         for ((label, pca), db) in variants.iter().zip(&dbs) {
-            let (recalls, n) = recall_at_k(db, &whiten(pca, &queries)?, &gt, &args.ks)?;
+            let queries = whiten(pca, &queries)?;
+            let (recalls, n) = match index_precision {
+                None => recall_at_k(db, &queries, &gt, &args.ks)?,
+                Some(p) => recall_at_k_indexed(db, &queries, &gt, &args.ks, p)?,
+            };
             let cells: Vec<String> = args
                 .ks
                 .iter()

@@ -68,6 +68,45 @@ pub fn recall_at_k(
     gt: &GroundTruth,
     ks: &[usize],
 ) -> Result<(Vec<f64>, usize)> {
+    recall_ranked(queries, gt, ks, |q, k| Ok(top_k(db, q, k)))
+}
+
+/// [`recall_at_k`] with the database held in the server's descriptor index
+/// ([`loopd_index::FlatIndex`], int8 scan) stored in `precision`: the recall that the index's
+/// storage precision leaves (`f32` gives [`recall_at_k`]'s answer, up to the order of equal
+/// scores).
+pub fn recall_at_k_indexed(
+    db: &[Vec<f32>],
+    queries: &[Vec<f32>],
+    gt: &GroundTruth,
+    ks: &[usize],
+    precision: loopd_index::Precision,
+) -> Result<(Vec<f64>, usize)> {
+    let dim = db.first().map_or(0, Vec::len);
+    let settings = loopd_index::DescriptorSettings::raw("eval-vpr", dim);
+    let sid = settings.id();
+    let mut index =
+        loopd_index::FlatIndex::new(settings, precision).with_scan(loopd_index::Scan::Int8Bounded);
+    let flat: Vec<f32> = db.iter().flatten().copied().collect();
+    let ids: Vec<u64> = (0..db.len() as u64).collect();
+    let index_error = |e: loopd_index::IndexError| PlaceError::Input(format!("index: {e}"));
+    index
+        .add_batch(&sid, &ids, &vec![0; db.len()], &flat)
+        .map_err(index_error)?;
+    let filter = loopd_index::QueryFilter::none();
+    recall_ranked(queries, gt, ks, |q, k| {
+        let hits = index.search(&sid, q, k, &filter).map_err(index_error)?;
+        Ok(hits.iter().map(|h| h.id as usize).collect())
+    })
+}
+
+/// Recall at each `k` in `ks` with `rank(query, k)` giving the `k` best database indices.
+fn recall_ranked(
+    queries: &[Vec<f32>],
+    gt: &GroundTruth,
+    ks: &[usize],
+    mut rank: impl FnMut(&[f32], usize) -> Result<Vec<usize>>,
+) -> Result<(Vec<f64>, usize)> {
     let kmax = ks.iter().copied().max().unwrap_or(1);
     let mut hits = vec![0usize; ks.len()];
     let mut evaluated = 0usize;
@@ -76,7 +115,7 @@ pub fn recall_at_k(
             continue;
         };
         evaluated += 1;
-        let ranked = top_k(db, desc, kmax);
+        let ranked = rank(desc, kmax)?;
         for (h, &k) in hits.iter_mut().zip(ks) {
             if ranked.iter().take(k).any(|i| pos.contains(i)) {
                 *h += 1;
@@ -148,5 +187,12 @@ mod tests {
         assert_eq!(n, 2);
         assert_eq!(r, vec![0.5, 0.5, 1.0]);
         assert_eq!(top_k(&db, &queries[1], 2), vec![3, 2]);
+        // The same through the descriptor index, in every storage precision (the axes and
+        // these queries' ranking survive int8 rounding).
+        use loopd_index::Precision;
+        for p in [Precision::F32, Precision::F16, Precision::Int8] {
+            let got = recall_at_k_indexed(&db, &queries, &gt, &[1, 2, 3], p).unwrap();
+            assert_eq!(got, (vec![0.5, 0.5, 1.0], 2), "{p:?}");
+        }
     }
 }
