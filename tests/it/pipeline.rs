@@ -718,8 +718,9 @@ fn gardens_point_keyframe(session: &str, traversal: &str, k: u64) -> pb::Keyfram
 /// Retrieval runs on PCA-whitened descriptors (`[pipeline] whitening`, 2048 → 24 dimensions; the
 /// other pipeline tests use raw ones), and the index stores them as int8 codes
 /// (`index_precision = "int8"`; the others keep f32 or f16): the store must hold 24-D
-/// descriptors under the whitened model's id, and the places must still be found. Restarted without the whitening, the server
-/// describes the stored keyframes again under the raw model, from their stored DISK features.
+/// descriptors under the whitened model's id, and the places must still be found. Restarted
+/// without the whitening, the server describes the stored keyframes again under the raw model,
+/// from their stored DISK features.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sessions_without_odometry_recognise_shared_places_by_the_two_view_check() {
     let dir = tempfile::tempdir().unwrap();

@@ -38,8 +38,9 @@ pub enum Scan {
     /// Every row scored from int8 codes with a per-row error bound; only the rows whose upper
     /// bound reaches the `k`-th best lower bound are rescored in `f32` (see `codes`). Reads one
     /// byte per component instead of two or four, and holds `dim + 12` bytes more per
-    /// descriptor ([`Precision::Int8`] rows are their own codes: nothing more). Rescored scores are plain 8-lane `f32` dot products, so they can differ from
-    /// [`Scan::Full`]'s GEMM scores in the last bits.
+    /// descriptor ([`Precision::Int8`] rows are their own codes: nothing more). Rescored scores
+    /// are plain 8-lane `f32` dot products, so they can differ from [`Scan::Full`]'s GEMM scores
+    /// in the last bits.
     Int8Bounded,
 }
 

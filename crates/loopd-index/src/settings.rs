@@ -28,6 +28,22 @@ impl Precision {
     }
 }
 
+/// Parses the names the server's `[pipeline] index_precision` uses: `f32`, `f16`, `int8`.
+impl std::str::FromStr for Precision {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "f16" => Ok(Precision::F16),
+            "int8" => Ok(Precision::Int8),
+            other => Err(format!(
+                "unknown index precision `{other}`: use f32, f16 or int8"
+            )),
+        }
+    }
+}
+
 /// The settings that made a descriptor: the model id (e.g. `anyloc-dinov2_vitg14-l31-value-c32`,
 /// `bovw-orb500-k10L5`), the descriptor dimension *as stored* (after whitening), and the id of
 /// the whitening model if one was applied. Two descriptors are comparable only when all three
@@ -77,5 +93,19 @@ impl SettingsId {
 impl fmt::Display for SettingsId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn precision_names_parse_and_a_bad_one_lists_the_choices() {
+        assert_eq!("f32".parse(), Ok(Precision::F32));
+        assert_eq!("f16".parse(), Ok(Precision::F16));
+        assert_eq!("int8".parse(), Ok(Precision::Int8));
+        let err = "f8".parse::<Precision>().unwrap_err();
+        assert!(err.contains("f8") && err.contains("int8"), "{err}");
     }
 }

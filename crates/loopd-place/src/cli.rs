@@ -486,8 +486,8 @@ pub struct EvalVprArgs {
     /// Rank through the server's descriptor index stored in this precision (`f32`, `f16`,
     /// `int8`; the `[pipeline] index_precision` setting) instead of exact f32 dot products: the
     /// recall that storage precision leaves.
-    #[arg(long, value_parser = ["f32", "f16", "int8"])]
-    pub index_precision: Option<String>,
+    #[arg(long)]
+    pub index_precision: Option<loopd_index::Precision>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
@@ -556,11 +556,6 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
         }
         return Ok(Vec::new());
     }
-    let index_precision = args.index_precision.as_deref().map(|p| match p {
-        "f16" => loopd_index::Precision::F16,
-        "int8" => loopd_index::Precision::Int8,
-        _ => loopd_index::Precision::F32,
-    });
     // Describe once with the raw backend; each whitening is applied to the same descriptors.
     let backend = args.backend.build_raw()?;
     let raw_dim = backend.model_id().dim;
@@ -590,7 +585,7 @@ pub fn eval_vpr(args: &EvalVprArgs) -> anyhow::Result<Vec<(PathBuf, Vec<f64>)>> 
         let queries = describe_all(backend.as_ref(), q)?;
         for ((label, pca), db) in variants.iter().zip(&dbs) {
             let queries = whiten(pca, &queries)?;
-            let (recalls, n) = match index_precision {
+            let (recalls, n) = match args.index_precision {
                 None => recall_at_k(db, &queries, &gt, &args.ks)?,
                 Some(p) => recall_at_k_indexed(db, &queries, &gt, &args.ks, p)?,
             };
