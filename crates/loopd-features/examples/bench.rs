@@ -6,7 +6,8 @@
 //! Prints one table; ratios are Rust / PyTorch (< 1 = Rust faster) and Rust / roofline.
 //! The roofline is `FLOPs / R`, with `R` the rate of a 1024³ f32 faer matmul at the same thread count
 //! (the fastest of 9 runs, measured before each Rust case and after the last; the highest rate is
-//! used).
+//! used). A second, paired ratio holds each timed run against the same FLOPs run as 1024³
+//! matmuls right before and after it ([`paired`]).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -123,6 +124,57 @@ fn faer_rate(threads: usize) -> f64 {
     2.0 * (n as f64).powi(3) / t
 }
 
+/// Seconds that 1024³ f32 faer matmuls at `threads` threads take for `flops` FLOPs (whole
+/// matmuls, at least one, the time scaled to `flops`): the roofline of a case, run.
+fn roofline_seconds(flops: f64, threads: usize, a: &Mat<f32>, c: &mut Mat<f32>) -> f64 {
+    let per = 2.0 * (a.nrows() as f64).powi(3);
+    let count = (flops / per).round().max(1.0) as usize;
+    let t = Instant::now();
+    for _ in 0..count {
+        faer::linalg::matmul::matmul(
+            c.as_mut(),
+            Accum::Replace,
+            a.as_ref(),
+            a.as_ref(),
+            1.0,
+            Par::rayon(threads),
+        );
+    }
+    t.elapsed().as_secs_f64() * flops / (count as f64 * per)
+}
+
+/// A case timed `reps` times after a warm-up, each run next to its roofline: the case's FLOPs
+/// (`flops_of` its warm-up output) run as 1024³ matmuls before the first run and after every
+/// run. A run's ratio divides its time by the faster of the rooflines on either side, so the
+/// case and the GEMM it is held against are measured within a second of each other: on a
+/// shared machine whose GEMM rate moves by 2× within a minute, that pairs the two in the same
+/// moment, where one rate for the whole run pairs most cases with another moment's.
+/// Gives the median time, the median ratio, and the warm-up output.
+fn paired<T>(
+    reps: usize,
+    threads: usize,
+    mut f: impl FnMut() -> T,
+    flops_of: impl Fn(&T) -> f64,
+) -> (f64, f64, T) {
+    let out = f();
+    let flops = flops_of(&out);
+    let n = 1024;
+    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
+    let mut c = Mat::<f32>::zeros(n, n);
+    let mut before = roofline_seconds(flops, threads, &a, &mut c);
+    let (mut ts, mut ratios) = (Vec::new(), Vec::new());
+    for _ in 0..reps {
+        let t = Instant::now();
+        std::hint::black_box(f());
+        let t = t.elapsed().as_secs_f64();
+        let after = roofline_seconds(flops, threads, &a, &mut c);
+        ts.push(t);
+        ratios.push(t / before.min(after));
+        before = after;
+    }
+    (median(ts), median(ratios), out)
+}
+
 fn main() -> anyhow::Result<()> {
     let mut threads = 2usize;
     let mut reps = 3usize;
@@ -165,9 +217,15 @@ fn main() -> anyhow::Result<()> {
     for p in [&img640, &img960a] {
         rates.push(faer_rate(threads));
         let img = RgbF32::open(p)?;
-        let (t, _) = time(reps, || disk.extract(&img, &DiskConfig::default()));
+        let f = disk_flops(img.width, img.height);
+        let (t, paired_ratio, _) = paired(
+            reps,
+            threads,
+            || disk.extract(&img, &DiskConfig::default()),
+            |_| f,
+        );
         let (tb, _) = time(reps, || burn_conv.extract(&img, &DiskConfig::default()));
-        rust_disk.push((img.width, img.height, t, tb));
+        rust_disk.push((img.width, img.height, t, tb, paired_ratio));
     }
     let after_disk = peak_rss_mib();
     let (a, b) = (RgbF32::open(&img960a)?, RgbF32::open(&img960b)?);
@@ -179,9 +237,16 @@ fn main() -> anyhow::Result<()> {
         };
         let (fa, fb) = (disk.extract(&a, &cfg)?, disk.extract(&b, &cfg)?);
         rates.push(faer_rate(threads));
-        let (t, m) = time(reps, || {
-            glue.match_features((&fa).into(), (&fb).into(), &LightGlueConfig::default())
-        });
+        let (t, paired_ratio, m) = paired(
+            reps,
+            threads,
+            || glue.match_features((&fa).into(), (&fb).into(), &LightGlueConfig::default()),
+            |m| {
+                m.as_ref().map_or(1.0, |m| {
+                    lightglue_flops(&m.prune0, &m.prune1, m.layers_run, false)
+                })
+            },
+        );
         let m = m?;
         rust_lg.push((
             k,
@@ -190,6 +255,7 @@ fn main() -> anyhow::Result<()> {
             m.pairs.len(),
             lightglue_flops(&m.prune0, &m.prune1, m.layers_run, false),
             lightglue_flops(&m.prune0, &m.prune1, m.layers_run, true),
+            paired_ratio,
         ));
     }
     let rust_peak = peak_rss_mib();
@@ -231,15 +297,18 @@ fn main() -> anyhow::Result<()> {
         slowest / 1e9
     );
     println!(
-        "| case | Rust (s) | PyTorch (s) | Rust/PyTorch | GFLOP | roofline (s) | Rust/roofline | layers Rust/Py |"
+        "| case | Rust (s) | PyTorch (s) | Rust/PyTorch | GFLOP | roofline (s) | Rust/roofline | Rust/roofline, paired | layers Rust/Py |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    for (i, (w, h, t, tb)) in rust_disk.iter().enumerate() {
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (i, (w, h, t, tb, pr)) in rust_disk.iter().enumerate() {
         let tp = py["disk"][i]["seconds"].as_f64().unwrap_or(f64::NAN);
         let f = disk_flops(*w, *h);
-        for (label, t) in [("fused host conv blocks", *t), ("burn-flex ops", *tb)] {
+        for (label, t, pr) in [
+            ("fused host conv blocks", *t, format!("{pr:.2}")),
+            ("burn-flex ops", *tb, String::new()),
+        ] {
             println!(
-                "| DISK {w}×{h} ({label}) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | |",
+                "| DISK {w}×{h} ({label}) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | {pr} | |",
                 t / tp,
                 f / 1e9,
                 f / rate,
@@ -247,11 +316,11 @@ fn main() -> anyhow::Result<()> {
             );
         }
     }
-    for (i, (k, t, layers, nm, f, _)) in rust_lg.iter().enumerate() {
+    for (i, (k, t, layers, nm, f, _, pr)) in rust_lg.iter().enumerate() {
         let e = &py["lightglue"][i];
         let tp = e["seconds"].as_f64().unwrap_or(f64::NAN);
         println!(
-            "| LightGlue {k} kpts ({nm} matches) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | {layers}/{} |",
+            "| LightGlue {k} kpts ({nm} matches) | {t:.3} | {tp:.3} | {:.2} | {:.1} | {:.3} | {:.2} | {pr:.2} | {layers}/{} |",
             t / tp,
             f / 1e9,
             f / rate,
@@ -261,12 +330,17 @@ fn main() -> anyhow::Result<()> {
     }
     let pp = py["peak_rss_mib"].as_f64().unwrap_or(f64::NAN);
     println!(
-        "| peak RSS (MiB) | {rust_peak:.0} (after DISK {after_disk:.0}) | {pp:.0} | {:.2} | | | | |",
+        "| peak RSS (MiB) | {rust_peak:.0} (after DISK {after_disk:.0}) | {pp:.0} | {:.2} | | | | | |",
         rust_peak / pp
+    );
+    println!(
+        "\n`Rust/roofline` divides by the highest 1024³ rate of the run; `paired` is the median over \
+         the runs of each run's time over the faster of the rooflines (the same FLOPs as 1024³ \
+         matmuls) timed just before and just after it."
     );
     let own: Vec<String> = rust_lg
         .iter()
-        .map(|(k, t, _, _, f, run)| {
+        .map(|(k, t, _, _, f, run, _)| {
             format!(
                 "{k}: {:.1} of {:.1} GFLOP, Rust/roofline {:.2}",
                 run / 1e9,
