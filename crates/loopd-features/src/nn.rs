@@ -131,8 +131,18 @@ impl Linear {
     }
 }
 
+/// `len` zeros, written by all rayon threads: `vec![0.0; len]` zeroes on the calling thread
+/// (or faults the pages in there), and at the matcher's sizes (2–12 MiB per buffer, several per
+/// layer) that left the other core idle.
+pub(crate) fn zeros(len: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut v = Vec::with_capacity(len);
+    v.par_extend(rayon::iter::repeat_n(0.0f32, len).with_min_len(1 << 15));
+    v
+}
+
 /// `y = b + x W` on the host for row-major `x` `[n, in]`, `W` `[in, out]` and `b` `[out]`, as faer
-/// GEMMs on all rayon threads (the bias copied into every row first, then accumulated onto).
+/// GEMMs on all rayon threads (each output row first set to the bias, then accumulated onto).
 ///
 /// When `W` is small (at most `SPLIT_MAX_WEIGHTS` values) the rows are split into one block
 /// per thread, each a single-threaded GEMM: at LightGlue's shapes (1024 × 256 → 768, 1024 ×
@@ -147,6 +157,23 @@ pub fn linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
 /// [`linear`] on the first `in` columns of `x`, whose `n` rows are `ld ≥ in` values apart
 /// (`x.len() = n·ld`).
 pub(crate) fn linear_strided(x: &[f32], ld: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
+    linear_residual(x, ld, w, b, None)
+}
+
+/// `y = r + b + x W`: [`linear_strided`] plus the residual `r` (`[n, out]`, row-major) when
+/// given, added where each row is initialised, so a residual block's sum costs no pass of its own.
+///
+/// Rows are initialised by the thread whose GEMM accumulates onto them, in the split path:
+/// writing `n·out` values on the calling thread first left the other core idle (at 2048
+/// LightGlue points, 3–12 MiB per layer and call, about a tenth of the matcher's time with
+/// the caller's sequential copies).
+pub(crate) fn linear_residual(
+    x: &[f32],
+    ld: usize,
+    w: &[f32],
+    b: &[f32],
+    residual: Option<&[f32]>,
+) -> Vec<f32> {
     use rayon::prelude::*;
     let (n_out, n_in) = (b.len(), w.len() / b.len());
     assert!(
@@ -154,13 +181,26 @@ pub(crate) fn linear_strided(x: &[f32], ld: usize, w: &[f32], b: &[f32]) -> Vec<
         "x is [n, ld ≥ in]"
     );
     let n = x.len() / ld;
-    // The bias in every row (a copy per row; `cycle().take()` costs a branch per value).
-    let mut y: Vec<f32> = Vec::with_capacity(n * n_out);
-    for _ in 0..n {
-        y.extend_from_slice(b);
+    if let Some(r) = residual {
+        assert_eq!(r.len(), n * n_out, "the residual is [n, out]");
     }
-    let gemm = |y: &mut [f32], x: &[f32], par| {
+    let mut y = zeros(n * n_out);
+    // `y₀ = b (+ r)` on one block of rows (`first` its first row), then `y₀ += x W`.
+    let block = |y: &mut [f32], x: &[f32], first: usize, par| {
         let rows = x.len() / ld;
+        match residual {
+            Some(r) => {
+                let r = &r[first * n_out..(first + rows) * n_out];
+                for (yr, rr) in y.chunks_exact_mut(n_out).zip(r.chunks_exact(n_out)) {
+                    for ((o, &bv), &rv) in yr.iter_mut().zip(b).zip(rr) {
+                        *o = bv + rv;
+                    }
+                }
+            }
+            None => y
+                .chunks_exact_mut(n_out)
+                .for_each(|yr| yr.copy_from_slice(b)),
+        }
         faer::linalg::matmul::matmul(
             faer::MatMut::from_row_major_slice_mut(y, rows, n_out),
             faer::Accum::Add,
@@ -175,9 +215,10 @@ pub(crate) fn linear_strided(x: &[f32], ld: usize, w: &[f32], b: &[f32]) -> Vec<
         let rows = n.div_ceil(threads);
         y.par_chunks_mut(rows * n_out)
             .zip(x.par_chunks(rows * ld))
-            .for_each(|(y, x)| gemm(y, x, faer::Par::Seq));
+            .enumerate()
+            .for_each(|(t, (y, x))| block(y, x, t * rows, faer::Par::Seq));
     } else {
-        gemm(&mut y, x, faer::Par::rayon(0));
+        block(&mut y, x, 0, faer::Par::rayon(0));
     }
     y
 }
@@ -220,7 +261,8 @@ mod tests {
     use super::*;
 
     /// Both paths of [`linear`] (rows split per thread, and faer's parallel GEMM for a large
-    /// `W`, and too few rows to split) against the definition `y_ij = b_j + Σ_k x_ik W_kj` in f64.
+    /// `W`, and too few rows to split) against the definition `y_ij = b_j + Σ_k x_ik W_kj` in f64,
+    /// also through a row stride and with a residual (`+ r_ij`).
     #[test]
     fn linear_equals_the_definition() {
         let value = |i: usize, s: f32| ((i as f32 * 0.618_034 + s).fract() - 0.5) * 0.5;
@@ -239,14 +281,23 @@ mod tests {
             }
             let ys = linear_strided(&xs, ld, &w, &b);
             assert_eq!(ys.len(), n * n_out);
+            // And with a residual added where the rows are initialised.
+            let r: Vec<f32> = (0..n * n_out).map(|i| value(i, 0.9) * 3.0).collect();
+            let yr = linear_residual(&xs, ld, &w, &b, Some(&r));
             for i in 0..n {
                 for j in 0..n_out {
                     let want = f64::from(b[j])
                         + (0..n_in)
                             .map(|k| f64::from(x[i * n_in + k]) * f64::from(w[k * n_out + j]))
                             .sum::<f64>();
-                    for (got, path) in [(y[i * n_out + j], ""), (ys[i * n_out + j], "strided ")] {
-                        let got = f64::from(got);
+                    let k = i * n_out + j;
+                    let cases = [
+                        (y[k], 0.0, ""),
+                        (ys[k], 0.0, "strided "),
+                        (yr[k], f64::from(r[k]), "residual "),
+                    ];
+                    for (got, residual, path) in cases {
+                        let (got, want) = (f64::from(got), want + residual);
                         assert!(
                             (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
                             "{path}{n}×{n_in}→{n_out} [{i},{j}]: {got} vs {want}"

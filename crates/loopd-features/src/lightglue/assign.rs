@@ -72,21 +72,21 @@ impl Assignment {
         use super::softmax_cpu::{exp_sums, row_and_column_max};
 
         let (m, n) = (x0.len() / DIM, x1.len() / DIM);
-        let x = [x0, x1].concat();
-        let mut md = self
-            .final_proj
-            .forward_host(&x)
-            .expect("host tokens come with host weights");
+        let project = |x: &[f32]| {
+            self.final_proj
+                .forward_host(x)
+                .expect("host tokens come with host weights")
+        };
+        let (md0, md1) = (project(x0), project(x1));
+        // Both sides scaled by 256^-¼ in the reference: the product by 256^-½, as the GEMM's α.
         let s = (DIM as f32).powf(-0.25);
-        md.iter_mut().for_each(|v| *v *= s);
-        let (md0, md1) = md.split_at(m * DIM);
-        let mut sim = vec![0.0f32; m * n];
+        let mut sim = crate::nn::zeros(m * n);
         faer::linalg::matmul::matmul(
             faer::MatMut::from_row_major_slice_mut(&mut sim, m, n),
             faer::Accum::Replace,
-            faer::MatRef::from_row_major_slice(md0, m, DIM),
-            faer::MatRef::from_row_major_slice(md1, n, DIM).transpose(),
-            1.0,
+            faer::MatRef::from_row_major_slice(&md0, m, DIM),
+            faer::MatRef::from_row_major_slice(&md1, n, DIM).transpose(),
+            s * s,
             faer::Par::rayon(0),
         );
         let block = ROWS_PER_TASK * n;
@@ -114,10 +114,11 @@ impl Assignment {
         }
         // logσ(z) = −(max(−z, 0) + ln(1 + e^{−|z|})), as PyTorch's log_sigmoid.
         let log_sigmoid = |z: f32| -((-z).max(0.0) + (-z.abs()).exp().ln_1p());
-        let z = self
-            .matchability
-            .forward_host(&x)
-            .expect("host tokens come with host weights");
+        let z = [
+            self.matchability_logits_host(x0),
+            self.matchability_logits_host(x1),
+        ]
+        .concat();
         let row_off: Vec<f32> = sums
             .iter()
             .flat_map(|(r, _)| r.iter().copied())
@@ -149,21 +150,45 @@ pub fn filter_matches(p: &[f32], m: usize, n: usize, threshold: f32) -> Vec<(usi
     if m == 0 || n == 0 {
         return Vec::new();
     }
-    // Row and column argmax, first index on ties (as torch's max on CPU).
-    let mut row_arg = vec![0usize; m];
-    let mut row_max = vec![f32::NEG_INFINITY; m];
-    let mut col_arg = vec![0usize; n];
-    let mut col_max = vec![f32::NEG_INFINITY; n];
-    for i in 0..m {
-        let row = &p[i * n..(i + 1) * n];
-        for (j, &v) in row.iter().enumerate() {
-            if v > row_max[i] {
-                row_max[i] = v;
-                row_arg[i] = j;
+    use rayon::prelude::*;
+    // Row and column argmax, first index on ties (as torch's max on CPU): each block of rows
+    // gives its rows' maxima and its own column maxima, and the blocks' columns are merged in
+    // row order, a later block winning only when strictly greater.
+    let blocks: Vec<_> = p
+        .par_chunks(ROWS_PER_TASK * n)
+        .enumerate()
+        .map(|(b, rows)| {
+            let (mut row_max, mut row_arg) = (Vec::new(), Vec::new());
+            let mut col_max = vec![f32::NEG_INFINITY; n];
+            let mut col_arg = vec![0usize; n];
+            for (r, row) in rows.chunks_exact(n).enumerate() {
+                let i = b * ROWS_PER_TASK + r;
+                let (mut best, mut arg) = (f32::NEG_INFINITY, 0usize);
+                for (j, &v) in row.iter().enumerate() {
+                    if v > best {
+                        best = v;
+                        arg = j;
+                    }
+                    if v > col_max[j] {
+                        col_max[j] = v;
+                        col_arg[j] = i;
+                    }
+                }
+                row_max.push(best);
+                row_arg.push(arg);
             }
-            if v > col_max[j] {
-                col_max[j] = v;
-                col_arg[j] = i;
+            (row_max, row_arg, col_max, col_arg)
+        })
+        .collect();
+    let row_max: Vec<f32> = blocks.iter().flat_map(|b| b.0.iter().copied()).collect();
+    let row_arg: Vec<usize> = blocks.iter().flat_map(|b| b.1.iter().copied()).collect();
+    let mut col_max = vec![f32::NEG_INFINITY; n];
+    let mut col_arg = vec![0usize; n];
+    for (_, _, cm, ca) in &blocks {
+        for j in 0..n {
+            if cm[j] > col_max[j] {
+                col_max[j] = cm[j];
+                col_arg[j] = ca[j];
             }
         }
     }
@@ -182,7 +207,42 @@ pub fn filter_matches(p: &[f32], m: usize, n: usize, threshold: f32) -> Vec<(usi
 
 #[cfg(test)]
 mod tests {
-    use super::filter_matches;
+    use super::{ROWS_PER_TASK, filter_matches};
+
+    /// The definition, one element at a time: first index on ties for both argmaxes.
+    fn naive(p: &[f32], m: usize, n: usize, threshold: f32) -> Vec<(usize, usize, f32)> {
+        let at = |i: usize, j: usize| p[i * n + j];
+        let row_arg = |i: usize| (0..n).fold(0, |a, j| if at(i, j) > at(i, a) { j } else { a });
+        let col_arg = |j: usize| (0..m).fold(0, |a, i| if at(i, j) > at(a, j) { i } else { a });
+        (0..m)
+            .filter_map(|i| {
+                let j = row_arg(i);
+                let score = at(i, j).exp();
+                (col_arg(j) == i && score > threshold).then_some((i, j, score))
+            })
+            .collect()
+    }
+
+    /// Rows over several parallel blocks, values from a few levels so that rows and columns
+    /// tie often, including across blocks: the same matches as the definition.
+    #[test]
+    fn blocks_merge_to_the_definition_with_ties() {
+        let (m, n) = (3 * ROWS_PER_TASK + 5, 37);
+        for seed in 0..4u64 {
+            let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+            let p: Vec<f32> = (0..m * n)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    -((x % 6) as f32) * 0.5
+                })
+                .collect();
+            let got = filter_matches(&p, m, n, 0.1);
+            assert_eq!(got, naive(&p, m, n, 0.1), "seed {seed}");
+            assert!(!got.is_empty());
+        }
+    }
 
     #[test]
     fn mutual_check_and_threshold() {

@@ -11,22 +11,60 @@ use super::layers::{DIM, HEAD_DIM};
 use super::softmax_cpu::{LaneFn, exp2, map_lanes};
 
 /// In place, the rotary encoding of the queries and keys of a row-major `[n, 3·256]` matrix
-/// `[q | k | v]` (heads of 64 side by side): each head's vector `t` of row `i` becomes
-/// `t·cos + rotate_half(t)·sin` with that row's `(cos, sin)` (`[n, 64]` each),
-/// `rotate_half(t)₂ᵢ = −t₂ᵢ₊₁`, `rotate_half(t)₂ᵢ₊₁ = t₂ᵢ`. Rows in parallel; the values stay
-/// where the attention reads them.
+/// `[q | k | v]` (heads of 64 side by side) whose query and key heads are in the **split
+/// layout** ([`super::layers::split_rotary_pairs`]): head dimensions `2p` and `2p + 1` of the
+/// reference stored at `p` and `32 + p`. With `lo`, `hi` a head's two halves and `c`, `s` the
+/// row's 32 frequencies' cosines and sines (`[n, 32]` each), the reference's
+/// `t·cos + rotate_half(t)·sin` (`rotate_half(t)₂ₚ = −t₂ₚ₊₁`, `rotate_half(t)₂ₚ₊₁ = t₂ₚ`, the
+/// encoding equal at `2p` and `2p + 1`) is `lo' = lo·c − hi·s`, `hi' = hi·c + lo·s`: whole
+/// registers, no lane shuffles. Rows in parallel; the values stay where the attention reads
+/// them.
 pub(crate) fn rotate_qk(qkv: &mut [f32], (cos, sin): (&[f32], &[f32])) {
-    qkv.par_chunks_mut(3 * DIM)
-        .zip(cos.par_chunks(HEAD_DIM).zip(sin.par_chunks(HEAD_DIM)))
-        .for_each(|(row, (c, s))| {
+    const HALF: usize = HEAD_DIM / 2;
+    qkv.par_chunks_mut(16 * 3 * DIM)
+        .zip(cos.par_chunks(16 * HALF).zip(sin.par_chunks(16 * HALF)))
+        .for_each(|(rows, (c, s))| {
+            pulp::Arch::new().dispatch(RotateRows {
+                rows,
+                cos: c,
+                sin: s,
+            });
+        });
+}
+
+struct RotateRows<'a> {
+    rows: &'a mut [f32],
+    cos: &'a [f32],
+    sin: &'a [f32],
+}
+
+impl pulp::WithSimd for RotateRows<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        const HALF: usize = HEAD_DIM / 2;
+        let rows = self.rows.chunks_exact_mut(3 * DIM);
+        for (row, (c, s)) in rows.zip(self.cos.chunks_exact(HALF).zip(self.sin.chunks_exact(HALF)))
+        {
             for t in row[..2 * DIM].chunks_exact_mut(HEAD_DIM) {
-                for p in 0..HEAD_DIM / 2 {
-                    let (a, b) = (t[2 * p], t[2 * p + 1]);
-                    t[2 * p] = a * c[2 * p] - b * s[2 * p];
-                    t[2 * p + 1] = b * c[2 * p + 1] + a * s[2 * p + 1];
+                let (lo, hi) = t.split_at_mut(HALF);
+                let (lo_v, lo_t) = S::as_mut_simd_f32s(lo);
+                let (hi_v, hi_t) = S::as_mut_simd_f32s(hi);
+                let (c_v, c_t) = S::as_simd_f32s(c);
+                let (s_v, s_t) = S::as_simd_f32s(s);
+                for (((l, h), &cv), &sv) in lo_v.iter_mut().zip(hi_v).zip(c_v).zip(s_v) {
+                    let (a, b) = (*l, *h);
+                    *l = simd.sub_f32s(simd.mul_f32s(a, cv), simd.mul_f32s(b, sv));
+                    *h = simd.add_f32s(simd.mul_f32s(b, cv), simd.mul_f32s(a, sv));
+                }
+                for (((l, h), &cv), &sv) in lo_t.iter_mut().zip(hi_t).zip(c_t).zip(s_t) {
+                    let (a, b) = (*l, *h);
+                    *l = a * cv - b * sv;
+                    *h = b * cv + a * sv;
                 }
             }
-        });
+        }
+    }
 }
 
 /// In place per row of `d` values: `y = (x − mean) / sqrt(var + 1e-5) · γ + β`, biased
@@ -284,35 +322,78 @@ mod tests {
         sum * 2.0 / std::f64::consts::PI.sqrt()
     }
 
+    /// The split-layout rotation against the reference's interleaved definition: rows whose
+    /// query and key heads are permuted by `split_rotary_pairs`' map, rotated, equal the
+    /// reference's rotation of the unpermuted rows, permuted; the values are untouched; and the
+    /// query–key dot products per head (all the attention reads) are the reference's.
     #[test]
     fn rotary_encoding_of_queries_and_keys_follows_the_definition() {
-        let n = 3;
+        use super::super::layers::split_rotary_column;
+        let n = 19; // one parallel block of 16 rows and a partial one
         let x: Vec<f32> = (0..n * 3 * DIM).map(|i| (i % 17) as f32 - 8.0).collect();
-        let cos: Vec<f32> = (0..n * HEAD_DIM)
-            .map(|i| ((i % 5) as f32 * 0.3).cos())
-            .collect();
-        let sin: Vec<f32> = (0..n * HEAD_DIM)
-            .map(|i| ((i % 5) as f32 * 0.3).sin())
-            .collect();
-        let mut y = x.clone();
-        rotate_qk(&mut y, (&cos, &sin));
+        let freq = |i: usize, p: usize| ((i * 31 + p * 7) % 11) as f32 * 0.3;
+        // The reference's encoding: each frequency's value at 2p and 2p + 1.
+        let cos64 = |i: usize, d: usize| freq(i, d / 2).cos();
+        let sin64 = |i: usize, d: usize| freq(i, d / 2).sin();
+        let half = |f: fn(f32) -> f32| -> Vec<f32> {
+            (0..n * HEAD_DIM / 2)
+                .map(|k| f(freq(k / (HEAD_DIM / 2), k % (HEAD_DIM / 2))))
+                .collect()
+        };
+        let (cos, sin) = (half(f32::cos), half(f32::sin));
+        // Reference: interleaved rotation of the unpermuted rows.
+        let mut want = x.clone();
         for i in 0..n {
             for part in 0..2 {
                 for h in 0..HEADS {
                     for d in 0..HEAD_DIM {
                         let t = |k: usize| x[i * 3 * DIM + part * DIM + h * HEAD_DIM + k];
                         let rot = if d % 2 == 0 { -t(d + 1) } else { t(d - 1) };
-                        let want = t(d) * cos[i * HEAD_DIM + d] + rot * sin[i * HEAD_DIM + d];
-                        let got = y[i * 3 * DIM + part * DIM + h * HEAD_DIM + d];
-                        assert!((got - want).abs() < 1e-5, "{i} {part} {h} {d}");
+                        want[i * 3 * DIM + part * DIM + h * HEAD_DIM + d] =
+                            t(d) * cos64(i, d) + rot * sin64(i, d);
                     }
                 }
             }
-            // The values are not encoded.
+        }
+        // Permute q and k columns into the split layout, rotate, and compare.
+        let permute = |v: &[f32]| -> Vec<f32> {
+            let mut out = v.to_vec();
+            for i in 0..n {
+                for col in 0..2 * DIM {
+                    out[i * 3 * DIM + split_rotary_column(col)] = v[i * 3 * DIM + col];
+                }
+            }
+            out
+        };
+        let mut y = permute(&x);
+        rotate_qk(&mut y, (&cos, &sin));
+        let want_split = permute(&want);
+        for (k, (g, w)) in y.iter().zip(&want_split).enumerate() {
+            assert!((g - w).abs() < 1e-5, "{k}: {g} vs {w}");
+        }
+        for i in 0..n {
             assert_eq!(
                 &y[i * 3 * DIM + 2 * DIM..(i + 1) * 3 * DIM],
-                &x[i * 3 * DIM + 2 * DIM..(i + 1) * 3 * DIM]
+                &x[i * 3 * DIM + 2 * DIM..(i + 1) * 3 * DIM],
+                "values are not encoded"
             );
+        }
+        let dot = |v: &[f32], i: usize, j: usize, h: usize| -> f64 {
+            (0..HEAD_DIM)
+                .map(|d| {
+                    f64::from(v[i * 3 * DIM + h * HEAD_DIM + d])
+                        * f64::from(v[j * 3 * DIM + DIM + h * HEAD_DIM + d])
+                })
+                .sum()
+        };
+        for h in 0..HEADS {
+            for (i, j) in [(0, 0), (3, 17), (18, 5)] {
+                let (g, w) = (dot(&y, i, j, h), dot(&want, i, j, h));
+                assert!(
+                    (g - w).abs() < 1e-3 * (1.0 + w.abs()),
+                    "q{i}·k{j} head {h}: {g} vs {w}"
+                );
+            }
         }
     }
 }

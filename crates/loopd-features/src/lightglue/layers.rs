@@ -58,6 +58,31 @@ impl PosEnc {
         })
     }
 
+    /// [`PosEnc::forward`] on the host (CPU device only; `None` elsewhere), as host tokens keep
+    /// it: `[n, 32]` cosines and sines, one per frequency `p_f = k · W_f` (the encoding's
+    /// values at dimensions `2f` and `2f + 1`), rows in parallel.
+    pub(crate) fn forward_host(&self, kpts: &[[f32; 2]]) -> Option<(Vec<f32>, Vec<f32>)> {
+        use rayon::prelude::*;
+        let (w, _) = self.wr.host_weights()?; // [2, 32], no bias
+        let f = HEAD_DIM / 2;
+        let (mut cos, mut sin) = (
+            crate::nn::zeros(kpts.len() * f),
+            crate::nn::zeros(kpts.len() * f),
+        );
+        cos.par_chunks_mut(64 * f)
+            .zip(sin.par_chunks_mut(64 * f))
+            .zip(kpts.par_chunks(64))
+            .for_each(|((c, s), k)| {
+                for ((c, s), k) in c.chunks_exact_mut(f).zip(s.chunks_exact_mut(f)).zip(k) {
+                    for j in 0..f {
+                        let p = k[0] * w[j] + k[1] * w[f + j];
+                        (s[j], c[j]) = p.sin_cos();
+                    }
+                }
+            });
+        Some((cos, sin))
+    }
+
     /// `kpts`: normalised keypoints `[n, 2]`.
     pub(crate) fn forward(&self, kpts: Tensor<2>) -> Encoding {
         let p = self.wr.forward(kpts); // [n, 32]
@@ -135,13 +160,8 @@ impl Ffn {
         let mut h = crate::nn::linear(xh, &first.w, &first.b);
         host_ops::layer_norm_gelu(&mut h, &self.norm.host.0, &self.norm.host.1);
         let (h0, h1) = h.split_at(x0.len() / DIM * 2 * DIM);
-        let out = |h: &[f32], x: &[f32]| {
-            let mut y = host_linear(&self.l3, h);
-            for (o, &v) in y.iter_mut().zip(x) {
-                *o += v;
-            }
-            y
-        };
+        let (w3, b3) = self.l3.host_weights().expect(HOST_WEIGHTS);
+        let out = |h: &[f32], x: &[f32]| crate::nn::linear_residual(h, 2 * DIM, w3, b3, Some(x));
         (out(h0, x0), out(h1, x1))
     }
 
@@ -192,12 +212,27 @@ impl FoldedInput {
 
 /// The rows of `x₀` then `x₁` (`[·, 256]` each), each followed by 256 zeros: `[x | ·]` as
 /// `[n₀ + n₁, 512]`, the FFN's input once the attention has written its heads on the right.
+/// Blocks of rows are copied in parallel (on the calling thread alone, the copy left the other
+/// core idle).
 fn stack_with_room(x0: &[f32], x1: &[f32]) -> Vec<f32> {
-    let mut xh = Vec::with_capacity(2 * (x0.len() + x1.len()));
-    for row in x0.chunks_exact(DIM).chain(x1.chunks_exact(DIM)) {
-        xh.extend_from_slice(row);
-        xh.extend_from_slice(&[0.0; DIM]);
-    }
+    use rayon::prelude::*;
+    const ROWS: usize = 64;
+    let n0 = x0.len() / DIM;
+    let n = n0 + x1.len() / DIM;
+    let mut xh = crate::nn::zeros(n * 2 * DIM);
+    xh.par_chunks_mut(ROWS * 2 * DIM)
+        .enumerate()
+        .for_each(|(c, rows)| {
+            for (i, row) in rows.chunks_exact_mut(2 * DIM).enumerate() {
+                let r = c * ROWS + i;
+                let src = if r < n0 {
+                    &x0[r * DIM..(r + 1) * DIM]
+                } else {
+                    &x1[(r - n0) * DIM..(r - n0 + 1) * DIM]
+                };
+                row[..DIM].copy_from_slice(src);
+            }
+        });
     xh
 }
 
@@ -212,10 +247,41 @@ fn right_half(xh: &mut [f32]) -> MatMut<'_, f32> {
 #[derive(Debug, Clone)]
 pub struct SelfBlock {
     wqkv: Linear,
+    /// `Wqkv`'s host weights (`[in, out]`, bias) with the query and key columns in the split
+    /// rotary layout ([`split_rotary_pairs`]), for the host path (CPU device).
+    wqkv_split: Option<(Vec<f32>, Vec<f32>)>,
     out_proj: Linear,
     ffn: Ffn,
     /// `out_proj` folded into the FFN's first layer (CPU device).
     folded: Option<FoldedInput>,
+}
+
+/// Where column `col` of `[q | k | v]` (`[·, 768]`, heads of 64) goes in the split rotary
+/// layout: within each query or key head, dimension `2p` moves to `p` and `2p + 1` to `32 + p`;
+/// values stay. The queries and keys move alike, so every head's `q·k` is the same sum in
+/// another order, and the rotary encoding pairs `2p` with `2p + 1`, which the layout puts one
+/// register apart ([`host_ops::rotate_qk`]).
+pub(crate) fn split_rotary_column(col: usize) -> usize {
+    if col >= 2 * DIM {
+        return col;
+    }
+    let (head, d) = (col / HEAD_DIM, col % HEAD_DIM);
+    head * HEAD_DIM + d / 2 + (d % 2) * (HEAD_DIM / 2)
+}
+
+/// Host weights `[in, out]` of `[q | k | v]` and the bias with their output columns moved by
+/// [`split_rotary_column`].
+pub(crate) fn split_rotary_pairs((w, b): (&[f32], &[f32])) -> (Vec<f32>, Vec<f32>) {
+    let n_out = b.len();
+    let (mut ws, mut bs) = (vec![0.0f32; w.len()], vec![0.0f32; n_out]);
+    for col in 0..n_out {
+        let to = split_rotary_column(col);
+        bs[to] = b[col];
+        for (dst, src) in ws.chunks_exact_mut(n_out).zip(w.chunks_exact(n_out)) {
+            dst[to] = src[col];
+        }
+    }
+    (ws, bs)
 }
 
 impl SelfBlock {
@@ -225,8 +291,10 @@ impl SelfBlock {
         let (w, b) = deinterleave_qkv(&w.values, &b.values);
         let out_proj = Linear::load(ck, &format!("{prefix}.out_proj"), DIM, DIM, true, device)?;
         let ffn = Ffn::load(ck, prefix, device)?;
+        let wqkv = Linear::from_torch(&w, Some(&b), DIM, 3 * DIM, device);
         Ok(Self {
-            wqkv: Linear::from_torch(&w, Some(&b), DIM, 3 * DIM, device),
+            wqkv_split: wqkv.host_weights().map(split_rotary_pairs),
+            wqkv,
             folded: FoldedInput::new(&out_proj, &ffn.l0),
             out_proj,
             ffn,
@@ -250,8 +318,9 @@ impl SelfBlock {
 
 impl SelfBlock {
     /// [`SelfBlock::forward`] of both images on row-major host values `x0` `[n0, 256]` and `x1`
-    /// `[n1, 256]`, with their encodings' `(cos, sin)` as `[n, 64]` (CPU device only). The
-    /// linear layers and the FFN run once on the stacked rows; the attention per image.
+    /// `[n1, 256]`, with their encodings' `(cos, sin)` as `[n, 32]`, one value per frequency
+    /// (CPU device only). The linear layers and the FFN run once on the stacked rows; the
+    /// attention per image, on queries and keys in the split rotary layout.
     pub(crate) fn forward_host_pair(
         &self,
         (x0, r0): (&[f32], (&[f32], &[f32])),
@@ -260,10 +329,8 @@ impl SelfBlock {
         let folded = self.folded.as_ref().expect(HOST_WEIGHTS);
         let (n0, n1) = (x0.len() / DIM, x1.len() / DIM);
         let mut xh = stack_with_room(x0, x1);
-        let mut qkv = self
-            .wqkv
-            .forward_host_strided(&xh, 2 * DIM)
-            .expect(HOST_WEIGHTS);
+        let (w, b) = self.wqkv_split.as_ref().expect(HOST_WEIGHTS);
+        let mut qkv = crate::nn::linear_strided(&xh, 2 * DIM, w, b);
         let (qkv0, qkv1) = qkv.split_at_mut(n0 * 3 * DIM);
         let scale = (HEAD_DIM as f32).powf(-0.5);
         let (h0, h1) = right_half(&mut xh).split_at_row_mut(n0);
@@ -278,11 +345,6 @@ impl SelfBlock {
 
 /// The broken invariant if a host path meets a layer without host weights.
 const HOST_WEIGHTS: &str = "layers on the CPU device keep host weights";
-
-/// A linear layer of a block loaded on the CPU device (which keeps host weights).
-fn host_linear(l: &Linear, x: &[f32]) -> Vec<f32> {
-    l.forward_host(x).expect(HOST_WEIGHTS)
-}
 
 /// Reorder `Wqkv` rows from PyTorch's `(head, dim, {q,k,v})` layout (row `h·192 + d·3 + c`) to
 /// `[q | k | v]` with heads contiguous (row `c·256 + h·64 + d`).

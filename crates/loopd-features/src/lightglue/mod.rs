@@ -19,7 +19,7 @@ mod tokens;
 
 use std::path::Path;
 
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
 use crate::disk::DESCRIPTOR_DIM;
@@ -28,7 +28,7 @@ use crate::features::FeatureSet;
 use crate::nn::{Linear, upload};
 use crate::weights::{self, Checkpoint, ModelsDir};
 use assign::{Assignment, filter_matches};
-use layers::{CrossBlock, DIM, Encoding, PosEnc, SelfBlock, upload_kpts};
+use layers::{CrossBlock, DIM, PosEnc, SelfBlock, upload_kpts};
 use tokens::Tokens;
 
 /// Number of transformer layers.
@@ -178,7 +178,9 @@ impl LightGlue {
         &self.weights_sha256
     }
 
-    fn prepare(&self, f: &MatchInput<'_>, which: usize) -> Result<(Tensor<2>, Encoding)> {
+    /// Image `which`'s keypoints normalised by its size (`k' = (k − (w, h)/2) / (max(w, h)/2)`),
+    /// after checking the input's sizes.
+    fn normalised_keypoints(f: &MatchInput<'_>, which: usize) -> Result<Vec<[f32; 2]>> {
         let n = f.keypoints.len();
         if f.descriptors.len() != n * DESCRIPTOR_DIM {
             return Err(FeaturesError::InvalidInput(format!(
@@ -194,14 +196,29 @@ impl LightGlue {
             )));
         }
         let scale = w.max(h) / 2.0;
-        let kn: Vec<[f32; 2]> = f
-            .keypoints
+        Ok(f.keypoints
             .iter()
             .map(|k| [(k[0] - w / 2.0) / scale, (k[1] - h / 2.0) / scale])
-            .collect();
+            .collect())
+    }
+
+    /// Image `which`'s tokens before the first layer: the projected descriptors and the rotary
+    /// encoding, on the host for burn's CPU device (the descriptors never become a tensor).
+    fn prepare(&self, f: &MatchInput<'_>, which: usize) -> Result<Tokens> {
+        let kn = Self::normalised_keypoints(f, which)?;
+        if self.device == Device::flex()
+            && let Some(x) = self.input_proj.forward_host(f.descriptors)
+            && let Some((cos, sin)) = self.posenc.forward_host(&kn)
+        {
+            return Ok(Tokens::Host { x, cos, sin });
+        }
         let enc = self.posenc.forward(upload_kpts(&kn, &self.device));
-        let desc = upload(f.descriptors.to_vec(), [n, DESCRIPTOR_DIM], &self.device);
-        Ok((self.input_proj.forward(desc), enc))
+        let desc = upload(
+            f.descriptors.to_vec(),
+            [kn.len(), DESCRIPTOR_DIM],
+            &self.device,
+        );
+        Tokens::new(self.input_proj.forward(desc), enc, &self.device)
     }
 
     /// Match two images' features.
@@ -222,10 +239,8 @@ impl LightGlue {
                 ..Default::default()
             });
         }
-        let (x0, e0) = self.prepare(&a, 0)?;
-        let (x1, e1) = self.prepare(&b, 1)?;
-        let mut d0 = Tokens::new(x0, e0, &self.device)?;
-        let mut d1 = Tokens::new(x1, e1, &self.device)?;
+        let mut d0 = self.prepare(&a, 0)?;
+        let mut d1 = self.prepare(&b, 1)?;
         let mut ind0: Vec<usize> = (0..m).collect();
         let mut ind1: Vec<usize> = (0..n).collect();
         let early_stop = config.depth_confidence > 0.0;

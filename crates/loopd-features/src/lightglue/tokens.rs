@@ -10,7 +10,9 @@ use super::layers::{CrossBlock, DIM, Encoding, HEAD_DIM, SelfBlock};
 use crate::error::Result;
 use crate::nn::{Linear, download, upload};
 
-/// Descriptors `[n, 256]` and their rotary encoding (`cos`, `sin`: `[n, 64]`).
+/// Descriptors `[n, 256]` and their rotary encoding: on a device `cos`, `sin` as `[1, n, 64]`
+/// tensors; on the host as `[n, 32]`, one value per frequency (the encoding repeats each
+/// frequency's value at dimensions `2p` and `2p + 1`; [`half_frequencies`]).
 // Two values per match, moved once per layer: boxing the larger variant would buy nothing.
 #[allow(clippy::large_enum_variant)]
 pub(crate) enum Tokens {
@@ -33,14 +35,26 @@ fn sigmoid_host(v: Vec<f32>) -> Vec<f32> {
     v.into_iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect()
 }
 
+/// `[n, 64]` rotary values `t` whose dimensions `2p`, `2p + 1` hold the same value (as
+/// `LearnableFourierPositionalEncoding` builds them, `repeat_interleave(2)`) as `[n, 32]`:
+/// `t[·, 2p]`.
+fn half_frequencies(t: &[f32]) -> Vec<f32> {
+    t.iter().step_by(2).copied().collect()
+}
+
+/// The inverse of [`half_frequencies`]: each value twice.
+fn repeat_frequencies(t: &[f32]) -> Vec<f32> {
+    t.iter().flat_map(|&v| [v, v]).collect()
+}
+
 impl Tokens {
     /// Tokens on `device`, moved to the host when it is the CPU device.
     pub(crate) fn new(x: Tensor<2>, enc: Encoding, device: &Device) -> Result<Self> {
         if *device == Device::flex() {
             return Ok(Self::Host {
                 x: download(x)?,
-                cos: download(enc.cos)?,
-                sin: download(enc.sin)?,
+                cos: half_frequencies(&download(enc.cos)?),
+                sin: half_frequencies(&download(enc.sin)?),
             });
         }
         Ok(Self::Device { x, enc })
@@ -157,15 +171,24 @@ impl Tokens {
                 }
             }
             Self::Host { x, cos, sin } => {
+                // Blocks of rows gathered in parallel (on the calling thread alone, the other
+                // core waited).
                 let rows = |v: &[f32], d: usize| -> Vec<f32> {
-                    keep.iter()
-                        .flat_map(|&k| v[k * d..(k + 1) * d].iter().copied())
-                        .collect()
+                    use rayon::prelude::*;
+                    let mut out = crate::nn::zeros(keep.len() * d);
+                    out.par_chunks_mut(64 * d)
+                        .zip(keep.par_chunks(64))
+                        .for_each(|(dst, ks)| {
+                            for (row, &k) in dst.chunks_exact_mut(d).zip(ks) {
+                                row.copy_from_slice(&v[k * d..(k + 1) * d]);
+                            }
+                        });
+                    out
                 };
                 Self::Host {
                     x: rows(&x, DIM),
-                    cos: rows(&cos, HEAD_DIM),
-                    sin: rows(&sin, HEAD_DIM),
+                    cos: rows(&cos, HEAD_DIM / 2),
+                    sin: rows(&sin, HEAD_DIM / 2),
                 }
             }
         }
@@ -199,8 +222,8 @@ impl Tokens {
                 Self::Device {
                     x: upload(x, [n, DIM], device),
                     enc: Encoding {
-                        cos: upload(cos, [1, n, HEAD_DIM], device),
-                        sin: upload(sin, [1, n, HEAD_DIM], device),
+                        cos: upload(repeat_frequencies(&cos), [1, n, HEAD_DIM], device),
+                        sin: upload(repeat_frequencies(&sin), [1, n, HEAD_DIM], device),
                     },
                 }
             }
