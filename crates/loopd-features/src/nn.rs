@@ -115,13 +115,6 @@ impl Linear {
         Some(linear(x, w, b))
     }
 
-    /// [`Linear::forward_host`] on the first `in` columns of the row-major `x` whose rows are
-    /// `ld ≥ in` values apart.
-    pub(crate) fn forward_host_strided(&self, x: &[f32], ld: usize) -> Option<Vec<f32>> {
-        let (w, b) = self.host.as_ref()?;
-        Some(linear_strided(x, ld, w, b))
-    }
-
     /// The host weights: `W` as row-major `[in, out]` and the bias `[out]` (zeros when the layer
     /// has none); `None` off the CPU device.
     pub(crate) fn host_weights(&self) -> Option<(&[f32], &[f32])> {

@@ -184,9 +184,10 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 const SELF_ROWS: usize = 128;
 
 /// Cross-attention between image 0's `n` and image 1's `m` points, heads in parallel. `qk` and
-/// `v` are row-major `[n + m, heads·d]` (image 0's rows, then image 1's; the heads side by
-/// side), and `out` is `[n + m, heads·d]` (any strides): `m₀` in its first `n` rows, `m₁` in
-/// the others. The similarity is `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`;
+/// `v` hold row-major `[n + m, heads·d]` matrices whose rows are `ld ≥ heads·d` values apart
+/// (image 0's rows, then image 1's; the heads side by side; both may be views into one
+/// `[n + m, 2·heads·d]` projection, `v` starting `heads·d` values into it), and `out` is
+/// `[n + m, heads·d]` (any strides): `m₀` in its first `n` rows, `m₁` in the others. The similarity is `scale · A_h B_hᵀ` (LightGlue scales both sides by `d^-¼`;
 /// here the product is scaled inside the exponential, which PyTorch's result equals up to
 /// rounding).
 ///
@@ -199,15 +200,22 @@ const SELF_ROWS: usize = 128;
 ///   `e^{s(μⱼ − μ'ⱼ)}`, then adds `Σᵢ e^{s(Sᵢⱼ − μ'ⱼ)}` and `Σᵢ e^{s(Sᵢⱼ − μ'ⱼ)} V0ᵢ`; at the end
 ///   `m₁ⱼ = accⱼ / zⱼ`. `μ` ends as the column's maximum, so the terms are PyTorch's up to rounding.
 pub(crate) fn cross_attention(
-    qk: &[f32],
-    v: &[f32],
+    (qk, v, row_ld): (&[f32], &[f32], usize),
     (heads, n, m, d): (usize, usize, usize, usize),
     scale: f32,
     mut out: MatMut<'_, f32>,
 ) {
     let c = heads * d;
-    assert_eq!(qk.len(), (n + m) * c, "qk is [n + m, heads·d]");
-    assert_eq!(v.len(), (n + m) * c, "v is [n + m, heads·d]");
+    let rows_len = ((n + m).max(1) - 1) * row_ld + c;
+    assert!(row_ld >= c, "rows are ld ≥ heads·d apart");
+    assert!(
+        qk.len() >= rows_len,
+        "qk is [n + m, heads·d] with row stride ld"
+    );
+    assert!(
+        v.len() >= rows_len,
+        "v is [n + m, heads·d] with row stride ld"
+    );
     assert_eq!(
         (out.nrows(), out.ncols()),
         (n + m, c),
@@ -218,8 +226,8 @@ pub(crate) fn cross_attention(
         out.fill(0.0);
         return;
     }
-    let (qk0, qk1) = qk.split_at(n * c);
-    let (v0, v1) = v.split_at(n * c);
+    let (qk0, qk1) = qk.split_at(n * row_ld);
+    let (v0, v1) = v.split_at(n * row_ld);
     let (o0, o1) = out.split_at_row_mut(n);
     let m0 = head_blocks(o0, heads, d, n);
     let m1 = head_blocks(o1, heads, d, m);
@@ -227,8 +235,9 @@ pub(crate) fn cross_attention(
     m0.into_par_iter()
         .zip(m1)
         .for_each(|((h, _, mut m0h), (_, _, mut m1h))| {
-            let (ah, bh) = (head(qk0, n, c, h * d, d), head(qk1, m, c, h * d, d));
-            let (v0h, v1h) = (head(v0, n, c, h * d, d), head(v1, m, c, h * d, d));
+            let at = |x, rows, h: usize| head(x, rows, row_ld, h * d, d);
+            let (ah, bh) = (at(qk0, n, h), at(qk1, m, h));
+            let (v0h, v1h) = (at(v0, n, h), at(v1, m, h));
             m1h.fill(0.0);
             let rows_max = CROSS_ROWS.min(n);
             with_scratch(2 * rows_max * ld, |scratch| {
@@ -396,12 +405,19 @@ mod tests {
     ) -> Vec<f32> {
         let qk = [interleave(a, heads, n, d), interleave(b, heads, m, d)].concat();
         let v = [interleave(v0, heads, n, d), interleave(v1, heads, m, d)].concat();
+        // Read as one `[n + m, 2·heads·d]` projection `[qk | v]`, as the block gives them.
+        let both: Vec<f32> = qk
+            .chunks(heads * d)
+            .zip(v.chunks(heads * d))
+            .flat_map(|(q, v)| q.iter().chain(v).copied())
+            .collect();
         // Written through a view with a wider row stride, as the blocks write into the FFN's
         // input; the padding must stay untouched.
         let (c, ld) = (heads * d, heads * d + 3);
         let mut out = vec![f32::NAN; (n + m) * ld];
         let view = row_major_mut(&mut out, n + m, c, ld);
-        cross_attention(&qk, &v, (heads, n, m, d), scale, view);
+        let (c2, c) = (2 * heads * d, heads * d);
+        cross_attention((&both, &both[c..], c2), (heads, n, m, d), scale, view);
         assert!(out.chunks(ld).all(|r| r[c..].iter().all(|v| v.is_nan())));
         out.chunks(ld).flat_map(|r| r[..c].to_vec()).collect()
     }
@@ -509,7 +525,7 @@ mod timing {
                 .map(|_| {
                     let t = std::time::Instant::now();
                     let o = MatMut::from_row_major_slice_mut(&mut out, 2 * n, heads * d);
-                    cross_attention(&qk, &qk, (heads, n, n, d), 1.0, o);
+                    cross_attention((&qk, &qk, heads * d), (heads, n, n, d), 1.0, o);
                     std::hint::black_box(&out);
                     t.elapsed().as_secs_f64() * 1e3
                 })

@@ -162,7 +162,8 @@ impl Ffn {
         let (h0, h1) = h.split_at(x0.len() / DIM * 2 * DIM);
         let (w3, b3) = self.l3.host_weights().expect(HOST_WEIGHTS);
         let out = |h: &[f32], x: &[f32]| crate::nn::linear_residual(h, 2 * DIM, w3, b3, Some(x));
-        (out(h0, x0), out(h1, x1))
+        // Side by side: one image's rows finishing need not wait for the other's to start.
+        rayon::join(|| out(h0, x0), || out(h1, x1))
     }
 
     /// `x + FFN([x, message])`.
@@ -364,11 +365,26 @@ pub fn deinterleave_qkv(weight: &[f32], bias: &[f32]) -> (Vec<f32>, Vec<f32>) {
     (w, b)
 }
 
+/// Two layers of one input as one: host weights `[in, out_a + out_b]` whose first columns are
+/// `a`'s, and the biases likewise; `None` off the CPU device.
+fn side_by_side(a: &Linear, b: &Linear) -> Option<(Vec<f32>, Vec<f32>)> {
+    let ((wa, ba), (wb, bb)) = (a.host_weights()?, b.host_weights()?);
+    let w = wa
+        .chunks_exact(ba.len())
+        .zip(wb.chunks_exact(bb.len()))
+        .flat_map(|(ra, rb)| ra.iter().chain(rb).copied())
+        .collect();
+    Some((w, [ba, bb].concat()))
+}
+
 /// Cross-attention block.
 #[derive(Debug, Clone)]
 pub struct CrossBlock {
     to_qk: Linear,
     to_v: Linear,
+    /// `[to_qk | to_v]` as one layer's host weights (`[256, 512]`, bias `[512]`) for the host
+    /// path (CPU device): one GEMM gives both projections side by side.
+    qk_v: Option<(Vec<f32>, Vec<f32>)>,
     to_out: Linear,
     ffn: Ffn,
     /// `to_out` folded into the FFN's first layer (CPU device).
@@ -378,10 +394,13 @@ pub struct CrossBlock {
 impl CrossBlock {
     pub(crate) fn load(ck: &Checkpoint, prefix: &str, device: &Device) -> Result<Self> {
         let to_out = Linear::load(ck, &format!("{prefix}.to_out"), DIM, DIM, true, device)?;
+        let to_qk = Linear::load(ck, &format!("{prefix}.to_qk"), DIM, DIM, true, device)?;
+        let to_v = Linear::load(ck, &format!("{prefix}.to_v"), DIM, DIM, true, device)?;
         let ffn = Ffn::load(ck, prefix, device)?;
         Ok(Self {
-            to_qk: Linear::load(ck, &format!("{prefix}.to_qk"), DIM, DIM, true, device)?,
-            to_v: Linear::load(ck, &format!("{prefix}.to_v"), DIM, DIM, true, device)?,
+            qk_v: side_by_side(&to_qk, &to_v),
+            to_qk,
+            to_v,
             folded: FoldedInput::new(&to_out, &ffn.l0),
             to_out,
             ffn,
@@ -410,12 +429,13 @@ impl CrossBlock {
         let folded = self.folded.as_ref().expect(HOST_WEIGHTS);
         let (n, m) = (x0.len() / DIM, x1.len() / DIM);
         let mut xh = stack_with_room(x0, x1);
-        let project = |l: &Linear| l.forward_host_strided(&xh, 2 * DIM).expect(HOST_WEIGHTS);
-        let (qk, v) = (project(&self.to_qk), project(&self.to_v));
+        let (w, b) = self.qk_v.as_ref().expect(HOST_WEIGHTS);
+        let qk_v = crate::nn::linear_strided(&xh, 2 * DIM, w, b);
         // Both sides scaled by d^-¼ in the reference: the similarity by d^-½.
         let scale = (HEAD_DIM as f32).powf(-0.5);
         let heads = right_half(&mut xh);
-        attention_cpu::cross_attention(&qk, &v, (HEADS, n, m, HEAD_DIM), scale, heads);
+        let views = (&qk_v[..], &qk_v[DIM..], 2 * DIM);
+        attention_cpu::cross_attention(views, (HEADS, n, m, HEAD_DIM), scale, heads);
         self.ffn.residual_host(folded, &xh, (x0, x1))
     }
 }
