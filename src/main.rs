@@ -9,7 +9,9 @@ use loopd::config::{Config, LogFormat, Overrides};
 /// and unmaps it on free, so every first touch page-faults; mimalloc keeps freed pages for reuse.
 /// DINOv2 S/14 at 448²: 613 ms with glibc, 466 ms with mimalloc (`bench_dinov2`, same build). Peak
 /// memory of the DISK + LightGlue bench rises from 877 to ~1080 MiB. The client's odometry gained
-/// nothing (30.5 FPS either way) and keeps the system allocator.
+/// nothing (30.5 FPS either way) and keeps the system allocator. `main` also keeps freed memory
+/// mapped ([`loopd_features::allocator`]): mimalloc's default returns it to the OS a second
+/// after it is freed, and DISK's next feature maps then fault every page in again.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -83,6 +85,7 @@ fn serve(overrides: Overrides) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
+    loopd_features::allocator::keep_freed_memory();
     let cli = Cli::parse();
     match cli.command {
         Command::Serve(o) => serve(o),

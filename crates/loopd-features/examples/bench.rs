@@ -176,6 +176,8 @@ fn paired<T>(
 }
 
 fn main() -> anyhow::Result<()> {
+    // As the `loopd` binary does.
+    loopd_features::allocator::keep_freed_memory();
     let mut threads = 2usize;
     let mut reps = 3usize;
     let mut python = PathBuf::from(std::env::var("HOME").unwrap_or_default())

@@ -26,6 +26,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
+    // As the `loopd` binary does.
+    loopd_features::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let opt = |name: &str| {
         args.iter()
