@@ -101,27 +101,21 @@ fn lightglue_flops(prune0: &[u8], prune1: &[u8], layers: usize, folded: bool) ->
 }
 
 fn faer_rate(threads: usize) -> f64 {
-    let n = 1024;
-    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
-    let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * 5 + j) % 11) as f32);
-    let mut c = Mat::<f32>::zeros(n, n);
+    let (a, mut c) = roofline_operands();
+    let flops = 2.0 * (a.nrows() as f64).powi(3);
     // The fastest of 9 runs: a roofline is the best the machine gives, and on a shared machine
     // the median moves with the neighbours' load.
     let t = (0..9)
-        .map(|_| {
-            let t = Instant::now();
-            faer::linalg::matmul::matmul(
-                c.as_mut(),
-                Accum::Replace,
-                a.as_ref(),
-                b.as_ref(),
-                1.0,
-                Par::rayon(threads),
-            );
-            t.elapsed().as_secs_f64()
-        })
+        .map(|_| roofline_seconds(flops, threads, &a, &mut c))
         .fold(f64::INFINITY, f64::min);
-    2.0 * (n as f64).powi(3) / t
+    flops / t
+}
+
+/// The 1024 × 1024 operand and result of the roofline's matmuls.
+fn roofline_operands() -> (Mat<f32>, Mat<f32>) {
+    let n = 1024;
+    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
+    (a, Mat::<f32>::zeros(n, n))
 }
 
 /// Seconds that 1024³ f32 faer matmuls at `threads` threads take for `flops` FLOPs (whole
@@ -158,9 +152,7 @@ fn paired<T>(
 ) -> (f64, f64, T) {
     let out = f();
     let flops = flops_of(&out);
-    let n = 1024;
-    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 13) as f32);
-    let mut c = Mat::<f32>::zeros(n, n);
+    let (a, mut c) = roofline_operands();
     let mut before = roofline_seconds(flops, threads, &a, &mut c);
     let (mut ts, mut ratios) = (Vec::new(), Vec::new());
     for _ in 0..reps {

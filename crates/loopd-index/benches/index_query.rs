@@ -67,9 +67,13 @@ fn main() {
     let scans: Vec<&str> = scans.split(',').map(str::trim).collect();
     let precisions =
         std::env::var("LOOPD_BENCH_PRECISIONS").unwrap_or_else(|_| "f32,f16,int8".into());
-    let precisions: Vec<String> = precisions
+    let precisions: Vec<Precision> = precisions
         .split(',')
-        .map(|p| p.trim().to_ascii_lowercase())
+        .map(|p| {
+            p.trim()
+                .parse()
+                .unwrap_or_else(|e| panic!("LOOPD_BENCH_PRECISIONS: {e}"))
+        })
         .collect();
     let batch = 64usize;
     let k = 10usize;
@@ -91,12 +95,15 @@ fn main() {
                 (Precision::Int8, Scan::Full),
                 (Precision::Int8, Scan::Int8Bounded),
             ] {
-                if !scans.contains(&scan_name(scan))
-                    || !precisions.contains(&format!("{precision:?}").to_ascii_lowercase())
-                {
+                if !scans.contains(&scan_name(scan)) || !precisions.contains(&precision) {
                     continue;
                 }
-                let value_bytes = n * stored_bytes_per_row(precision, scan, dim);
+                // The index's own count, less the 12 bytes of id and group.
+                let per_row = FlatIndex::new(DescriptorSettings::raw("bench", dim), precision)
+                    .with_scan(scan)
+                    .bytes_per_descriptor()
+                    - 12;
+                let value_bytes = n * per_row;
                 let need_gib = (value_bytes + n * dim * 4 / 16) as f64 / (1u64 << 30) as f64;
                 if need_gib > mem_gib {
                     println!(
@@ -124,17 +131,6 @@ fn storage_name(precision: Precision, scan: Scan) -> String {
         (_, Scan::Full) => format!("{precision:?}"),
         (Precision::Int8, Scan::Int8Bounded) => "Int8, int8 scan".into(),
         (_, Scan::Int8Bounded) => format!("{precision:?} + int8 scan"),
-    }
-}
-
-/// Bytes of values, codes and bounds per row (without id and group): int8 rows carry a
-/// 12-byte scale, norm and error, and the int8 scan of `f32`/`f16` rows adds `dim + 12` bytes
-/// of codes; int8 rows are their own codes.
-fn stored_bytes_per_row(precision: Precision, scan: Scan, dim: usize) -> usize {
-    match (precision, scan) {
-        (Precision::Int8, _) => dim + 12,
-        (_, Scan::Full) => dim * precision.bytes_per_value(),
-        (_, Scan::Int8Bounded) => dim * precision.bytes_per_value() + dim + 12,
     }
 }
 

@@ -114,22 +114,21 @@ impl Assignment {
         }
         // logσ(z) = −(max(−z, 0) + ln(1 + e^{−|z|})), as PyTorch's log_sigmoid.
         let log_sigmoid = |z: f32| -((-z).max(0.0) + (-z.abs()).exp().ln_1p());
-        let z = [
+        let (z0, z1) = (
             self.matchability_logits_host(x0),
             self.matchability_logits_host(x1),
-        ]
-        .concat();
+        );
         let row_off: Vec<f32> = sums
             .iter()
             .flat_map(|(r, _)| r.iter().copied())
             .zip(&row_max)
-            .zip(&z[..m])
+            .zip(&z0)
             .map(|((sum, &mx), &z)| log_sigmoid(z) - mx - sum.ln())
             .collect();
         let col_off: Vec<f32> = col_sum
             .iter()
             .zip(&col_max)
-            .zip(&z[m..])
+            .zip(&z1)
             .map(|((&sum, &mx), &z)| log_sigmoid(z) - mx - sum.ln())
             .collect();
         sim.par_chunks_mut(n).zip(&row_off).for_each(|(row, &ro)| {
