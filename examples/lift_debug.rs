@@ -6,9 +6,7 @@
 //! START±STEP, DISK at SIDE px on the long side. Environment: `FRAMES=a,b,c` (explicit frames),
 //! `POSES=file.tum` (poses instead of the ground truth, nearest timestamp), `GATE` (px, default
 //! 2), `MINOBS` (neighbours per point, default 2), `LOOPD_SHARED` (the shared folder).
-use loopd::pipeline::verify::{
-    HostDepth, PairMatcher, Triplet, VerifyParams, lift, undistort_pixel,
-};
+use loopd::loops::verify::{HostDepth, PairMatcher, Triplet, VerifyParams, lift};
 use loopd_features::{
     Device, Disk, DiskConfig, LightGlue, LightGlueConfig, MatchInput, ModelsDir, RgbF32,
 };
@@ -68,12 +66,11 @@ fn main() {
             .unwrap();
         let s = 640.0 / side as f32;
         for p in &mut f.keypoints {
-            let (u, v) = undistort_pixel(
-                fx,
-                fy,
-                cx,
-                cy,
-                &dist,
+            let (u, v) = loopd_geometry::Camera {
+                distortion: dist.to_vec(),
+                ..loopd_geometry::Camera::pinhole(fx, fy, cx, cy, 640, 480)
+            }
+            .undistort_pixel(
                 ((p[0] + 0.5) * s - 0.5) as f64,
                 ((p[1] + 0.5) * s - 0.5) as f64,
             );

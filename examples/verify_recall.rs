@@ -13,8 +13,8 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use loopd::pipeline::verify::{
-    HostDepth, PairMatcher, Triplet, VerifyParams, lift, undistort_pixel, verify_lifted,
+use loopd::loops::verify::{
+    HostDepth, LiftedView, PairMatcher, Triplet, VerifyParams, lift, verify_lifted,
 };
 use loopd_features::{
     Device, Disk, DiskConfig, FeatureSet, LightGlue, LightGlueConfig, MatchInput, ModelsDir, RgbF32,
@@ -162,12 +162,11 @@ fn main() {
                     .extract(&RgbF32::from_rgb8(&small), &DiskConfig::dpv_slam())
                     .expect("DISK");
                 for p in &mut f.keypoints {
-                    let (u, v) = undistort_pixel(
-                        FX,
-                        FY,
-                        CX,
-                        CY,
-                        &DIST,
+                    let (u, v) = loopd_geometry::Camera {
+                        distortion: DIST.to_vec(),
+                        ..loopd_geometry::Camera::pinhole(FX, FY, CX, CY, w, h)
+                    }
+                    .undistort_pixel(
                         ((p[0] + 0.5) * s - 0.5) as f64,
                         ((p[1] + 0.5) * s - 0.5) as f64,
                     );
@@ -191,7 +190,7 @@ fn main() {
             width: img.width() as usize,
             height: img.height() as usize,
             depth: img.pixels().map(|p| p.0[0] as f32 / 5000.0).collect(),
-            distortion: DIST.to_vec(),
+            distortion: loopd_geometry::Distortion::from_coefficients(&DIST),
         }
     };
     let m = G(&glue);
@@ -304,11 +303,16 @@ fn main() {
         let (li, fi) = lifted(i, &mut feats);
         let (lj, fj) = lifted(j, &mut feats);
         let raw = m.pairs((&fi).into(), (&fj).into()).expect("match").len();
-        let v = verify_lifted(&fi, &li, &fj, &lj, (&cam, &cam), &m, &p).expect("verify");
+        let view = |features, lifted| LiftedView {
+            features,
+            lifted,
+            camera: &cam,
+        };
+        let v = verify_lifted(view(&fi, &li), view(&fj, &lj), &m, &p).expect("verify");
         accepted += v.accepted as usize;
         // The ground-truth model's support on the 3-D pairs (all keypoints matched, both lifted).
         let gt = pose(j).inverse().compose(&pose(i));
-        let pos = |l: &loopd::pipeline::verify::LiftedPoints| {
+        let pos = |l: &loopd::loops::verify::LiftedPoints| {
             l.keypoints
                 .iter()
                 .enumerate()

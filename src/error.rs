@@ -75,6 +75,41 @@ impl Error {
     }
 }
 
+/// A geometry routine failed on the pipeline's own data (RANSAC, refinement, the pose graph).
+impl From<loopd_geometry::GeometryError> for Error {
+    fn from(e: loopd_geometry::GeometryError) -> Self {
+        Error::Internal(format!("geometry: {e}"))
+    }
+}
+
+/// DISK, LightGlue or their feature sets failed.
+impl From<loopd_features::FeaturesError> for Error {
+    fn from(e: loopd_features::FeaturesError) -> Self {
+        Error::Internal(format!("local features: {e}"))
+    }
+}
+
+/// A place-recognition model (VLAD, DINOv2, AnyLoc) failed on an image.
+impl From<loopd_place::PlaceError> for Error {
+    fn from(e: loopd_place::PlaceError) -> Self {
+        Error::Internal(format!("place descriptor: {e}"))
+    }
+}
+
+/// The descriptor index refused an operation (a wrong dimension or settings id).
+impl From<loopd_index::IndexError> for Error {
+    fn from(e: loopd_index::IndexError) -> Self {
+        Error::Internal(format!("descriptor index: {e}"))
+    }
+}
+
+/// A value stored by the server itself (the pipeline's JSON state) could not be read or written.
+impl From<serde_json::Error> for Error {
+    fn from(e: serde_json::Error) -> Self {
+        Error::Storage(format!("pipeline state: {e}"))
+    }
+}
+
 impl From<rusqlite::Error> for Error {
     fn from(e: rusqlite::Error) -> Self {
         Error::Storage(e.to_string())

@@ -6,6 +6,7 @@ use std::sync::Mutex;
 use tokio::sync::broadcast;
 
 use crate::domain::Event;
+use crate::sync::lock;
 
 /// Capacity of a session's event channel; a stream that falls this far behind misses events and
 /// is told to re-read the trajectory (a `TrajectoryUpdate` always carries the whole trajectory).
@@ -20,7 +21,7 @@ pub struct EventHub {
 impl EventHub {
     /// Subscribes to a session's events.
     pub fn subscribe(&self, session_id: &str) -> broadcast::Receiver<Event> {
-        let mut map = self.channels.lock().unwrap_or_else(|p| p.into_inner());
+        let mut map = lock(&self.channels);
         map.entry(session_id.to_string())
             .or_insert_with(|| broadcast::channel(CHANNEL_CAPACITY).0)
             .subscribe()
@@ -28,7 +29,7 @@ impl EventHub {
 
     /// Sends an event to the session's subscribers; returns how many received it.
     pub fn publish(&self, session_id: &str, event: Event) -> usize {
-        let map = self.channels.lock().unwrap_or_else(|p| p.into_inner());
+        let map = lock(&self.channels);
         map.get(session_id)
             .map(|tx| tx.send(event).unwrap_or(0))
             .unwrap_or(0)
@@ -36,9 +37,6 @@ impl EventHub {
 
     /// Drops the channel of a deleted session.
     pub fn remove(&self, session_id: &str) {
-        self.channels
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(session_id);
+        lock(&self.channels).remove(session_id);
     }
 }

@@ -64,6 +64,17 @@ pub struct Metrics {
     pub optimisations: Counter,
 }
 
+/// Registers `metric` under `name` and returns the handle kept to update it.
+fn register<M: prometheus_client::registry::Metric + Clone>(
+    registry: &mut Registry,
+    name: &str,
+    help: &str,
+    metric: M,
+) -> M {
+    registry.register(name, help, metric.clone());
+    metric
+}
+
 impl Default for Metrics {
     fn default() -> Self {
         Self::new()
@@ -73,77 +84,78 @@ impl Default for Metrics {
 impl Metrics {
     /// Creates and registers the metrics.
     pub fn new() -> Self {
-        let mut registry = Registry::with_prefix("loopd");
-        let keyframes_received = Counter::default();
-        let keyframes_stored = Counter::default();
-        let keyframes_duplicate = Counter::default();
-        let keyframes_rejected = Family::<ReasonLabel, Counter>::default();
-        let streams_active = Gauge::default();
-        let request_seconds = Family::<RequestLabel, Histogram>::new_with_constructor(|| {
-            Histogram::new(exponential_buckets(0.0001, 2.0, 18))
-        });
-        registry.register(
+        let mut r = Registry::with_prefix("loopd");
+        let keyframes_received = register(
+            &mut r,
             "keyframes_received",
             "Keyframes received, valid or not",
-            keyframes_received.clone(),
+            Counter::default(),
         );
-        registry.register(
+        let keyframes_stored = register(
+            &mut r,
             "keyframes_stored",
             "Keyframes newly stored",
-            keyframes_stored.clone(),
+            Counter::default(),
         );
-        registry.register(
+        let keyframes_duplicate = register(
+            &mut r,
             "keyframes_duplicate",
             "Identical keyframe resends acknowledged again",
-            keyframes_duplicate.clone(),
+            Counter::default(),
         );
-        registry.register(
+        let keyframes_rejected = register(
+            &mut r,
             "keyframes_rejected",
             "Keyframes refused, by reason",
-            keyframes_rejected.clone(),
+            Family::<ReasonLabel, Counter>::default(),
         );
-        registry.register(
+        let streams_active = register(
+            &mut r,
             "streams_active",
             "Open StreamKeyframes streams",
-            streams_active.clone(),
+            Gauge::default(),
         );
-        registry.register(
+        let request_seconds = register(
+            &mut r,
             "request_duration_seconds",
             "Request latency in seconds",
-            request_seconds.clone(),
+            Family::<RequestLabel, Histogram>::new_with_constructor(|| {
+                Histogram::new(exponential_buckets(0.0001, 2.0, 18))
+            }),
         );
-        let stage_seconds = Family::<StageLabel, Histogram>::new_with_constructor(|| {
-            Histogram::new(exponential_buckets(0.0001, 2.0, 20))
-        });
-        let keyframes_described = Counter::default();
-        let keyframes_queried = Counter::default();
-        let loops = Family::<StatusLabel, Counter>::default();
-        let optimisations = Counter::default();
-        registry.register(
+        let stage_seconds = register(
+            &mut r,
             "pipeline_stage_duration_seconds",
             "Loop-closure pipeline stage latency in seconds",
-            stage_seconds.clone(),
+            Family::<StageLabel, Histogram>::new_with_constructor(|| {
+                Histogram::new(exponential_buckets(0.0001, 2.0, 20))
+            }),
         );
-        registry.register(
+        let keyframes_described = register(
+            &mut r,
             "keyframes_described",
             "Keyframes described (place descriptor and DISK features)",
-            keyframes_described.clone(),
+            Counter::default(),
         );
-        registry.register(
+        let keyframes_queried = register(
+            &mut r,
             "keyframes_queried",
             "Keyframes queried for loop candidates",
-            keyframes_queried.clone(),
+            Counter::default(),
         );
-        registry.register(
+        let loops = register(
+            &mut r,
             "loops",
             "Verified loop candidates by outcome",
-            loops.clone(),
+            Family::<StatusLabel, Counter>::default(),
         );
-        registry.register(
+        let optimisations = register(
+            &mut r,
             "optimisations",
             "Pose-graph optimisations committed",
-            optimisations.clone(),
+            Counter::default(),
         );
+        let registry = r;
         Metrics {
             registry,
             keyframes_received,
@@ -170,10 +182,10 @@ impl Metrics {
     }
 
     /// Counts a verified loop candidate.
-    pub fn count_loop(&self, status: &str) {
+    pub fn count_loop(&self, status: crate::domain::LoopStatus) {
         self.loops
             .get_or_create(&StatusLabel {
-                status: status.to_string(),
+                status: status.as_str().to_string(),
             })
             .inc();
     }

@@ -129,9 +129,14 @@ fn jpeg_has_end_marker(bytes: &[u8]) -> bool {
     tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }
 
-/// Decodes an encoded image fully (so truncated or corrupt data is caught) and returns its format.
-/// The image must have the session's size.
-pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<ImageFormat> {
+/// Decodes an encoded image fully (so truncated or corrupt data is caught) and returns its format
+/// and the decoded image. The image must have the session's size.
+pub fn image(
+    field: &str,
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+) -> Result<(ImageFormat, image::DynamicImage)> {
     if bytes.is_empty() {
         return Err(Error::invalid(field, "is empty; send a JPEG or PNG image"));
     }
@@ -166,11 +171,20 @@ pub fn image(field: &str, bytes: &[u8], width: u32, height: u32) -> Result<Image
             ),
         ));
     }
-    Ok(format)
+    Ok((format, img))
 }
 
-/// Validates a whole keyframe against its session's intrinsics; returns the image format.
-pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
+/// A keyframe that passed validation: its image's format and the image, decoded once here and
+/// handed to the pipeline.
+pub struct ValidKeyframe {
+    /// The container format.
+    pub format: ImageFormat,
+    /// The decoded image.
+    pub image: image::DynamicImage,
+}
+
+/// Validates a whole keyframe against its session's intrinsics.
+pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ValidKeyframe> {
     if !kf.timestamp.is_finite() {
         return Err(Error::invalid(
             "keyframe.timestamp",
@@ -178,7 +192,7 @@ pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
         ));
     }
     pose("keyframe.world_from_camera", &kf.world_from_camera)?;
-    let format = image("keyframe.image", &kf.image, k.width, k.height)?;
+    let (format, image) = image("keyframe.image", &kf.image, k.width, k.height)?;
     match &kf.depth {
         Depth::None => {}
         Depth::Sparse(points) => {
@@ -244,5 +258,5 @@ pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ImageFormat> {
             }
         }
     }
-    Ok(format)
+    Ok(ValidKeyframe { format, image })
 }

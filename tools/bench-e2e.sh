@@ -43,7 +43,7 @@
 # file and VOCAB_DIR/anyloc.safetensors exists. Vocabularies are read from VOCAB_DIR (default
 # ~/.cache/loopd/vocab: disk-vlad.safetensors, bovw.bin); missing ones are built from
 # /work/shared/data/gardens_point_walking/day_right (another dataset: nothing is trained on the
-# test sequence). disk-vlad's vocabulary uses the `disk_max_side` of --config when it sets one.
+# test sequence). disk-vlad's vocabulary uses the `[pipeline.disk] max_side` of --config when it sets one.
 #
 # Binaries: ${CARGO_TARGET_DIR:-target}/release/{loopd,loopd-client} (build them first:
 # `cargo build --release -p loopd -p loopd-client`). Needs curl and jq.
@@ -152,7 +152,8 @@ ensure_vocab() {
     disk-vlad)
       local side_args=() side=""
       if [[ -n "$CONFIG" ]]; then
-        side="$(sed -n 's/^[[:space:]]*disk_max_side[[:space:]]*=[[:space:]]*\([0-9]\+\).*/\1/p' \
+        # `max_side` of [pipeline.disk].
+        side="$(sed -n '/^\[pipeline\.disk\]/,/^\[/s/^[[:space:]]*max_side[[:space:]]*=[[:space:]]*\([0-9]\+\).*/\1/p' \
           "$CONFIG" | head -n1)"
       fi
       [[ -n "$side" ]] && side_args=(--disk-max-side "$side")

@@ -7,6 +7,8 @@
 //! symmetrically to width and height multiples of [`Camera::multiple`] (16, as DPVO), shifting
 //! cx and cy by the crop offsets.
 
+use loopd_geometry::{Distortion, Pinhole};
+
 use crate::dataset::CameraCalibration;
 use crate::vo::image::ImageF32;
 
@@ -26,15 +28,6 @@ pub enum CameraError {
     },
 }
 
-/// Ideal pinhole intrinsics of the prepared (undistorted, cropped) images, pixels.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-}
-
 /// Per output pixel: index of the top-left source pixel and the bilinear fractions.
 #[derive(Debug, Clone, Copy)]
 struct Tap {
@@ -46,8 +39,8 @@ struct Tap {
 /// Undistortion + crop, prepared once for a calibration.
 #[derive(Debug, Clone)]
 pub struct Camera {
-    /// Intrinsics of the prepared images.
-    pub intrinsics: Intrinsics,
+    /// Ideal pinhole intrinsics of the prepared (undistorted, cropped) images, pixels.
+    pub intrinsics: Pinhole,
     /// Prepared image size.
     pub width: usize,
     pub height: usize,
@@ -57,7 +50,8 @@ pub struct Camera {
     in_height: usize,
     /// Remap table over the cropped output, `None` when there is no distortion.
     taps: Option<Vec<Option<Tap>>>,
-    distortion: Option<Vec<f64>>,
+    /// The input's distortion, `None` when there is none.
+    distortion: Option<Distortion>,
 }
 
 impl Camera {
@@ -85,7 +79,7 @@ impl Camera {
             .is_distorted()
             .then(|| build_taps(calib, w_in, h_in, crop, w, h));
         Ok(Self {
-            intrinsics: Intrinsics {
+            intrinsics: Pinhole {
                 fx: calib.fx,
                 fy: calib.fy,
                 cx: calib.cx - crop.0 as f64,
@@ -97,7 +91,7 @@ impl Camera {
             in_width: w_in,
             in_height: h_in,
             taps,
-            distortion: calib.is_distorted().then(|| calib.distortion.clone()),
+            distortion: calib.is_distorted().then(|| calib.distortion_model()),
         })
     }
 
@@ -107,7 +101,7 @@ impl Camera {
         let k = &self.intrinsics;
         let (x, y) = ((u - k.cx) / k.fx, (v - k.cy) / k.fy);
         let (xd, yd) = match &self.distortion {
-            Some(d) => distort_normalised(d, x, y),
+            Some(d) => d.distort_normalised(x, y),
             None => (x, y),
         };
         (
@@ -165,17 +159,6 @@ impl Camera {
     }
 }
 
-/// OpenCV radial-tangential distortion of normalised coordinates (x, y).
-pub fn distort_normalised(d: &[f64], x: f64, y: f64) -> (f64, f64) {
-    let k = |i: usize| d.get(i).copied().unwrap_or(0.0);
-    let (k1, k2, p1, p2, k3) = (k(0), k(1), k(2), k(3), k(4));
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    (xd, yd)
-}
-
 fn build_taps(
     c: &CameraCalibration,
     w_in: usize,
@@ -184,11 +167,12 @@ fn build_taps(
     w: usize,
     h: usize,
 ) -> Vec<Option<Tap>> {
+    let d = Distortion::from_coefficients(&c.distortion);
     let mut taps = Vec::with_capacity(w * h);
     for y in 0..h {
         for x in 0..w {
             let (u, v) = ((x + crop.0) as f64, (y + crop.1) as f64);
-            let (xd, yd) = distort_normalised(&c.distortion, (u - c.cx) / c.fx, (v - c.cy) / c.fy);
+            let (xd, yd) = d.distort_normalised((u - c.cx) / c.fx, (v - c.cy) / c.fy);
             let (us, vs) = (c.fx * xd + c.cx, c.fy * yd + c.cy);
             let ok = us >= 0.0 && vs >= 0.0 && us <= (w_in - 1) as f64 && vs <= (h_in - 1) as f64;
             taps.push(ok.then(|| {
@@ -222,6 +206,7 @@ mod tests {
             width: 640,
             height: 480,
         };
+        let d = Distortion::from_coefficients(&calib.distortion);
         // Pattern as a function of the normalised ray.
         let pattern = |x: f64, y: f64| 127.5 + 100.0 * (9.0 * x).sin() * (7.0 * y).cos();
         // Distorted image: pixel (u, v) sees the ray whose distortion lands on (u, v); find it by
@@ -233,7 +218,7 @@ mod tests {
             );
             let (mut x, mut y) = (ud, vd);
             for _ in 0..50 {
-                let (xd, yd) = distort_normalised(&calib.distortion, x, y);
+                let (xd, yd) = d.distort_normalised(x, y);
                 x += ud - xd;
                 y += vd - yd;
             }

@@ -6,7 +6,7 @@ use loopd_features::{Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir};
 use loopd_place::cli::{BackendArgs, BackendKind};
 
 use super::place::{PlaceModel, bovw_model};
-use crate::config::PipelineConfig;
+use crate::config::{Backend, PipelineConfig};
 use crate::error::{Error, Result};
 
 /// Everything the workers run.
@@ -38,20 +38,20 @@ fn opt_path(s: &str) -> Option<PathBuf> {
 }
 
 /// The vocabulary file of a backend: the configured one, else the default path.
-pub fn vocabulary_path(config: &PipelineConfig, backend: &str) -> PathBuf {
+pub fn vocabulary_path(config: &PipelineConfig, backend: Backend) -> PathBuf {
     opt_path(&config.vocabulary).unwrap_or_else(|| {
         home_cache(match backend {
-            "anyloc" => "anyloc.safetensors",
-            "disk-vlad" => "disk-vlad.safetensors",
-            _ => "bovw.bin",
+            Backend::Anyloc => "anyloc.safetensors",
+            Backend::DiskVlad => "disk-vlad.safetensors",
+            Backend::Bovw | Backend::None | Backend::Auto => "bovw.bin",
         })
     })
 }
 
 /// Resolves `auto` to the first backend whose files exist, or `none`.
-pub fn resolve_backend(config: &PipelineConfig) -> String {
-    if config.backend != "auto" {
-        return config.backend.clone();
+pub fn resolve_backend(config: &PipelineConfig) -> Backend {
+    if config.backend != Backend::Auto {
+        return config.backend;
     }
     let models = ModelsDir::resolve(opt_path(&config.models_dir).as_deref());
     let disk_ok = models
@@ -59,16 +59,18 @@ pub fn resolve_backend(config: &PipelineConfig) -> String {
         .join(loopd_features::weights::DISK_DEPTH.file_name)
         .is_file();
     let dinov2 = opt_path(&config.dinov2_weights);
-    if dinov2.as_ref().is_some_and(|p| p.is_file()) && vocabulary_path(config, "anyloc").is_file() {
-        return "anyloc".into();
+    if dinov2.as_ref().is_some_and(|p| p.is_file())
+        && vocabulary_path(config, Backend::Anyloc).is_file()
+    {
+        return Backend::Anyloc;
     }
-    if disk_ok && vocabulary_path(config, "disk-vlad").is_file() {
-        return "disk-vlad".into();
+    if disk_ok && vocabulary_path(config, Backend::DiskVlad).is_file() {
+        return Backend::DiskVlad;
     }
-    if disk_ok && vocabulary_path(config, "bovw").is_file() {
-        return "bovw".into();
+    if disk_ok && vocabulary_path(config, Backend::Bovw).is_file() {
+        return Backend::Bovw;
     }
-    "none".into()
+    Backend::None
 }
 
 fn need(path: &Path, what: &str, how: &str) -> Result<()> {
@@ -82,28 +84,16 @@ fn need(path: &Path, what: &str, how: &str) -> Result<()> {
     }
 }
 
-/// Loads the models of `backend` (not `none`/`auto`).
-pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
-    let models_dir = opt_path(&config.models_dir);
-    let dir = ModelsDir::resolve(models_dir.as_deref());
-    let fetch = "run tools/fetch-models.sh (or set [pipeline] models_dir / LOOPD_MODELS_DIR)";
-    need(
-        &dir.path()
-            .join(loopd_features::weights::DISK_DEPTH.file_name),
-        "DISK weights",
-        fetch,
-    )?;
-    need(
-        &dir.path()
-            .join(loopd_features::weights::LIGHTGLUE_DISK.file_name),
-        "LightGlue weights",
-        fetch,
-    )?;
-    let device = loopd_place::device::device_from_name(&config.device)
-        .map_err(|e| Error::FailedPrecondition(format!("[pipeline] device: {e}")))?;
+/// The place model of `backend` from its vocabulary (and, for anyloc, the DINOv2 weights); a
+/// disk-vlad model's id is completed once DISK is loaded.
+fn place_model(
+    config: &PipelineConfig,
+    backend: Backend,
+    models_dir: &Option<PathBuf>,
+) -> Result<PlaceModel> {
     let vocab = vocabulary_path(config, backend);
-    let place: PlaceModel = match backend {
-        "bovw" => {
+    Ok(match backend {
+        Backend::Bovw => {
             need(
                 &vocab,
                 "bovw vocabulary",
@@ -111,7 +101,7 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
             )?;
             bovw_model(&vocab, config.bovw_features)?
         }
-        "disk-vlad" => {
+        Backend::DiskVlad => {
             need(
                 &vocab,
                 "disk-vlad vocabulary",
@@ -139,7 +129,7 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
                 id: sha,
             }
         }
-        "anyloc" => {
+        Backend::Anyloc => {
             need(
                 &vocab,
                 "anyloc vocabulary",
@@ -170,7 +160,7 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
                 models_dir: models_dir.clone(),
                 disk_keypoints: 2048,
                 disk_max_side: 640,
-                device: config.device.clone(),
+                device: config.device.as_str().to_string(),
                 // The pipeline whitens every dense model alike, below.
                 whitening: Vec::new(),
             };
@@ -179,30 +169,48 @@ pub fn load(config: &PipelineConfig, backend: &str) -> Result<Models> {
                     .map_err(|e| Error::FailedPrecondition(format!("anyloc: {e:#}")))?,
             )
         }
-        other => {
-            return Err(Error::FailedPrecondition(format!(
-                "unknown [pipeline] backend `{other}`: use anyloc, disk-vlad, bovw, none or auto"
+        Backend::None | Backend::Auto => {
+            return Err(Error::Internal(format!(
+                "models::load called for backend `{backend}`: resolve it first (resolve_backend)"
             )));
         }
-    };
+    })
+}
+
+/// Loads the models of `backend` (not `none`/`auto`).
+pub fn load(config: &PipelineConfig, backend: Backend) -> Result<Models> {
+    let models_dir = opt_path(&config.models_dir);
+    let dir = ModelsDir::resolve(models_dir.as_deref());
+    let fetch = "run tools/fetch-models.sh (or set [pipeline] models_dir / LOOPD_MODELS_DIR)";
+    need(
+        &dir.path()
+            .join(loopd_features::weights::DISK_DEPTH.file_name),
+        "DISK weights",
+        fetch,
+    )?;
+    need(
+        &dir.path()
+            .join(loopd_features::weights::LIGHTGLUE_DISK.file_name),
+        "LightGlue weights",
+        fetch,
+    )?;
+    let device = loopd_place::device::device_from_name(config.device.as_str())
+        .map_err(|e| Error::FailedPrecondition(format!("[pipeline] device: {e}")))?;
+    let place = place_model(config, backend, &models_dir)?;
     let disk = Disk::from_models_dir(&dir, &device)
         .map_err(|e| Error::FailedPrecondition(format!("DISK: {e}")))?;
     let glue = LightGlue::from_models_dir(&dir, &device)
         .map_err(|e| Error::FailedPrecondition(format!("LightGlue: {e}")))?;
-    let v = &config.verification;
+    let v = &config.disk;
     let disk_config = DiskConfig {
-        max_keypoints: Some(v.disk_keypoints),
-        nms_window: v.disk_nms_window,
-        score_threshold: v.disk_score_threshold,
+        max_keypoints: Some(v.keypoints),
+        nms_window: v.nms_window,
+        score_threshold: v.score_threshold,
     };
     // Features are stored in undistorted full-resolution pixels ("-u"), from images scaled to
-    // `disk_max_side` ("-sN") when set.
-    let local_model_id = if v.disk_max_side > 0 {
-        format!(
-            "{}-s{}-u",
-            disk.model_id(&disk_config).short(),
-            v.disk_max_side
-        )
+    // `[pipeline.disk] max_side` ("-sN") when set.
+    let local_model_id = if v.max_side > 0 {
+        format!("{}-s{}-u", disk.model_id(&disk_config).short(), v.max_side)
     } else {
         format!("{}-u", disk.model_id(&disk_config).short())
     };
@@ -259,7 +267,7 @@ mod tests {
         .save(&vocab)
         .unwrap();
         let mut c = crate::config::Config::defaults().unwrap().pipeline;
-        c.backend = "disk-vlad".into();
+        c.backend = Backend::DiskVlad;
         c.vocabulary = vocab.display().to_string();
         c.whitening = whitening.display().to_string();
         c
@@ -274,7 +282,7 @@ mod tests {
     }
 
     fn load_error(c: &PipelineConfig) -> String {
-        match load(c, "disk-vlad") {
+        match load(c, Backend::DiskVlad) {
             Ok(_) => panic!("loaded"),
             Err(e) => e.to_string(),
         }
@@ -303,7 +311,7 @@ mod tests {
         );
         let good = dir.path().join("pca.bin");
         std::fs::write(&good, pca(512, 8).to_bytes()).unwrap();
-        let m = load(&config(dir.path(), &good), "disk-vlad").expect("loads");
+        let m = load(&config(dir.path(), &good), Backend::DiskVlad).expect("loads");
         assert!(
             m.place.model_id().ends_with("-d8"),
             "{}",

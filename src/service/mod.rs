@@ -16,13 +16,15 @@ use tokio::sync::broadcast;
 
 use crate::config::PipelineConfig;
 use crate::domain::{
-    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, MapInfo,
-    MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose, Session, Trajectory,
+    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, LoopStatus,
+    MapInfo, MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose, Session,
+    ThresholdReport, Trajectory,
 };
 use crate::error::{Error, Result};
 use crate::events::EventHub;
+use crate::loops::SelectionState;
 use crate::metrics::Metrics;
-use crate::pipeline::{Pipeline, SelectionState};
+use crate::pipeline::Pipeline;
 use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
 use crate::validate;
 
@@ -54,7 +56,7 @@ impl Service {
         let mut config = crate::config::Config::defaults()
             .expect("the built-in configuration parses")
             .pipeline;
-        config.backend = "none".into();
+        config.backend = crate::config::Backend::None;
         Self::with_pipeline(store, config).expect("a pipeline with backend none cannot fail")
     }
 
@@ -135,10 +137,7 @@ impl Service {
     }
 
     fn cache_intrinsics(&self, s: &Session) {
-        self.intrinsics
-            .write()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(s.id.clone(), s.intrinsics.clone());
+        crate::sync::write(&self.intrinsics).insert(s.id.clone(), s.intrinsics.clone());
     }
 
     /// One session.
@@ -170,10 +169,7 @@ impl Service {
                 kind: "session",
                 id: id.to_string(),
             })?;
-        self.intrinsics
-            .write()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(id);
+        crate::sync::write(&self.intrinsics).remove(id);
         self.events.remove(id);
         self.pipeline.forget_session(id);
         tracing::info!(session = %id, keyframes = n, "session deleted");
@@ -181,12 +177,7 @@ impl Service {
     }
 
     async fn session_intrinsics(&self, id: &str) -> Result<Intrinsics> {
-        if let Some(k) = self
-            .intrinsics
-            .read()
-            .unwrap_or_else(|p| p.into_inner())
-            .get(id)
-        {
+        if let Some(k) = crate::sync::read(&self.intrinsics).get(id) {
             return Ok(k.clone());
         }
         let s = self.get_session(id).await?;
@@ -218,30 +209,22 @@ impl Service {
         let store = self.store.clone();
         let pipeline = self.pipeline.clone();
         blocking(move || {
-            let image_format = validate::keyframe(&kf, &intrinsics)?;
+            let valid = validate::keyframe(&kf, &intrinsics)?;
             let stored = StoredKeyframe {
                 content_hash: content_hash(&kf),
                 session_id: kf.session_id,
                 keyframe_id: kf.keyframe_id,
                 timestamp: kf.timestamp,
                 world_from_camera: kf.world_from_camera,
-                image_format,
+                image_format: valid.format,
                 image: kf.image,
                 depth: kf.depth,
                 applied_revision: kf.applied_revision,
                 received_at: unix_now(),
             };
-            let outcome = store.insert_keyframe(&stored).map_err(|e| match e {
-                // The session was deleted between the lookup and the insert.
-                Error::Storage(msg) if msg.contains("FOREIGN KEY") => Error::NotFound {
-                    kind: "session",
-                    id: stored.session_id.clone(),
-                },
-                e => e,
-            })?;
-            match outcome {
+            match store.insert_keyframe(&stored)? {
                 InsertOutcome::Inserted => {
-                    pipeline.keyframe_stored(&stored.session_id);
+                    pipeline.keyframe_stored(&stored.session_id, stored.keyframe_id, valid.image);
                     Ok(Ack {
                         keyframe_id: stored.keyframe_id,
                         duplicate: false,
@@ -250,6 +233,11 @@ impl Service {
                 InsertOutcome::Duplicate => Ok(Ack {
                     keyframe_id: stored.keyframe_id,
                     duplicate: true,
+                }),
+                // The session was deleted between the lookup and the insert.
+                InsertOutcome::NoSession => Err(Error::NotFound {
+                    kind: "session",
+                    id: stored.session_id.clone(),
                 }),
                 InsertOutcome::Conflict => Err(Error::AlreadyExists {
                     kind: "keyframe",
@@ -340,15 +328,23 @@ impl Service {
         Ok(self.events.subscribe(session_id))
     }
 
-    /// The loop-threshold state of a session and the backend whose similarities it holds.
-    pub async fn threshold(&self, session_id: &str) -> Result<(SelectionState, String)> {
+    /// The loop threshold of a session, with the backend whose similarities it holds.
+    pub async fn threshold(&self, session_id: &str) -> Result<ThresholdReport> {
         self.session_intrinsics(session_id).await?;
         let p = self.pipeline.clone();
         let sid = session_id.to_string();
-        let backend = p.backend().to_string();
-        blocking(move || p.selection_state(&sid))
-            .await
-            .map(|s| (s, backend))
+        let backend = p.backend().as_str().to_string();
+        let state: SelectionState = blocking(move || p.selection_state(&sid)).await?;
+        let t = state.threshold;
+        Ok(ThresholdReport {
+            backend,
+            mode: t.mode,
+            value: t.value,
+            bootstrap_count: t.bootstrap_count,
+            collected: t.collected,
+            recent: t.recent,
+            history: t.history,
+        })
     }
 
     /// Pipeline progress of a session.
@@ -368,7 +364,7 @@ impl Service {
                 loops_accepted: c.accepted,
                 revision: c.revision,
                 idle: p.idle(&sid, &session.map),
-                backend: p.backend().to_string(),
+                backend: p.backend().as_str().to_string(),
                 descriptor_model: p.model_id(),
                 descriptor_dim: p.models().and_then(|m| m.place.dense_dim()).unwrap_or(0) as u32,
             })
@@ -388,16 +384,21 @@ impl Service {
                     id: name,
                 });
             }
-            let aligns: HashMap<String, crate::store::Alignment> = store
+            let aligns: HashMap<String, crate::domain::Alignment> = store
                 .alignments(&name)?
                 .into_iter()
                 .map(|a| (a.session_id.clone(), a))
                 .collect();
             let (mut inter, mut places) = (0u64, 0u64);
-            for l in store.map_loops(&name, &["accepted", "downweighted", "place"])? {
+            let counted = [
+                LoopStatus::Accepted,
+                LoopStatus::DownWeighted,
+                LoopStatus::Place,
+            ];
+            for l in store.map_loops(&name, &counted)? {
                 if l.session_id != l.match_session_id {
-                    match l.status.as_str() {
-                        "place" => places += 1,
+                    match l.status {
+                        LoopStatus::Place => places += 1,
                         _ => inter += 1,
                     }
                 }

@@ -5,28 +5,26 @@
 //! mutex (SQLite has a single writer anyway); reads use a small pool of their own connections so
 //! they never wait for a write.
 
+mod codec;
+mod db;
+mod optimisation;
 mod pipeline;
 mod rows;
 mod schema;
 
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-
-use rusqlite::{Connection, OpenFlags, OptionalExtension, params};
+use rusqlite::{OptionalExtension, params};
 
 use crate::domain::{
     Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Trajectory,
 };
 use crate::error::{Error, Result};
 
+pub use crate::domain::Alignment;
+pub use db::{DATABASE_FILE, Store, unix_now};
 pub use pipeline::{
-    Alignment, KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe,
-    StoredDescriptor,
+    KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe, StoredDescriptor,
 };
 pub use rows::StoredKeyframe;
-
-/// File name of the database inside the data directory.
-pub const DATABASE_FILE: &str = "loopd.sqlite3";
 
 /// Result of inserting a keyframe.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -37,91 +35,20 @@ pub enum InsertOutcome {
     Duplicate,
     /// The same id is stored with different content.
     Conflict,
+    /// The session does not exist (it was deleted before the insert committed).
+    NoSession,
 }
 
-/// The SQLite store.
-pub struct Store {
-    path: PathBuf,
-    writer: Mutex<Connection>,
-    readers: Mutex<Vec<Connection>>,
-}
-
-/// Seconds since the Unix epoch.
-pub fn unix_now() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    // A panic while holding the lock cannot leave SQLite inconsistent (transactions roll back), so
-    // a poisoned mutex is still safe to use.
-    m.lock().unwrap_or_else(|p| p.into_inner())
+/// A write refused by a `FOREIGN KEY` constraint (the row it references is gone).
+fn is_foreign_key_violation(e: &rusqlite::Error) -> bool {
+    matches!(
+        e,
+        rusqlite::Error::SqliteFailure(f, _)
+            if f.extended_code == rusqlite::ffi::SQLITE_CONSTRAINT_FOREIGNKEY
+    )
 }
 
 impl Store {
-    /// Opens (creating if needed) the database in `data_dir` and migrates it.
-    pub fn open(data_dir: &Path) -> Result<Self> {
-        std::fs::create_dir_all(data_dir).map_err(|e| {
-            Error::Storage(format!(
-                "cannot create data directory {}: {e}",
-                data_dir.display()
-            ))
-        })?;
-        let path = data_dir.join(DATABASE_FILE);
-        let mut writer = Self::connect(&path, false)?;
-        schema::migrate(&mut writer)?;
-        Ok(Store {
-            path,
-            writer: Mutex::new(writer),
-            readers: Mutex::new(Vec::new()),
-        })
-    }
-
-    /// Path of the database file.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    fn connect(path: &Path, read_only: bool) -> Result<Connection> {
-        let flags = if read_only {
-            OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX
-        } else {
-            OpenFlags::SQLITE_OPEN_READ_WRITE
-                | OpenFlags::SQLITE_OPEN_CREATE
-                | OpenFlags::SQLITE_OPEN_NO_MUTEX
-        };
-        let conn = Connection::open_with_flags(path, flags)
-            .map_err(|e| Error::Storage(format!("cannot open {}: {e}", path.display())))?;
-        conn.busy_timeout(std::time::Duration::from_secs(30))?;
-        if !read_only {
-            conn.pragma_update(None, "journal_mode", "WAL")?;
-        }
-        conn.pragma_update(None, "synchronous", "FULL")?;
-        conn.pragma_update(None, "foreign_keys", "ON")?;
-        Ok(conn)
-    }
-
-    pub(crate) fn write<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
-        let mut conn = lock(&self.writer);
-        f(&mut conn)
-    }
-
-    pub(crate) fn read<T>(&self, f: impl FnOnce(&Connection) -> Result<T>) -> Result<T> {
-        let conn = lock(&self.readers).pop();
-        let conn = match conn {
-            Some(c) => c,
-            None => Self::connect(&self.path, true)?,
-        };
-        let out = f(&conn);
-        let mut pool = lock(&self.readers);
-        if pool.len() < 8 {
-            pool.push(conn);
-        }
-        out
-    }
-
     /// Stores a new session, creating its map if needed.
     pub fn create_session(&self, s: &Session) -> Result<()> {
         self.write(|c| {
@@ -216,7 +143,12 @@ impl Store {
                     InsertOutcome::Conflict
                 });
             }
-            rows::insert_keyframe(&tx, kf)?;
+            match rows::insert_keyframe(&tx, kf) {
+                Err(e) if is_foreign_key_violation(&e) => {
+                    return Ok(InsertOutcome::NoSession);
+                }
+                r => r?,
+            }
             tx.commit()?;
             Ok(InsertOutcome::Inserted)
         })

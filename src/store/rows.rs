@@ -3,7 +3,7 @@
 use rusqlite::{Connection, OptionalExtension, Row, Transaction, params};
 
 use crate::domain::{
-    Depth, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord,
+    Depth, DepthKind, DepthPoint, ImageFormat, Intrinsics, KeyframeInfo, KeyframePose, LoopRecord,
     OdometryNoise, Pose, Session, Sim3Pose, Trajectory,
 };
 use crate::error::{Error, Result};
@@ -136,7 +136,7 @@ fn sparse_from_bytes(b: &[u8]) -> Result<Vec<DepthPoint>> {
         .collect())
 }
 
-pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> Result<()> {
+pub fn insert_keyframe(tx: &Transaction<'_>, kf: &StoredKeyframe) -> rusqlite::Result<()> {
     let [x, y, z, qx, qy, qz, qw] = kf.world_from_camera.to_array();
     let (depth_blob, depth_points, depth_scale): (Option<Vec<u8>>, u32, Option<f64>) =
         match &kf.depth {
@@ -251,17 +251,17 @@ pub fn keyframe_image(
 }
 
 pub fn keyframe_depth(c: &Connection, session_id: &str, keyframe_id: u64) -> Result<Option<Depth>> {
-    let row: Option<(String, Option<Vec<u8>>, Option<f64>)> = c
+    let row: Option<(DepthKind, Option<Vec<u8>>, Option<f64>)> = c
         .query_row(
             "SELECT depth_kind, depth, depth_scale FROM keyframes WHERE session_id = ?1 AND keyframe_id = ?2",
             params![session_id, keyframe_id as i64],
             |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
         )
         .optional()?;
-    row.map(|(kind, blob, scale)| match (kind.as_str(), blob, scale) {
-        ("none", _, _) => Ok(Depth::None),
-        ("sparse", Some(b), _) => Ok(Depth::Sparse(sparse_from_bytes(&b)?)),
-        ("image", Some(png), Some(scale)) => Ok(Depth::Image { png, scale }),
+    row.map(|(kind, blob, scale)| match (kind, blob, scale) {
+        (DepthKind::None, _, _) => Ok(Depth::None),
+        (DepthKind::Sparse, Some(b), _) => Ok(Depth::Sparse(sparse_from_bytes(&b)?)),
+        (DepthKind::Image, Some(png), Some(scale)) => Ok(Depth::Image { png, scale }),
         (k, _, _) => Err(Error::Storage(format!(
             "inconsistent depth of kind `{k}` in the store"
         ))),

@@ -21,6 +21,24 @@ struct Fixture {
     _dir: tempfile::TempDir,
 }
 
+/// Streams `keyframes` in one `StreamKeyframes` call; returns the response stream.
+async fn open_stream(
+    client: &mut LoopClosureClient<Channel>,
+    keyframes: Vec<pb::Keyframe>,
+) -> tonic::Streaming<pb::StreamKeyframesResponse> {
+    let msgs: Vec<pb::StreamKeyframesRequest> = keyframes
+        .into_iter()
+        .map(|kf| pb::StreamKeyframesRequest {
+            item: Some(Item::Keyframe(kf)),
+        })
+        .collect();
+    client
+        .stream_keyframes(tokio_stream::iter(msgs))
+        .await
+        .unwrap()
+        .into_inner()
+}
+
 /// A server with one session holding three valid keyframes.
 async fn fixture() -> Fixture {
     let dir = tempfile::tempdir().unwrap();
@@ -63,20 +81,7 @@ impl Fixture {
         let mut good = keyframe(&self.session, &self.frames[3]);
         good.keyframe_id = self.next_good_id;
         self.next_good_id += 1;
-        let msgs = vec![
-            pb::StreamKeyframesRequest {
-                item: Some(Item::Keyframe(kf)),
-            },
-            pb::StreamKeyframesRequest {
-                item: Some(Item::Keyframe(good)),
-            },
-        ];
-        let mut r = self
-            .client
-            .stream_keyframes(tokio_stream::iter(msgs))
-            .await
-            .unwrap()
-            .into_inner();
+        let mut r = open_stream(&mut self.client, vec![kf, good]).await;
         match r.next().await.unwrap().unwrap().event {
             Some(Event::Rejected(rej)) => {
                 assert_eq!(rej.code, code as i32);
@@ -95,12 +100,19 @@ impl Fixture {
             other => panic!("expected the good keyframe's Ack, got {other:?}"),
         }
         drop(r);
-        // The first three keyframes (the ones before the refusal) are unchanged.
+        self.assert_first_three_unchanged().await;
+    }
+
+    /// The first three keyframes (the ones stored before any refusal) are unchanged; returns how
+    /// many keyframes the session holds.
+    async fn assert_first_three_unchanged(&mut self) -> usize {
         let mut after = snapshot(&mut self.client, &self.session).await;
+        let n = after.keyframes.len();
         after.keyframes.truncate(3);
         after.images.truncate(3);
         after.trajectory.poses.truncate(3);
         assert_eq!(after, self.before, "stored data changed");
+        n
     }
 
     fn next_kf(&self) -> pb::Keyframe {
@@ -274,7 +286,7 @@ async fn unknown_session_is_not_found() {
         .unwrap_err();
         assert_eq!(err.code(), Code::NotFound, "{call}");
     }
-    let http = reqwest::Client::new();
+    let http = crate::http_client::Client::new();
     let base = format!("http://{}", fx.server.http_addr);
     for path in [
         "",
@@ -348,7 +360,7 @@ async fn duplicate_id_with_other_content_is_refused_and_identical_resend_is_ackn
         "image_base64": base64::engine::general_purpose::STANDARD.encode(&fx.frames[2].jpeg),
         "world_from_camera": {"translation": [0.0, 0.0, 0.0], "rotation_xyzw": [0.0, 0.0, 0.0, 1.0]}
     });
-    let r = reqwest::Client::new()
+    let r = crate::http_client::Client::new()
         .post(format!(
             "http://{}/v1/sessions/{}/keyframes",
             fx.server.http_addr, fx.session
@@ -381,20 +393,7 @@ async fn oversized_message_is_refused() {
     );
     // On the stream: keyframes before it are acknowledged, then the stream ends with the same status.
     let good = keyframe(&fx.session, &fx.frames[3]);
-    let msgs = vec![
-        pb::StreamKeyframesRequest {
-            item: Some(Item::Keyframe(good)),
-        },
-        pb::StreamKeyframesRequest {
-            item: Some(Item::Keyframe(kf)),
-        },
-    ];
-    let mut r = fx
-        .client
-        .stream_keyframes(tokio_stream::iter(msgs))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut r = open_stream(&mut fx.client, vec![good, kf]).await;
     assert!(matches!(
         r.next().await.unwrap().unwrap().event,
         Some(Event::Ack(_))
@@ -403,7 +402,7 @@ async fn oversized_message_is_refused() {
     assert_eq!(err.code(), Code::OutOfRange);
     // Over HTTP: 413.
     let body = vec![b' '; limit + 1024];
-    let resp = reqwest::Client::new()
+    let resp = crate::http_client::Client::new()
         .post(format!(
             "http://{}/v1/sessions/{}/keyframes",
             fx.server.http_addr, fx.session
@@ -414,12 +413,7 @@ async fn oversized_message_is_refused() {
         .await
         .unwrap();
     assert_eq!(resp.status(), 413);
-    let mut after = snapshot(&mut fx.client, &fx.session).await;
-    assert_eq!(after.keyframes.len(), 4);
-    after.keyframes.truncate(3);
-    after.images.truncate(3);
-    after.trajectory.poses.truncate(3);
-    assert_eq!(after, fx.before);
+    assert_eq!(fx.assert_first_three_unchanged().await, 4);
     fx.server.shutdown().await;
 }
 
@@ -468,7 +462,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
         .await
         .unwrap_err();
     assert!(err.message().contains("`name`"), "{}", err.message());
-    let http = reqwest::Client::new();
+    let http = crate::http_client::Client::new();
     let base = format!("http://{}", fx.server.http_addr);
     let r = http
         .get(format!(

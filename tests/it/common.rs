@@ -108,7 +108,7 @@ pub fn config(dir: &Path) -> Config {
     c.server.data_dir = dir.to_path_buf();
     c.server.shutdown_timeout_secs = 5;
     // Storage tests do not run loop detection (the pipeline tests configure it themselves).
-    c.pipeline.backend = "none".into();
+    c.pipeline.backend = loopd::config::Backend::None;
     c
 }
 
@@ -144,8 +144,8 @@ pub async fn create_session(client: &mut LoopClosureClient<Channel>, name: &str)
 }
 
 /// `GET url` as JSON.
-pub async fn get_json(http: &reqwest::Client, url: &str) -> serde_json::Value {
-    http.get(url).send().await.unwrap().json().await.unwrap()
+pub async fn get_json(http: &crate::http_client::Client, url: &str) -> serde_json::Value {
+    http.get_json(url).await
 }
 
 /// Creates a session with TUM fr1 intrinsics that declares `odometry_noise`.

@@ -28,25 +28,9 @@ async fn health_openapi_and_metrics_answer_and_count() {
     let dir = tempfile::tempdir().unwrap();
     let server = start(dir.path()).await;
     let base = format!("http://{}", server.http_addr);
-    let http = reqwest::Client::new();
-    assert_eq!(
-        http.get(format!("{base}/healthz"))
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap(),
-        "ok\n"
-    );
-    let doc: serde_json::Value = http
-        .get(format!("{base}/v1/openapi.json"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let http = crate::http_client::Client::new();
+    assert_eq!(http.get_text(format!("{base}/healthz")).await, "ok\n");
+    let doc: serde_json::Value = http.get_json(format!("{base}/v1/openapi.json")).await;
     assert!(doc["paths"]["/v1/sessions/{id}/trajectory"].is_object());
 
     let mut client = grpc(server.grpc_addr).await;
@@ -67,14 +51,7 @@ async fn health_openapi_and_metrics_answer_and_count() {
     unknown.session_id = "nope".into();
     client.add_keyframe(unknown).await.unwrap_err();
 
-    let m = http
-        .get(format!("{base}/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let m = http.get_text(format!("{base}/metrics")).await;
     let value = |name: &str| -> f64 {
         m.lines()
             .find(|l| l.starts_with(name))

@@ -5,6 +5,8 @@ mod bad_input;
 mod common;
 mod crash;
 mod http_api;
+mod http_client;
+mod http_contract;
 mod persistence;
 mod pipeline;
 

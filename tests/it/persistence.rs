@@ -65,25 +65,15 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
     assert_eq!(before.trajectory.revision, 0);
 
     // HTTP read-back.
-    let http = reqwest::Client::new();
+    let http = crate::http_client::Client::new();
     let base = format!("http://{}", server.http_addr);
     let s: serde_json::Value = http
-        .get(format!("{base}/v1/sessions/{}", session.id))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .get_json(format!("{base}/v1/sessions/{}", session.id))
+        .await;
     assert_eq!(s["keyframe_count"], 60);
     let list: serde_json::Value = http
-        .get(format!("{base}/v1/sessions/{}/keyframes", session.id))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .get_json(format!("{base}/v1/sessions/{}/keyframes", session.id))
+        .await;
     let kfs = list["keyframes"].as_array().unwrap();
     assert_eq!(kfs.len(), 60);
     for (k, f) in kfs.iter().zip(&frames) {
@@ -116,16 +106,11 @@ async fn streamed_keyframes_read_back_over_both_apis_and_survive_a_restart() {
         assert_eq!(r.bytes().await.unwrap().as_ref(), f.jpeg.as_slice());
     }
     let tum = http
-        .get(format!(
+        .get_text(format!(
             "{base}/v1/sessions/{}/trajectory?format=tum",
             session.id
         ))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+        .await;
     assert_eq!(tum.lines().filter(|l| !l.starts_with('#')).count(), 60);
 
     // Restart on the same directory: everything is back, identical.
@@ -207,7 +192,7 @@ async fn deleting_a_session_removes_it_and_only_it() {
     stream_all(&mut client, &a.id, &frames).await;
     stream_all(&mut client, &b.id, &frames).await;
     let before_b = snapshot(&mut client, &b.id).await;
-    let http = reqwest::Client::new();
+    let http = crate::http_client::Client::new();
     let r = http
         .delete(format!("http://{}/v1/sessions/{}", server.http_addr, a.id))
         .send()
@@ -264,7 +249,7 @@ async fn declared_odometry_noise_reads_back_and_survives_a_restart() {
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
         assert!(e.message().contains("odometry_noise."), "{}", e.message());
     }
-    let http = reqwest::Client::new();
+    let http = crate::http_client::Client::new();
     let base = format!("http://{}", server.http_addr);
     let r = http
         .post(format!("{base}/v1/sessions"))

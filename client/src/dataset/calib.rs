@@ -4,74 +4,44 @@ use std::path::Path;
 
 use super::{DatasetError, read_text};
 
-/// Pinhole intrinsics of the input images (pixels) with OpenCV radial-tangential distortion.
+/// Pinhole intrinsics of the input images (pixels) with OpenCV radial-tangential distortion:
+/// loopd's one camera model, [`loopd_geometry::Camera`], under the client's historical name.
 ///
 /// A camera point (x, y, z) maps to the normalised coordinates (x/z, y/z), is distorted by
 /// `distortion` = [k1, k2, p1, p2, (k3)] as in OpenCV's `projectPoints`, then to pixels by
 /// u = fx·x' + cx, v = fy·y' + cy (pixel centres at integer coordinates). An empty
-/// `distortion` means an undistorted pinhole camera.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraCalibration {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    /// OpenCV k1 k2 p1 p2 [k3]; empty = none.
-    pub distortion: Vec<f64>,
-    /// Image width in pixels (0 = not known yet; [`super::open`] fills it from the first frame).
-    pub width: u32,
-    /// Image height in pixels (0 = not known yet).
-    pub height: u32,
-}
+/// `distortion` means an undistorted pinhole camera. A width or height of 0 means not known yet
+/// ([`super::open`] fills them from the first frame).
+pub use loopd_geometry::Camera as CameraCalibration;
 
-impl CameraCalibration {
-    /// A pinhole camera without distortion.
-    pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> Self {
-        Self {
-            fx,
-            fy,
-            cx,
-            cy,
-            distortion: Vec::new(),
-            width,
-            height,
-        }
-    }
-
-    /// True when any distortion coefficient is non-zero.
-    pub fn is_distorted(&self) -> bool {
-        self.distortion.iter().any(|&k| k != 0.0)
-    }
-
-    /// Check that the values make a usable camera; `what` names the source in the error.
-    pub(crate) fn validate(&self, path: &Path) -> Result<(), DatasetError> {
-        let bad = |m: String| DatasetError::Calibration {
-            path: path.to_path_buf(),
-            message: m,
-        };
-        for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(format!(
-                    "{name} = {v} must be a positive focal length in pixels"
-                )));
-            }
-        }
-        for (name, v) in [("cx", self.cx), ("cy", self.cy)] {
-            if !v.is_finite() {
-                return Err(bad(format!("{name} = {v} is not finite")));
-            }
-        }
-        if !matches!(self.distortion.len(), 0 | 4 | 5) {
+/// Check that the values of `c` make a usable camera; `path` names the source in the error.
+pub(crate) fn validate(c: &CameraCalibration, path: &Path) -> Result<(), DatasetError> {
+    let bad = |m: String| DatasetError::Calibration {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    for (name, v) in [("fx", c.fx), ("fy", c.fy)] {
+        if !(v.is_finite() && v > 0.0) {
             return Err(bad(format!(
-                "{} distortion coefficients; expected none, 4 (k1 k2 p1 p2) or 5 (k1 k2 p1 p2 k3)",
-                self.distortion.len()
+                "{name} = {v} must be a positive focal length in pixels"
             )));
         }
-        if let Some(k) = self.distortion.iter().find(|k| !k.is_finite()) {
-            return Err(bad(format!("distortion coefficient {k} is not finite")));
-        }
-        Ok(())
     }
+    for (name, v) in [("cx", c.cx), ("cy", c.cy)] {
+        if !v.is_finite() {
+            return Err(bad(format!("{name} = {v} is not finite")));
+        }
+    }
+    if !matches!(c.distortion.len(), 0 | 4 | 5) {
+        return Err(bad(format!(
+            "{} distortion coefficients; expected none, 4 (k1 k2 p1 p2) or 5 (k1 k2 p1 p2 k3)",
+            c.distortion.len()
+        )));
+    }
+    if let Some(k) = c.distortion.iter().find(|k| !k.is_finite()) {
+        return Err(bad(format!("distortion coefficient {k} is not finite")));
+    }
+    Ok(())
 }
 
 /// Read a calibration file in either supported format (see [`parse_calibration_text`]).
@@ -109,7 +79,7 @@ pub fn parse_calibration_text(text: &str, path: &Path) -> Result<CameraCalibrati
     } else {
         parse_key_value(&lines, path)?
     };
-    calib.validate(path)?;
+    validate(&calib, path)?;
     Ok(calib)
 }
 

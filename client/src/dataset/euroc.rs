@@ -128,6 +128,6 @@ pub(super) fn parse_sensor_yaml(path: &Path) -> Result<CameraCalibration, Datase
         width: r[0] as u32,
         height: r[1] as u32,
     };
-    calib.validate(path)?;
+    super::calib::validate(&calib, path)?;
     Ok(calib)
 }

@@ -90,6 +90,6 @@ pub(super) fn parse_calib_txt(path: &Path, key: &str) -> Result<CameraCalibratio
         ));
     }
     let calib = CameraCalibration::pinhole(p[0], p[5], p[2], p[6], 0, 0);
-    calib.validate(path)?;
+    super::calib::validate(&calib, path)?;
     Ok(calib)
 }

@@ -16,11 +16,10 @@
 //! T ← Exp(δξ)·T. Residuals are masked, as DPVO does, unless |r| < 128·4 px, Pz > 0.2 and the
 //! projection lies within 64·4 px of the image.
 
-use loopd_geometry::SE3;
+use loopd_geometry::{Pinhole, SE3};
 use nalgebra::{DMatrix, DVector, Matrix6, Vector2, Vector3, Vector6};
 
 use super::projection::reproject;
-use crate::camera::Intrinsics;
 
 /// One measurement: patch `patch` (flat id) observed in frame `target` at pixel `uv`.
 #[derive(Debug, Clone, Copy)]
@@ -85,7 +84,7 @@ fn huber_cost(r: f64, k: f64) -> f64 {
 
 /// Residual of one edge, `None` when masked.
 fn residual(
-    k: &Intrinsics,
+    k: &Pinhole,
     opts: &BaOptions,
     poses: &[SE3],
     patches: &[BaPatch],
@@ -110,7 +109,7 @@ fn residual(
 
 /// Robust cost of the current state (edges with weight > 0 that are not masked).
 pub fn cost(
-    k: &Intrinsics,
+    k: &Pinhole,
     opts: &BaOptions,
     poses: &[SE3],
     patches: &[BaPatch],
@@ -130,7 +129,7 @@ pub fn cost(
 
 /// Run `opts.iterations` Gauss–Newton steps in place. `edges` must be grouped by patch.
 pub fn solve(
-    k: &Intrinsics,
+    k: &Pinhole,
     opts: &BaOptions,
     poses: &mut [SE3],
     t0: usize,

@@ -8,7 +8,7 @@
 //! DPVO's keyframe removal and removal-window pruning. Before initialisation (8 accepted
 //! frames) frames with a median flow under 8 px are dropped; at 8 frames, 12 updates run.
 
-use loopd_geometry::SE3;
+use loopd_geometry::{Pinhole, SE3};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +21,6 @@ use super::motion;
 use super::patches;
 use super::projection::{project, ray, transform};
 use super::rotation_prior;
-use crate::camera::Intrinsics;
 
 /// A patch is reprojected into another frame (as a starting point for Lucas–Kanade) only when
 /// it lands at least this far in front of that camera (odometry units).
@@ -97,7 +96,7 @@ pub enum FrameOutcome {
 /// DPVO-style monocular odometry state.
 pub struct Odometry {
     pub(crate) cfg: VoConfig,
-    pub(crate) k: Intrinsics,
+    pub(crate) k: Pinhole,
     pub(crate) width: usize,
     pub(crate) height: usize,
     pub(crate) kfs: Vec<Keyframe>,
@@ -111,7 +110,7 @@ pub struct Odometry {
 }
 
 impl Odometry {
-    pub fn new(cfg: VoConfig, k: Intrinsics, width: usize, height: usize) -> Self {
+    pub fn new(cfg: VoConfig, k: Pinhole, width: usize, height: usize) -> Self {
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         Self {
             cfg,

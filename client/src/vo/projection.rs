@@ -9,14 +9,12 @@
 //! Jacobians are for DPVO's left update T ← Exp(ξ)·T with ξ = [ρ, ω]:
 //! ∂P/∂ξ_t = [d·I, −P^], ∂P/∂ξ_s = −[d·I, −P^]·Ad(t_from_s), ∂P/∂d = τ.
 
-use loopd_geometry::SE3;
+use loopd_geometry::{Pinhole, SE3};
 use nalgebra::{Matrix2x6, Matrix3x6, Vector2, Vector3};
-
-use crate::camera::Intrinsics;
 
 /// Normalised ray (x̄, ȳ, 1) of pixel (u, v).
 #[inline]
-pub fn ray(k: &Intrinsics, u: f64, v: f64) -> Vector3<f64> {
+pub fn ray(k: &Pinhole, u: f64, v: f64) -> Vector3<f64> {
     Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0)
 }
 
@@ -28,7 +26,7 @@ pub fn transform(t_from_s: &SE3, ray_s: &Vector3<f64>, inv_depth: f64) -> Vector
 
 /// Pixel of a depth-scaled camera point.
 #[inline]
-pub fn project(k: &Intrinsics, p: &Vector3<f64>) -> Vector2<f64> {
+pub fn project(k: &Pinhole, p: &Vector3<f64>) -> Vector2<f64> {
     Vector2::new(k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy)
 }
 
@@ -44,7 +42,7 @@ pub struct Reprojection {
 
 /// Project with Jacobians (see the module doc for the convention).
 pub fn reproject(
-    k: &Intrinsics,
+    k: &Pinhole,
     t_from_s: &SE3,
     ray_s: &Vector3<f64>,
     inv_depth: f64,
@@ -79,7 +77,7 @@ mod tests {
     /// Analytic Jacobians against central finite differences.
     #[test]
     fn jacobians_match_finite_differences() {
-        let k = Intrinsics {
+        let k = Pinhole {
             fx: 500.0,
             fy: 480.0,
             cx: 320.0,

@@ -1,7 +1,7 @@
 //! Odometry tests against known answers: LK on real image patches with known subpixel shifts,
 //! BA on a synthetic scene with known poses and depths, keyframe removal on synthetic motion.
 
-use loopd_geometry::SE3;
+use loopd_geometry::{Pinhole, SE3};
 use nalgebra::{Vector3, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -13,7 +13,6 @@ use super::lk::Template;
 use super::odometry::{Keyframe, Odometry, Patch};
 use super::patches;
 use super::projection::{project, ray, transform};
-use crate::camera::Intrinsics;
 
 fn tum_frame(i: usize) -> ImageF32 {
     let ds = crate::dataset::open(
@@ -182,7 +181,7 @@ fn lk_with_affine_prior_tracks_rotated_patches() {
     );
 }
 
-const K: Intrinsics = Intrinsics {
+const K: Pinhole = Pinhole {
     fx: 500.0,
     fy: 500.0,
     cx: 320.0,

@@ -10,7 +10,7 @@ use crate::GrayImage;
 
 /// Circle offsets `(dx, dy)` in OpenCV's order (starting above the centre, clockwise in image
 /// coordinates, `y` down).
-pub(crate) const CIRCLE: [(isize, isize); 16] = [
+pub const CIRCLE: [(isize, isize); 16] = [
     (0, 3),
     (1, 3),
     (2, 2),

@@ -1,28 +1,28 @@
 //! FAST against its definition, and DBoW2's L1 score against a transcription of DBoW2's code.
 
-use loopd_bovw::fast::{FastCorner, detect};
+use loopd_bovw::fast::{CIRCLE, FastCorner, detect};
 use loopd_bovw::{BowVector, GrayImage, l1_score};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const CIRCLE: [(isize, isize); 16] = [
-    (0, 3),
-    (1, 3),
-    (2, 2),
-    (3, 1),
-    (3, 0),
-    (3, -1),
-    (2, -2),
-    (1, -3),
-    (0, -3),
-    (-1, -3),
-    (-2, -2),
-    (-3, -1),
-    (-3, 0),
-    (-3, 1),
-    (-2, 2),
-    (-1, 3),
-];
+/// The 16 pixels whose distance from the centre is within half a pixel of 3, in OpenCV's order:
+/// from straight below in image rows (`(0, 3)`) around by decreasing angle `atan2(dy, dx)`.
+fn bresenham_circle_of_radius_3() -> Vec<(isize, isize)> {
+    let mut ring: Vec<(isize, isize)> = (-3..=3)
+        .flat_map(|dx| (-3..=3).map(move |dy| (dx, dy)))
+        .filter(|&(dx, dy)| ((dx * dx + dy * dy) as f64).sqrt().round() == 3.0)
+        .collect();
+    let turn = |&(dx, dy): &(isize, isize)| {
+        (90.0 - (dy as f64).atan2(dx as f64).to_degrees()).rem_euclid(360.0)
+    };
+    ring.sort_by(|a, b| turn(a).total_cmp(&turn(b)));
+    ring
+}
+
+#[test]
+fn the_circle_is_the_bresenham_circle_of_radius_3_in_opencv_order() {
+    assert_eq!(CIRCLE.to_vec(), bresenham_circle_of_radius_3());
+}
 
 /// The FAST-9 definition, literally: corner at threshold `t` iff some 9 cyclically contiguous
 /// circle pixels are all > I_p + t or all < I_p − t; score = the largest such t (found by trying

@@ -15,6 +15,7 @@
 //!   Jacobians, edge residuals, `right_jacobian`) is with respect to such a right perturbation,
 //!   except [`LieGroup::left_jacobian`], which is the standard `Exp(ξ+δ) ≈ Exp(J_l δ)·Exp(ξ)`.
 
+pub mod camera;
 pub mod error;
 pub mod lie;
 pub mod loop_ba;
@@ -24,6 +25,7 @@ pub mod ransac;
 pub mod sim3_refine;
 pub mod sim3_w;
 pub mod so3;
+pub mod stats;
 pub mod synthetic;
 pub mod triangulate;
 pub mod two_view;
@@ -32,6 +34,7 @@ pub mod umeyama;
 mod se3;
 mod sim3;
 
+pub use camera::{Camera, Distortion, Pinhole};
 pub use error::GeometryError;
 pub use lie::{LieGroup, RelativeResidual, relative_residual};
 pub use loop_ba::{LoopBa, LoopBaParams, LoopTrack, refine_loop_ba};
@@ -42,9 +45,10 @@ pub use ransac::{InlierTest, RansacParams, RansacResult, ransac_sim3};
 pub use se3::SE3;
 pub use sim3::{Matrix7, Sim3, Vector7};
 pub use sim3_refine::{PairObservation, RefineParams, Refined, refine_sim3};
+pub use stats::{median, upper_median};
 pub use triangulate::{
-    HostedTrack, Pinhole, TriangulatedPoint, TriangulationParams, TriangulationReject,
-    triangulate_hosted, triangulate_many,
+    HostedTrack, TriangulatedPoint, TriangulationParams, TriangulationReject, triangulate_hosted,
+    triangulate_many,
 };
 pub use two_view::{FundamentalParams, FundamentalResult, ransac_fundamental};
 pub use umeyama::umeyama;

@@ -48,73 +48,12 @@
 //! [`TriangulationParams::for_median_depth`]. Poses are given as `world_from_camera` [`SE3`]s
 //! (camera coordinates → world), following the crate convention.
 
-use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use thiserror::Error;
 
 use crate::se3::SE3;
 
-/// Pinhole intrinsics in pixels (no distortion): `u = fx·x/z + cx`, `v = fy·y/z + cy`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Pinhole {
-    /// Focal length along x (px).
-    pub fx: f64,
-    /// Focal length along y (px).
-    pub fy: f64,
-    /// Principal point x (px).
-    pub cx: f64,
-    /// Principal point y (px).
-    pub cy: f64,
-}
-
-impl Pinhole {
-    /// TUM fr1's pinhole intrinsics (640×480), for tests.
-    #[cfg(test)]
-    pub(crate) fn tum_fr1() -> Self {
-        Self {
-            fx: 517.3,
-            fy: 516.5,
-            cx: 318.6,
-            cy: 255.3,
-        }
-    }
-
-    /// Projects a camera-frame point to pixels; `None` if it is not in front of the camera
-    /// (`z ≤ 0`) or not finite.
-    pub fn project(&self, p_cam: &Vector3<f64>) -> Option<Vector2<f64>> {
-        if !positive(p_cam.z) || !p_cam.iter().all(|c| c.is_finite()) {
-            return None;
-        }
-        Some(Vector2::new(
-            self.fx * p_cam.x / p_cam.z + self.cx,
-            self.fy * p_cam.y / p_cam.z + self.cy,
-        ))
-    }
-
-    /// The bearing `K⁻¹·[u, v, 1]ᵀ = [(u − cx)/fx, (v − cy)/fy, 1]ᵀ` of a pixel (`z = 1`).
-    pub fn bearing(&self, uv: &Vector2<f64>) -> Vector3<f64> {
-        Vector3::new((uv.x - self.cx) / self.fx, (uv.y - self.cy) / self.fy, 1.0)
-    }
-
-    /// The camera-frame point at inverse depth `inv_depth` (1 / trajectory units) on the ray of
-    /// pixel `uv`: `bearing(uv) / inv_depth`, whose `z` is `1 / inv_depth`. The caller keeps
-    /// `inv_depth > 0`.
-    pub fn unproject(&self, uv: &Vector2<f64>, inv_depth: f64) -> Vector3<f64> {
-        self.bearing(uv) / inv_depth
-    }
-
-    /// `∂π/∂q` at a camera-frame point `q` with `q_z ≠ 0` (2×3, pixels per unit).
-    pub fn project_jacobian(&self, q: &Vector3<f64>) -> Matrix2x3<f64> {
-        let iz = 1.0 / q.z;
-        Matrix2x3::new(
-            self.fx * iz,
-            0.0,
-            -self.fx * q.x * iz * iz,
-            0.0,
-            self.fy * iz,
-            -self.fy * q.y * iz * iz,
-        )
-    }
-}
+pub use crate::camera::Pinhole;
 
 /// Factor of the median scene depth giving [`TriangulationParams::min_depth`] in
 /// [`TriangulationParams::for_median_depth`].

@@ -159,7 +159,7 @@ pub fn keyframe_info_out(k: &domain::KeyframeInfo) -> pb::KeyframeInfo {
         world_from_camera: Some(pose_out(&k.world_from_camera)),
         image_format: k.image_format.as_str().to_string(),
         image_bytes: k.image_bytes,
-        depth_kind: k.depth_kind.clone(),
+        depth_kind: k.depth_kind.as_str().to_string(),
         depth_points: k.depth_points,
         received_at: k.received_at,
     }
@@ -183,7 +183,7 @@ pub fn loop_out(l: &domain::LoopRecord) -> pb::Loop {
         match_from_query: l.match_from_query.as_ref().map(sim3_out),
         inliers: l.inliers,
         similarity: l.similarity,
-        status: l.status.clone(),
+        status: l.status.as_str().to_string(),
         reason: l.reason.clone(),
         depth_lifted: l.depth_lifted,
     }
@@ -203,18 +203,10 @@ pub fn loop_closed_out(l: &domain::LoopRecord) -> pb::LoopClosed {
 }
 
 /// Threshold state to wire.
-pub fn threshold_out(
-    session_id: &str,
-    s: &crate::pipeline::SelectionState,
-    backend: &str,
-) -> pb::ThresholdState {
-    let t = &s.threshold;
+pub fn threshold_out(session_id: &str, t: &domain::ThresholdReport) -> pb::ThresholdState {
     pb::ThresholdState {
         session_id: session_id.to_string(),
-        mode: match t.mode {
-            crate::pipeline::threshold::ThresholdMode::Adaptive => "adaptive".into(),
-            crate::pipeline::threshold::ThresholdMode::Fixed => "fixed".into(),
-        },
+        mode: t.mode.as_str().to_string(),
         ready: t.value.is_some(),
         value: t.value.unwrap_or(0.0),
         bootstrap_count: t.bootstrap_count as u32,
@@ -226,10 +218,10 @@ pub fn threshold_out(
             .map(|c| pb::ThresholdChange {
                 keyframe_id: c.keyframe_id,
                 value: c.value,
-                reason: c.reason.clone(),
+                reason: c.reason.as_str().to_string(),
             })
             .collect(),
-        backend: backend.to_string(),
+        backend: t.backend.clone(),
     }
 }
 

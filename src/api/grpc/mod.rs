@@ -218,7 +218,7 @@ impl LoopClosure for GrpcApi {
             .service
             .threshold(&sid)
             .await
-            .map(|(s, b)| convert::threshold_out(&sid, &s, &b));
+            .map(|t| convert::threshold_out(&sid, &t));
         self.timed("GetThreshold", t, r)
     }
 

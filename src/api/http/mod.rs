@@ -4,6 +4,7 @@
 //! `/v1/openapi.json`); a test checks that the two agree.
 
 mod status;
+pub mod types;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -18,7 +19,7 @@ use serde::Deserialize;
 
 use base64::Engine;
 
-use crate::domain::{Depth, DepthPoint, Intrinsics, KeyframeInput, NewSession, Pose};
+use crate::domain::{Depth, KeyframeInput, NewSession, PlaceQuery};
 use crate::error::Error;
 use crate::service::Service;
 pub use status::{ApiError, status_code};
@@ -120,42 +121,38 @@ async fn list_sessions(
     Query(q): Query<MapQuery>,
 ) -> ApiResult<Response> {
     let sessions = s.list_sessions(q.map.filter(|m| !m.is_empty())).await?;
-    Ok(Json(serde_json::json!({ "sessions": sessions })).into_response())
-}
-
-#[derive(Deserialize)]
-struct CreateSessionBody {
-    name: String,
-    intrinsics: Intrinsics,
-    #[serde(default)]
-    map: Option<String>,
-    #[serde(default)]
-    odometry_noise: Option<crate::domain::OdometryNoise>,
+    Ok(Json(types::SessionList {
+        sessions: sessions.iter().map(Into::into).collect(),
+    })
+    .into_response())
 }
 
 async fn create_session(
     State(s): State<AppState>,
-    body: Result<Json<CreateSessionBody>, axum::extract::rejection::JsonRejection>,
+    body: Result<Json<types::CreateSession>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
     let session = s
         .create_session(NewSession {
             name: b.name,
-            intrinsics: b.intrinsics,
+            intrinsics: b.intrinsics.into(),
             map: b.map,
-            odometry_noise: b.odometry_noise,
+            odometry_noise: b.odometry_noise.map(Into::into),
         })
         .await?;
-    Ok((StatusCode::CREATED, Json(session)).into_response())
+    Ok((StatusCode::CREATED, Json(types::Session::from(&session))).into_response())
 }
 
 async fn get_session(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(s.get_session(&id).await?).into_response())
+    Ok(Json(types::Session::from(&s.get_session(&id).await?)).into_response())
 }
 
 async fn delete_session(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
     let n = s.delete_session(&id).await?;
-    Ok(Json(serde_json::json!({ "deleted_keyframes": n })).into_response())
+    Ok(Json(types::Deleted {
+        deleted_keyframes: n,
+    })
+    .into_response())
 }
 
 #[derive(Deserialize)]
@@ -170,7 +167,11 @@ async fn list_keyframes(
     Query(q): Query<PageQuery>,
 ) -> ApiResult<Response> {
     let keyframes = s.keyframes(&id, q.after, q.limit.unwrap_or(0)).await?;
-    Ok(Json(serde_json::json!({ "session_id": id, "keyframes": keyframes })).into_response())
+    Ok(Json(types::KeyframeList {
+        session_id: id,
+        keyframes: keyframes.iter().map(Into::into).collect(),
+    })
+    .into_response())
 }
 
 /// A JSON body that could not be read: over the size limit, or malformed.
@@ -185,24 +186,10 @@ fn json_error(e: axum::extract::rejection::JsonRejection) -> Error {
     }
 }
 
-#[derive(Deserialize)]
-struct AddKeyframeBody {
-    keyframe_id: u64,
-    timestamp: f64,
-    /// The encoded JPEG or PNG, base64 (standard alphabet).
-    image_base64: String,
-    world_from_camera: Pose,
-    #[serde(default)]
-    sparse_depth: Option<Vec<DepthPoint>>,
-    /// Trajectory revision the client had applied to the pose (0: none).
-    #[serde(default)]
-    applied_revision: u64,
-}
-
 async fn add_keyframe(
     State(s): State<AppState>,
     Path(id): Path<String>,
-    body: Result<Json<AddKeyframeBody>, axum::extract::rejection::JsonRejection>,
+    body: Result<Json<types::AddKeyframe>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
     let image = base64::engine::general_purpose::STANDARD
@@ -213,8 +200,11 @@ async fn add_keyframe(
         keyframe_id: b.keyframe_id,
         timestamp: b.timestamp,
         image,
-        world_from_camera: b.world_from_camera,
-        depth: b.sparse_depth.map(Depth::Sparse).unwrap_or(Depth::None),
+        world_from_camera: b.world_from_camera.into(),
+        depth: b
+            .sparse_depth
+            .map(|p| Depth::Sparse(p.into_iter().map(Into::into).collect()))
+            .unwrap_or(Depth::None),
         applied_revision: b.applied_revision,
     };
     let ack = s.add_keyframe(kf).await?;
@@ -223,7 +213,12 @@ async fn add_keyframe(
     } else {
         StatusCode::CREATED
     };
-    Ok((status, Json(serde_json::json!({ "session_id": id, "keyframe_id": ack.keyframe_id, "duplicate": ack.duplicate }))).into_response())
+    let body = types::KeyframeAck {
+        session_id: id,
+        keyframe_id: ack.keyframe_id,
+        duplicate: ack.duplicate,
+    };
+    Ok((status, Json(body)).into_response())
 }
 
 fn parse_kf(kf: &str) -> Result<u64, Error> {
@@ -267,70 +262,52 @@ async fn trajectory(
         )
             .into_response()
     } else {
-        Json(t).into_response()
+        Json(types::Trajectory::from(&t)).into_response()
     })
 }
 
 async fn loops(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
     let loops = s.loops(&id).await?;
-    Ok(Json(serde_json::json!({ "session_id": id, "loops": loops })).into_response())
-}
-
-async fn threshold(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let (state, backend) = s.threshold(&id).await?;
-    let t = &state.threshold;
-    Ok(Json(serde_json::json!({
-        "session_id": id,
-        "backend": backend,
-        "mode": t.mode,
-        "ready": t.value.is_some(),
-        "value": t.value,
-        "bootstrap_count": t.bootstrap_count,
-        "collected": t.collected,
-        "recent": t.recent,
-        "history": t.history,
-    }))
+    Ok(Json(types::LoopList {
+        session_id: id,
+        loops: loops.iter().map(Into::into).collect(),
+    })
     .into_response())
 }
 
+async fn threshold(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    let t = s.threshold(&id).await?;
+    Ok(Json(types::ThresholdState::new(&id, &t)).into_response())
+}
+
 async fn pipeline_status(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(s.pipeline_status(&id).await?).into_response())
+    Ok(Json(types::PipelineStatus::from(&s.pipeline_status(&id).await?)).into_response())
 }
 
 async fn map(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(s.map(&id).await?).into_response())
-}
-
-#[derive(Deserialize)]
-struct QueryPlaceBody {
-    map: String,
-    image_base64: String,
-    intrinsics: Option<Intrinsics>,
-    #[serde(default)]
-    top_k: usize,
-    #[serde(default)]
-    verify: bool,
-    #[serde(default)]
-    sparse_depth: Vec<DepthPoint>,
+    Ok(Json(types::Map::from(&s.map(&id).await?)).into_response())
 }
 
 async fn query_place(
     State(s): State<AppState>,
-    body: Result<Json<QueryPlaceBody>, axum::extract::rejection::JsonRejection>,
+    body: Result<Json<types::QueryPlace>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
     let image = base64::engine::general_purpose::STANDARD
         .decode(b.image_base64.as_bytes())
         .map_err(|e| Error::invalid("image_base64", format!("is not valid base64: {e}")))?;
     let hits = s
-        .query_place(crate::domain::PlaceQuery {
+        .query_place(PlaceQuery {
             map: b.map,
             image,
-            intrinsics: b.intrinsics,
+            intrinsics: b.intrinsics.map(Into::into),
             top_k: b.top_k,
             verify: b.verify,
-            depth: b.sparse_depth,
+            depth: b.sparse_depth.into_iter().map(Into::into).collect(),
         })
         .await?;
-    Ok(Json(serde_json::json!({ "hits": hits })).into_response())
+    Ok(Json(types::PlaceHits {
+        hits: hits.iter().map(Into::into).collect(),
+    })
+    .into_response())
 }

@@ -22,10 +22,11 @@
 //! end-to-end report counts the candidates rejected by the threshold that verification would
 //! have accepted.
 
+use loopd_geometry::median;
 use serde::{Deserialize, Serialize};
 
 /// How the threshold is chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ThresholdMode {
     /// The paper's adaptive rule (see the module docs).
@@ -34,6 +35,11 @@ pub enum ThresholdMode {
     Fixed,
 }
 
+crate::domain::named_set!(ThresholdMode, "threshold mode", {
+    Adaptive => "adaptive",
+    Fixed => "fixed",
+});
+
 /// One change of the threshold.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ThresholdChange {
@@ -41,8 +47,29 @@ pub struct ThresholdChange {
     pub keyframe_id: u64,
     /// Value after the change.
     pub value: f64,
+    /// Why it changed.
+    pub reason: ThresholdChangeReason,
+}
+
+/// Why the threshold changed (serialised `bootstrap` or `raised`, as stored in the session's
+/// pipeline state).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ThresholdChangeReason {
+    /// The bootstrap median set it.
+    Bootstrap,
+    /// The window median rose above it.
+    Raised,
+}
+
+impl ThresholdChangeReason {
     /// `bootstrap` or `raised`.
-    pub reason: String,
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ThresholdChangeReason::Bootstrap => "bootstrap",
+            ThresholdChangeReason::Raised => "raised",
+        }
+    }
 }
 
 /// The persistent threshold state of one session.
@@ -77,17 +104,6 @@ pub enum Verdict {
         /// The threshold the score was compared with.
         threshold: f64,
     },
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    }
 }
 
 impl ThresholdState {
@@ -133,12 +149,12 @@ impl ThresholdState {
             self.collected.push(score);
             self.push_recent(score);
             if self.collected.len() >= n {
-                let m = median(&self.collected);
+                let m = median(&self.collected).expect("n ≥ 1 scores collected");
                 self.value = Some(m);
                 self.history.push(ThresholdChange {
                     keyframe_id,
                     value: m,
-                    reason: "bootstrap".into(),
+                    reason: ThresholdChangeReason::Bootstrap,
                 });
             }
             return Verdict::Bootstrapping;
@@ -150,13 +166,13 @@ impl ThresholdState {
         };
         self.push_recent(score);
         if self.recent.len() >= n {
-            let candidate = median(&self.recent);
+            let candidate = median(&self.recent).expect("n ≥ 1 recent scores");
             if candidate > current {
                 self.value = Some(candidate);
                 self.history.push(ThresholdChange {
                     keyframe_id,
                     value: candidate,
-                    reason: "raised".into(),
+                    reason: ThresholdChangeReason::Raised,
                 });
             }
         }
@@ -186,7 +202,7 @@ mod tests {
         // Sorted: 0.1 0.3 0.5 0.7 0.9.
         assert_eq!(t.value, Some(0.5));
         assert_eq!(t.history.len(), 1);
-        assert_eq!(t.history[0].reason, "bootstrap");
+        assert_eq!(t.history[0].reason, ThresholdChangeReason::Bootstrap);
         assert_eq!(t.history[0].keyframe_id, 4);
         assert_eq!(t.observe(5, 0.49), Verdict::Below { threshold: 0.5 });
         assert_eq!(t.observe(6, 0.5), Verdict::Pass { threshold: 0.5 });

@@ -4,58 +4,20 @@
 //! Conventions: poses are `world_from_camera` (camera coordinates into world coordinates),
 //! translations in metres or the session's odometry units, quaternions stored `[qx, qy, qz, qw]`.
 
+mod loops;
+mod names;
+mod pose;
+
 use serde::{Deserialize, Serialize};
 
-/// A rigid-body pose `a_from_b`: `p_a = R(q) p_b + t`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Pose {
-    /// Translation `[tx, ty, tz]`.
-    pub translation: [f64; 3],
-    /// Unit quaternion `[qx, qy, qz, qw]` (scalar last).
-    pub rotation_xyzw: [f64; 4],
-}
+pub use loops::{Alignment, LoopRecord, LoopStatus, ThresholdReport};
+pub use names::UnknownName;
+pub(crate) use names::named_set;
+pub use pose::{Pose, Sim3Pose};
 
-impl Pose {
-    /// The identity pose.
-    pub const IDENTITY: Pose = Pose {
-        translation: [0.0; 3],
-        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
-    };
-
-    /// The seven numbers `tx ty tz qx qy qz qw`, as TUM writes them.
-    pub fn to_array(&self) -> [f64; 7] {
-        let [tx, ty, tz] = self.translation;
-        let [qx, qy, qz, qw] = self.rotation_xyzw;
-        [tx, ty, tz, qx, qy, qz, qw]
-    }
-
-    /// From `tx ty tz qx qy qz qw`.
-    pub fn from_array(v: [f64; 7]) -> Self {
-        Pose {
-            translation: [v[0], v[1], v[2]],
-            rotation_xyzw: [v[3], v[4], v[5], v[6]],
-        }
-    }
-}
-
-/// Pinhole intrinsics in pixels with optional OpenCV distortion `k1 k2 p1 p2 [k3]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    /// Focal length along u, pixels.
-    pub fx: f64,
-    /// Focal length along v, pixels.
-    pub fy: f64,
-    /// Principal point u, pixels.
-    pub cx: f64,
-    /// Principal point v, pixels.
-    pub cy: f64,
-    /// Distortion coefficients: empty, 4 or 5 values.
-    pub distortion: Vec<f64>,
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-}
+/// Pinhole intrinsics in pixels with optional OpenCV distortion `k1 k2 p1 p2 [k3]` and the image
+/// size: the one camera model of loopd ([`loopd_geometry::Camera`]).
+pub use loopd_geometry::Camera as Intrinsics;
 
 /// A request to create a session.
 #[derive(Debug, Clone)]
@@ -140,15 +102,33 @@ pub enum Depth {
 }
 
 impl Depth {
-    /// `none`, `sparse` or `image`.
-    pub fn kind(&self) -> &'static str {
+    /// What kind of depth it is.
+    pub fn kind(&self) -> DepthKind {
         match self {
-            Depth::None => "none",
-            Depth::Sparse(_) => "sparse",
-            Depth::Image { .. } => "image",
+            Depth::None => DepthKind::None,
+            Depth::Sparse(_) => DepthKind::Sparse,
+            Depth::Image { .. } => DepthKind::Image,
         }
     }
 }
+
+/// The kind of a keyframe's depth, as stored and served.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthKind {
+    /// No depth.
+    None,
+    /// Sparse points.
+    Sparse,
+    /// A depth image.
+    Image,
+}
+
+named_set!(DepthKind, "depth kind", {
+    None => "none",
+    Sparse => "sparse",
+    Image => "image",
+});
 
 /// Image container formats accepted for keyframes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -221,8 +201,8 @@ pub struct KeyframeInfo {
     pub image_format: ImageFormat,
     /// Encoded image size, bytes.
     pub image_bytes: u64,
-    /// `none`, `sparse` or `image`.
-    pub depth_kind: String,
+    /// The kind of depth sent with it.
+    pub depth_kind: DepthKind,
     /// Number of sparse depth points.
     pub depth_points: u32,
     /// Storage time, seconds since the Unix epoch.
@@ -279,46 +259,6 @@ impl Trajectory {
         }
         out
     }
-}
-
-/// A Sim(3) transform `a_from_b`: `p_a = s R p_b + t`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Sim3Pose {
-    /// Rotation and translation.
-    pub pose: Pose,
-    /// Scale.
-    pub scale: f64,
-}
-
-/// A loop constraint, accepted or rejected.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LoopRecord {
-    /// Server-assigned id.
-    pub id: u64,
-    /// Session of the query keyframe.
-    pub session_id: String,
-    /// Query (newer) keyframe.
-    pub query_keyframe_id: u64,
-    /// Session of the matched keyframe.
-    pub match_session_id: String,
-    /// Matched (older) keyframe.
-    pub match_keyframe_id: u64,
-    /// Measured `match_from_query`, if estimated.
-    pub match_from_query: Option<Sim3Pose>,
-    /// RANSAC inliers.
-    pub inliers: u32,
-    /// Place-recognition similarity.
-    pub similarity: f64,
-    /// `accepted`; `downweighted` or `outlier` (set by the pose graph); `rejected`; `place` (the
-    /// two-view check found the same place, but there is no metric transform: not in the graph).
-    pub status: String,
-    /// Why it was rejected.
-    pub reason: String,
-    /// Both keyframes' 3-D points came from the client's depth images, not from triangulation
-    /// along the odometry (sparse depth only seeds the triangulation): the measured translation
-    /// and scale are metric, and the pose graph weighs them with `loop_sigma` instead of
-    /// `loop_sigma_triangulated`.
-    pub depth_lifted: bool,
 }
 
 /// An event for the streams attached to a session.

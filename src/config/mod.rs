@@ -1,13 +1,23 @@
 //! Server configuration: compiled-in defaults (`deploy/loopd.toml`), an optional TOML file,
 //! `LOOPD_*` environment variables and command-line flags, in rising precedence.
 
+mod pipeline;
+mod server;
+mod verification;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+pub use pipeline::{
+    Backend, Device, IndexPrecision, IndexScan, OptimisationConfig, PipelineConfig, ThresholdConfig,
+};
+pub use server::{LogConfig, LogFormat, ServerConfig};
+pub use verification::{DiskParams, SparseDepthUse, VerifyParams};
+
 /// The commented default configuration, as shipped in `deploy/loopd.toml`.
-pub const DEFAULT_TOML: &str = include_str!("../deploy/loopd.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../deploy/loopd.toml");
 
 /// The whole configuration.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -19,164 +29,6 @@ pub struct Config {
     pub log: LogConfig,
     /// The loop-closure pipeline.
     pub pipeline: PipelineConfig,
-}
-
-/// `[pipeline]`: loop detection, verification and optimisation (see deploy/loopd.toml).
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct PipelineConfig {
-    /// `anyloc`, `disk-vlad`, `bovw`, `none` or `auto`.
-    pub backend: String,
-    /// Vocabulary file (empty: the backend's default path).
-    pub vocabulary: String,
-    /// DINOv2 weights for anyloc.
-    pub dinov2_weights: String,
-    /// AnyLoc resize rule.
-    pub anyloc_resize: String,
-    /// PCA-whitening file applied to dense descriptors (empty: raw descriptors).
-    pub whitening: String,
-    /// DISK/LightGlue weights folder (empty: default).
-    pub models_dir: String,
-    /// `cpu` or `wgpu`.
-    pub device: String,
-    /// Candidates per query.
-    pub top_k: usize,
-    /// How the descriptor index scans a map: `full` (f32 GEMM over every row) or `int8`
-    /// (int8 codes with an error bound, f32 rescoring; the same exact answer).
-    pub index_scan: IndexScan,
-    /// How the descriptor index stores the values it rescores (or scans, with `full`): `f32`,
-    /// or `f16` for half the memory.
-    pub index_precision: IndexPrecision,
-    /// Temporal exclusion, keyframes.
-    pub temporal_exclusion: usize,
-    /// Newer keyframes needed before a keyframe is queried.
-    pub query_delay: usize,
-    /// Consecutive passing queries before an attempt.
-    pub consecutive_hits: usize,
-    /// Suppression radius around accepted loops, keyframes.
-    pub suppression_radius: f64,
-    /// Maximum spread of a streak's matches (0: off).
-    pub consistency_window: usize,
-    /// Undescribed keyframes per session before ingestion waits.
-    pub max_backlog: usize,
-    /// ORB features for bovw.
-    pub bovw_features: usize,
-    /// `[pipeline.threshold]`.
-    pub threshold: ThresholdConfig,
-    /// `[pipeline.verification]`.
-    pub verification: crate::pipeline::verify::VerifyParams,
-    /// `[pipeline.optimisation]`.
-    pub optimisation: OptimisationConfig,
-}
-
-/// `pipeline.index_scan`: which [`loopd_index::Scan`] the place indices use.
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum IndexScan {
-    /// [`loopd_index::Scan::Full`].
-    Full,
-    /// [`loopd_index::Scan::Int8Bounded`].
-    Int8,
-}
-
-impl From<IndexScan> for loopd_index::Scan {
-    fn from(s: IndexScan) -> Self {
-        match s {
-            IndexScan::Full => loopd_index::Scan::Full,
-            IndexScan::Int8 => loopd_index::Scan::Int8Bounded,
-        }
-    }
-}
-
-/// `pipeline.index_precision`: the [`loopd_index::Precision`] the place indices store.
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum IndexPrecision {
-    /// [`loopd_index::Precision::F32`].
-    F32,
-    /// [`loopd_index::Precision::F16`].
-    F16,
-    /// [`loopd_index::Precision::Int8`].
-    Int8,
-}
-
-impl From<IndexPrecision> for loopd_index::Precision {
-    fn from(p: IndexPrecision) -> Self {
-        match p {
-            IndexPrecision::F32 => loopd_index::Precision::F32,
-            IndexPrecision::F16 => loopd_index::Precision::F16,
-            IndexPrecision::Int8 => loopd_index::Precision::Int8,
-        }
-    }
-}
-
-/// `[pipeline.threshold]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct ThresholdConfig {
-    /// `adaptive` or `fixed`.
-    pub mode: crate::pipeline::threshold::ThresholdMode,
-    /// Scores of the bootstrap median and of the running window.
-    pub bootstrap: usize,
-    /// The fixed threshold.
-    pub fixed: f64,
-}
-
-/// `[pipeline.optimisation]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct OptimisationConfig {
-    /// Odometry σ: translation (× median step), rotation (rad), log-scale.
-    pub odometry_sigma: [f64; 3],
-    /// σ of loops whose 3-D points came from the client's depth images, same units.
-    pub loop_sigma: [f64; 3],
-    /// σ of loops whose 3-D points were triangulated along the odometry, same units.
-    pub loop_sigma_triangulated: [f64; 3],
-    /// Cauchy scale on loop edges.
-    pub cauchy_scale: f64,
-    /// χ² rejection gate (≤ 0: off).
-    pub rejection_chi2: f64,
-    /// Gate on a loop's innovation χ² against the odometry chain between its keyframes, before
-    /// the optimisation (≤ 0: off).
-    pub odometry_gate_chi2: f64,
-    /// LM iterations.
-    pub max_iterations: usize,
-}
-
-/// `[server]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct ServerConfig {
-    /// gRPC listen address (port 0 picks a free port).
-    pub grpc_addr: SocketAddr,
-    /// HTTP listen address (port 0 picks a free port).
-    pub http_addr: SocketAddr,
-    /// Directory of the database.
-    pub data_dir: PathBuf,
-    /// Largest accepted message, bytes.
-    pub max_message_bytes: usize,
-    /// Grace period for in-flight requests at shutdown, seconds.
-    pub shutdown_timeout_secs: u64,
-}
-
-/// `[log]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct LogConfig {
-    /// `text` or `json`.
-    pub format: LogFormat,
-    /// tracing filter directive.
-    pub filter: String,
-}
-
-/// Log output format.
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum LogFormat {
-    /// Human-readable lines.
-    Text,
-    /// One JSON object per line.
-    Json,
 }
 
 /// A configuration error, naming the file or the key.
@@ -226,7 +78,7 @@ pub struct Overrides {
     pub log: Option<String>,
     /// Loop-detection backend: anyloc, disk-vlad, bovw, none, auto.
     #[arg(long, env = "LOOPD_PIPELINE_BACKEND")]
-    pub backend: Option<String>,
+    pub backend: Option<Backend>,
     /// Vocabulary file of the backend.
     #[arg(long, env = "LOOPD_VOCABULARY")]
     pub vocabulary: Option<String>,
@@ -238,7 +90,7 @@ pub struct Overrides {
     pub whitening: Option<String>,
     /// Threshold mode: adaptive or fixed.
     #[arg(long, env = "LOOPD_THRESHOLD_MODE")]
-    pub threshold_mode: Option<String>,
+    pub threshold_mode: Option<crate::loops::ThresholdMode>,
     /// Fixed threshold value.
     #[arg(long, env = "LOOPD_THRESHOLD")]
     pub threshold: Option<f64>,
@@ -287,6 +139,9 @@ impl Config {
 
     /// Values that parse but would make every verification fail later.
     fn check(&self) -> Result<(), String> {
+        if let Err(e) = loopd_place::cli::parse_resize(&self.pipeline.anyloc_resize) {
+            return Err(format!("pipeline.anyloc_resize: {e}"));
+        }
         let v = &self.pipeline.verification;
         if v.two_view_min_inliers > 0 && !(v.two_view_px.is_finite() && v.two_view_px > 0.0) {
             return Err(format!(
@@ -295,14 +150,14 @@ impl Config {
                 v.two_view_px
             ));
         }
-        if v.joint_ba && v.sparse_depth == crate::pipeline::verify::SparseDepthUse::Scale {
+        if v.joint_ba && v.sparse_depth == SparseDepthUse::Scale {
             return Err(
                 "pipeline.verification.joint_ba = true re-estimates the depths that \
                  sparse_depth = \"scale\" sizes from the client's map: choose one of them"
                     .to_string(),
             );
         }
-        if v.sparse_depth == crate::pipeline::verify::SparseDepthUse::Points
+        if v.sparse_depth == SparseDepthUse::Points
             && !(v.sparse_radius_px.is_finite() && v.sparse_radius_px > 0.0)
         {
             return Err(format!(
@@ -353,8 +208,8 @@ impl Config {
         if let Some(v) = &o.log {
             c.log.filter = v.clone();
         }
-        if let Some(v) = &o.backend {
-            c.pipeline.backend = v.clone();
+        if let Some(v) = o.backend {
+            c.pipeline.backend = v;
         }
         if let Some(v) = &o.vocabulary {
             c.pipeline.vocabulary = v.clone();
@@ -365,17 +220,8 @@ impl Config {
         if let Some(v) = &o.whitening {
             c.pipeline.whitening = v.clone();
         }
-        if let Some(v) = &o.threshold_mode {
-            c.pipeline.threshold.mode = match v.as_str() {
-                "adaptive" => crate::pipeline::threshold::ThresholdMode::Adaptive,
-                "fixed" => crate::pipeline::threshold::ThresholdMode::Fixed,
-                other => {
-                    return Err(ConfigError::Parse {
-                        origin: "--threshold-mode".into(),
-                        message: format!("`{other}` is not `adaptive` or `fixed`"),
-                    });
-                }
-            };
+        if let Some(v) = o.threshold_mode {
+            c.pipeline.threshold.mode = v;
         }
         if let Some(v) = o.threshold {
             c.pipeline.threshold.fixed = v;
@@ -449,7 +295,6 @@ mod tests {
 
     #[test]
     fn sparse_depth_settings_that_cannot_work_are_errors_naming_the_keys() {
-        use crate::pipeline::verify::SparseDepthUse;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
         let load = |body: &str| {
@@ -537,6 +382,85 @@ mod tests {
         assert_eq!(
             loopd_index::Precision::from(c.index_precision),
             loopd_index::Precision::Int8
+        );
+    }
+
+    /// `deploy/loopd.toml`'s section at `path` (`["pipeline", "disk"]`).
+    fn shipped_section(path: &[&str]) -> toml::Table {
+        let mut t = parse_table(DEFAULT_TOML, "built-in defaults").unwrap();
+        for key in path {
+            t = match t.remove(*key) {
+                Some(toml::Value::Table(t)) => t,
+                other => panic!("deploy/loopd.toml has no table {key}: {other:?}"),
+            };
+        }
+        t
+    }
+
+    /// Every key of the sections whose structs have a `Default` is in deploy/loopd.toml with the
+    /// struct's default value, and the file has no key the struct lacks.
+    fn assert_section_matches<T: serde::Serialize + Default>(path: &[&str]) {
+        let shipped = shipped_section(path);
+        let defaults: toml::Table =
+            toml::Table::try_from(T::default()).expect("a section serialises to a TOML table");
+        let mut shipped_keys: Vec<&String> = shipped.keys().collect();
+        let mut default_keys: Vec<&String> = defaults.keys().collect();
+        shipped_keys.sort();
+        default_keys.sort();
+        assert_eq!(shipped_keys, default_keys, "keys of [{}]", path.join("."));
+        for (k, v) in &defaults {
+            let file = &shipped[k];
+            let same = match (file, v) {
+                (toml::Value::Float(a), toml::Value::Float(b)) => (a - b).abs() <= 1e-6 * b.abs(),
+                (toml::Value::Integer(a), toml::Value::Float(b)) => (*a as f64 - b).abs() < 1e-12,
+                (a, b) => a == b,
+            };
+            assert!(
+                same,
+                "[{}] {k}: file {file}, struct default {v}",
+                path.join(".")
+            );
+        }
+    }
+
+    #[test]
+    fn every_key_of_the_shipped_file_is_the_structs_default() {
+        assert_section_matches::<VerifyParams>(&["pipeline", "verification"]);
+        assert_section_matches::<DiskParams>(&["pipeline", "disk"]);
+        let c = Config::defaults().unwrap();
+        assert_eq!(c.pipeline.verification, VerifyParams::default());
+        assert_eq!(c.pipeline.disk, DiskParams::default());
+        assert_eq!(c.pipeline.backend, Backend::Auto);
+        assert_eq!(c.pipeline.device, Device::Cpu);
+    }
+
+    #[test]
+    fn a_bad_backend_device_or_resize_rule_names_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        for (body, needle) in [
+            ("backend = \"dbow\"", "dbow"),
+            ("device = \"tpu\"", "tpu"),
+            ("anyloc_resize = \"huge\"", "anyloc_resize"),
+        ] {
+            std::fs::write(&path, format!("[pipeline]\n{body}\n")).unwrap();
+            let err = Config::load(Some(&path)).unwrap_err().to_string();
+            assert!(err.contains(needle) && err.contains("c.toml"), "{err}");
+        }
+        std::fs::write(
+            &path,
+            "[pipeline]\nbackend = \"disk-vlad\"\ndevice = \"gpu\"\n",
+        )
+        .unwrap();
+        let c = Config::load(Some(&path)).unwrap().pipeline;
+        assert_eq!((c.backend, c.device), (Backend::DiskVlad, Device::Wgpu));
+        assert_eq!("bovw".parse::<Backend>(), Ok(Backend::Bovw));
+        assert!(
+            "bow"
+                .parse::<Backend>()
+                .unwrap_err()
+                .to_string()
+                .contains("disk-vlad")
         );
     }
 }

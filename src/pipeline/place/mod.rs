@@ -6,81 +6,17 @@
 //! and settings); descriptors of another model are ignored when an index is built, so changing
 //! the backend never mixes incomparable scores.
 
-use loopd_bovw::{BowDatabase, BowVector, GrayImage, OrbExtractor, OrbParams, Vocabulary};
-use loopd_index::{DescriptorSettings, FlatIndex, Precision, QueryFilter, SettingsId};
+mod descriptor;
+mod index;
+
+use loopd_bovw::{BowDatabase, GrayImage, OrbExtractor, OrbParams, Vocabulary};
+use loopd_index::{DescriptorSettings, FlatIndex, Precision};
 use loopd_place::GlobalDescriptor;
 
 use crate::error::{Error, Result};
 
-/// A place descriptor.
-#[derive(Debug, Clone, PartialEq)]
-pub enum PlaceDescriptor {
-    /// Unit-length dense vector (cosine similarity).
-    Dense(Vec<f32>),
-    /// Bag-of-words vector (DBoW2 L1 score).
-    Bow(BowVector),
-}
-
-impl PlaceDescriptor {
-    /// Little-endian bytes: `f32` values, or `(u32 word, f64 weight)` pairs.
-    pub fn to_bytes(&self) -> Vec<u8> {
-        match self {
-            PlaceDescriptor::Dense(v) => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-            PlaceDescriptor::Bow(b) => {
-                b.0.iter()
-                    .flat_map(|(w, x)| {
-                        let mut o = w.to_le_bytes().to_vec();
-                        o.extend_from_slice(&x.to_le_bytes());
-                        o
-                    })
-                    .collect()
-            }
-        }
-    }
-
-    /// Parses [`Self::to_bytes`] for the given dtype (`f32` or `bow`).
-    pub fn from_bytes(dtype: &str, bytes: &[u8]) -> Result<Self> {
-        match dtype {
-            "f32" if bytes.len().is_multiple_of(4) => Ok(PlaceDescriptor::Dense(
-                bytes
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-            )),
-            "bow" if bytes.len().is_multiple_of(12) => Ok(PlaceDescriptor::Bow(BowVector(
-                bytes
-                    .chunks_exact(12)
-                    .map(|c| {
-                        let w = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-                        let mut f = [0u8; 8];
-                        f.copy_from_slice(&c[4..]);
-                        (w, f64::from_le_bytes(f))
-                    })
-                    .collect(),
-            ))),
-            _ => Err(Error::Storage(format!(
-                "stored descriptor of dtype `{dtype}` has a malformed length {}",
-                bytes.len()
-            ))),
-        }
-    }
-
-    /// `f32` or `bow`.
-    pub fn dtype(&self) -> &'static str {
-        match self {
-            PlaceDescriptor::Dense(_) => "f32",
-            PlaceDescriptor::Bow(_) => "bow",
-        }
-    }
-
-    /// Dense dimension or number of words.
-    pub fn dim(&self) -> usize {
-        match self {
-            PlaceDescriptor::Dense(v) => v.len(),
-            PlaceDescriptor::Bow(b) => b.len(),
-        }
-    }
-}
+pub use descriptor::PlaceDescriptor;
+pub use index::{PlaceIndex, PlaceKey, PlaceMatch};
 
 /// A descriptor model: what turns an image into a [`PlaceDescriptor`].
 pub enum PlaceModel {
@@ -194,24 +130,18 @@ impl PlaceModel {
                 if features.is_empty() {
                     return Err(Error::invalid("image", "DISK found no keypoint in it"));
                 }
-                vlad.aggregate(&features.descriptors)
-                    .map(PlaceDescriptor::Dense)
-                    .map_err(|e| Error::Internal(format!("VLAD: {e}")))
+                Ok(PlaceDescriptor::Dense(
+                    vlad.aggregate(&features.descriptors)?,
+                ))
             }
-            PlaceModel::Dense(d) => d
-                .describe(image)
-                .map(PlaceDescriptor::Dense)
-                .map_err(|e| Error::Internal(format!("place descriptor: {e}"))),
+            PlaceModel::Dense(d) => Ok(PlaceDescriptor::Dense(d.describe(image)?)),
             PlaceModel::Bovw { orb, vocabulary } => {
                 let gray = GrayImage::from_dynamic(image);
                 let f = orb.detect_and_compute(&gray);
                 Ok(PlaceDescriptor::Bow(vocabulary.transform(&f.descriptors)))
             }
             PlaceModel::Whitened { inner, pca } => match inner.describe(image, features)? {
-                PlaceDescriptor::Dense(x) => pca
-                    .apply(&x)
-                    .map(PlaceDescriptor::Dense)
-                    .map_err(|e| Error::Internal(format!("PCA-whitening: {e}"))),
+                PlaceDescriptor::Dense(x) => Ok(PlaceDescriptor::Dense(pca.apply(&x)?)),
                 PlaceDescriptor::Bow(_) => Err(Error::Internal(
                     "PCA-whitening of a bag-of-words vector".into(),
                 )),
@@ -263,137 +193,10 @@ pub fn bovw_model(vocabulary: &std::path::Path, features: usize) -> Result<Place
     })
 }
 
-/// Where an indexed descriptor comes from.
-#[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct PlaceKey {
-    /// Session id.
-    pub session_id: String,
-    /// Keyframe id.
-    pub keyframe_id: u64,
-    /// Ordinal of the keyframe in its session.
-    pub ordinal: usize,
-}
-
-/// A retrieved keyframe with its similarity.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlaceMatch {
-    /// The keyframe.
-    pub key: PlaceKey,
-    /// Cosine similarity (dense) or DBoW2 L1 score (bovw).
-    pub score: f64,
-}
-
-/// The descriptors of one map, searchable.
-pub enum PlaceIndex {
-    /// Exact dot-product search.
-    Dense {
-        /// The vectors.
-        index: Box<FlatIndex>,
-        /// Settings id the index is bound to.
-        settings: SettingsId,
-        /// Entry `i` of the index.
-        entries: Vec<PlaceKey>,
-    },
-    /// Inverted file.
-    Bow {
-        /// The database.
-        db: BowDatabase,
-        /// Entry `i` of the database.
-        entries: Vec<PlaceKey>,
-    },
-}
-
-impl PlaceIndex {
-    /// Number of descriptors.
-    pub fn len(&self) -> usize {
-        match self {
-            PlaceIndex::Dense { entries, .. } | PlaceIndex::Bow { entries, .. } => entries.len(),
-        }
-    }
-
-    /// No descriptor yet.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// Adds a descriptor.
-    pub fn add(&mut self, key: PlaceKey, d: &PlaceDescriptor) -> Result<()> {
-        match (self, d) {
-            (
-                PlaceIndex::Dense {
-                    index,
-                    settings,
-                    entries,
-                },
-                PlaceDescriptor::Dense(v),
-            ) => {
-                index
-                    .add(settings, entries.len() as u64, 0, v)
-                    .map_err(|e| Error::Internal(format!("index: {e}")))?;
-                entries.push(key);
-                Ok(())
-            }
-            (PlaceIndex::Bow { db, entries }, PlaceDescriptor::Bow(b)) => {
-                db.add(b);
-                entries.push(key);
-                Ok(())
-            }
-            _ => Err(Error::Internal(
-                "descriptor kind does not match the index".into(),
-            )),
-        }
-    }
-
-    /// The `k` most similar keyframes that `keep` accepts, best first.
-    pub fn search(
-        &self,
-        d: &PlaceDescriptor,
-        k: usize,
-        keep: &(dyn Fn(&PlaceKey) -> bool + Sync),
-    ) -> Result<Vec<PlaceMatch>> {
-        if k == 0 || self.is_empty() {
-            return Ok(Vec::new());
-        }
-        match (self, d) {
-            (
-                PlaceIndex::Dense {
-                    index,
-                    settings,
-                    entries,
-                },
-                PlaceDescriptor::Dense(v),
-            ) => {
-                let pred = |id: u64, _g: u32| entries.get(id as usize).is_some_and(keep);
-                let filter = QueryFilter::none().with_predicate(&pred);
-                let hits = index
-                    .search(settings, v, k, &filter)
-                    .map_err(|e| Error::Internal(format!("index: {e}")))?;
-                Ok(hits
-                    .into_iter()
-                    .map(|h| PlaceMatch {
-                        key: entries[h.id as usize].clone(),
-                        score: h.score as f64,
-                    })
-                    .collect())
-            }
-            (PlaceIndex::Bow { db, entries }, PlaceDescriptor::Bow(b)) => Ok(db
-                .query(b, k, |e| entries.get(e).is_some_and(keep))
-                .into_iter()
-                .map(|h| PlaceMatch {
-                    key: entries[h.entry].clone(),
-                    score: h.score,
-                })
-                .collect()),
-            _ => Err(Error::Internal(
-                "descriptor kind does not match the index".into(),
-            )),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use loopd_bovw::BowVector;
 
     #[test]
     fn descriptors_round_trip_through_bytes() {

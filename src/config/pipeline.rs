@@ -1,0 +1,172 @@
+//! `[pipeline]` and its sections: loop detection, thresholds and optimisation (verification
+//! and DISK are in [`super::verification`]).
+
+use serde::{Deserialize, Serialize};
+
+use super::verification::{DiskParams, VerifyParams};
+use crate::loops::ThresholdMode;
+
+/// `[pipeline]`: loop detection, verification and optimisation (see deploy/loopd.toml).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// The place-recognition backend (`auto`: the first whose files exist).
+    pub backend: Backend,
+    /// Vocabulary file (empty: the backend's default path).
+    pub vocabulary: String,
+    /// DINOv2 weights for anyloc.
+    pub dinov2_weights: String,
+    /// AnyLoc resize rule.
+    pub anyloc_resize: String,
+    /// PCA-whitening file applied to dense descriptors (empty: raw descriptors).
+    pub whitening: String,
+    /// DISK/LightGlue weights folder (empty: default).
+    pub models_dir: String,
+    /// Where the networks run.
+    pub device: Device,
+    /// Candidates per query.
+    pub top_k: usize,
+    /// How the descriptor index scans a map: `full` (f32 GEMM over every row) or `int8`
+    /// (int8 codes with an error bound, f32 rescoring; the same exact answer).
+    pub index_scan: IndexScan,
+    /// How the descriptor index stores the values it rescores (or scans, with `full`): `f32`,
+    /// or `f16` for half the memory.
+    pub index_precision: IndexPrecision,
+    /// Temporal exclusion, keyframes.
+    pub temporal_exclusion: usize,
+    /// Newer keyframes needed before a keyframe is queried.
+    pub query_delay: usize,
+    /// Consecutive passing queries before an attempt.
+    pub consecutive_hits: usize,
+    /// Suppression radius around accepted loops, keyframes.
+    pub suppression_radius: f64,
+    /// Maximum spread of a streak's matches (0: off).
+    pub consistency_window: usize,
+    /// Undescribed keyframes per session before ingestion waits.
+    pub max_backlog: usize,
+    /// ORB features for bovw.
+    pub bovw_features: usize,
+    /// `[pipeline.threshold]`.
+    pub threshold: ThresholdConfig,
+    /// `[pipeline.disk]`.
+    pub disk: DiskParams,
+    /// `[pipeline.verification]`.
+    pub verification: VerifyParams,
+    /// `[pipeline.optimisation]`.
+    pub optimisation: OptimisationConfig,
+}
+
+/// `pipeline.index_scan`: which [`loopd_index::Scan`] the place indices use.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum IndexScan {
+    /// [`loopd_index::Scan::Full`].
+    Full,
+    /// [`loopd_index::Scan::Int8Bounded`].
+    Int8,
+}
+
+impl From<IndexScan> for loopd_index::Scan {
+    fn from(s: IndexScan) -> Self {
+        match s {
+            IndexScan::Full => loopd_index::Scan::Full,
+            IndexScan::Int8 => loopd_index::Scan::Int8Bounded,
+        }
+    }
+}
+
+/// `pipeline.index_precision`: the [`loopd_index::Precision`] the place indices store.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum IndexPrecision {
+    /// [`loopd_index::Precision::F32`].
+    F32,
+    /// [`loopd_index::Precision::F16`].
+    F16,
+    /// [`loopd_index::Precision::Int8`].
+    Int8,
+}
+
+impl From<IndexPrecision> for loopd_index::Precision {
+    fn from(p: IndexPrecision) -> Self {
+        match p {
+            IndexPrecision::F32 => loopd_index::Precision::F32,
+            IndexPrecision::F16 => loopd_index::Precision::F16,
+            IndexPrecision::Int8 => loopd_index::Precision::Int8,
+        }
+    }
+}
+
+/// `[pipeline.threshold]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdConfig {
+    /// `adaptive` or `fixed`.
+    pub mode: ThresholdMode,
+    /// Scores of the bootstrap median and of the running window.
+    pub bootstrap: usize,
+    /// The fixed threshold.
+    pub fixed: f64,
+}
+
+/// `[pipeline.optimisation]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OptimisationConfig {
+    /// Odometry σ: translation (× median step), rotation (rad), log-scale.
+    pub odometry_sigma: [f64; 3],
+    /// σ of loops whose 3-D points came from the client's depth images, same units.
+    pub loop_sigma: [f64; 3],
+    /// σ of loops whose 3-D points were triangulated along the odometry, same units.
+    pub loop_sigma_triangulated: [f64; 3],
+    /// Cauchy scale on loop edges.
+    pub cauchy_scale: f64,
+    /// χ² rejection gate (≤ 0: off).
+    pub rejection_chi2: f64,
+    /// Gate on a loop's innovation χ² against the odometry chain between its keyframes, before
+    /// the optimisation (≤ 0: off).
+    pub odometry_gate_chi2: f64,
+    /// LM iterations.
+    pub max_iterations: usize,
+}
+
+/// `pipeline.backend`: which place-recognition backend describes keyframes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// AnyLoc: DINOv2 + VLAD (needs DINOv2 weights and a vocabulary).
+    Anyloc,
+    /// VLAD over the DISK descriptors (needs a vocabulary).
+    DiskVlad,
+    /// ORB bag of words (DBoW2's score; needs a vocabulary).
+    Bovw,
+    /// No loop detection: keyframes are only stored.
+    None,
+    /// The first of anyloc, disk-vlad, bovw whose files exist, else none.
+    Auto,
+}
+
+crate::domain::named_set!(Backend, "backend", {
+    Anyloc => "anyloc",
+    DiskVlad => "disk-vlad",
+    Bovw => "bovw",
+    None => "none",
+    Auto => "auto",
+});
+
+/// `pipeline.device`: where the networks run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Device {
+    /// burn's flex backend on the CPU.
+    #[serde(alias = "flex")]
+    Cpu,
+    /// burn's wgpu backend (a build with `--features wgpu`).
+    #[serde(alias = "gpu")]
+    Wgpu,
+}
+
+crate::domain::named_set!(Device, "device", {
+    Cpu => "cpu",
+    Wgpu => "wgpu",
+});

@@ -1,0 +1,203 @@
+//! What one worker (or one place query) keeps between steps so the store is not read again for
+//! every keyframe: sessions' cameras and maps, keyframe ids, odometry relatives, selection
+//! states, accepted loops, and bounded caches of local features and lifted keyframes.
+
+use std::collections::{HashMap, VecDeque};
+use std::hash::Hash;
+use std::sync::Arc;
+
+use loopd_features::FeatureSet;
+use loopd_geometry::Sim3;
+
+use super::context::Context;
+use super::lifting::Lifted;
+use crate::domain::{Intrinsics, LoopStatus};
+use crate::error::{Error, Result};
+use crate::loops::{AcceptedLoop, SelectionState};
+
+/// Entries kept by each bounded cache: a few keyframes' triplets for each of the last
+/// verifications.
+const BOUNDED: usize = 48;
+
+/// A map that keeps the last `capacity` keys inserted (first in, first out).
+pub(crate) struct Bounded<K, V> {
+    values: HashMap<K, V>,
+    order: VecDeque<K>,
+    capacity: usize,
+}
+
+impl<K: Eq + Hash + Clone, V: Clone> Bounded<K, V> {
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            values: HashMap::new(),
+            order: VecDeque::new(),
+            capacity,
+        }
+    }
+
+    pub fn get(&self, key: &K) -> Option<V> {
+        self.values.get(key).cloned()
+    }
+
+    /// Inserts (or replaces) `key`; the oldest keys go once there are more than `capacity`.
+    pub fn insert(&mut self, key: K, value: V) {
+        if self.values.insert(key.clone(), value).is_none() {
+            self.order.push_back(key);
+        }
+        while self.order.len() > self.capacity {
+            if let Some(k) = self.order.pop_front() {
+                self.values.remove(&k);
+            }
+        }
+    }
+}
+
+/// A session's map and camera.
+#[derive(Clone)]
+pub(crate) struct SessionInfo {
+    pub map: String,
+    pub intrinsics: Intrinsics,
+}
+
+/// Keyframe of a session: `(session id, keyframe id)`.
+pub(crate) type KeyframeKey = (String, u64);
+
+/// The caches of one worker.
+pub(crate) struct Caches {
+    sessions: HashMap<String, SessionInfo>,
+    ids: HashMap<String, Vec<u64>>,
+    features: Bounded<KeyframeKey, Arc<FeatureSet>>,
+    pub lifted: Bounded<KeyframeKey, Arc<Lifted>>,
+    /// Odometry relatives `(k−1)_from_k` of each session.
+    pub odometry: HashMap<String, Vec<Sim3>>,
+    /// Selection state of each session, as last committed.
+    pub selection: HashMap<String, SelectionState>,
+    /// Accepted loops of each map (cleared when one is accepted).
+    pub accepted: HashMap<String, Vec<AcceptedLoop>>,
+}
+
+impl Default for Caches {
+    fn default() -> Self {
+        Self {
+            sessions: HashMap::new(),
+            ids: HashMap::new(),
+            features: Bounded::new(BOUNDED),
+            lifted: Bounded::new(BOUNDED),
+            odometry: HashMap::new(),
+            selection: HashMap::new(),
+            accepted: HashMap::new(),
+        }
+    }
+}
+
+impl Caches {
+    /// A session's map and camera.
+    pub fn session(&mut self, ctx: &Context, sid: &str) -> Result<SessionInfo> {
+        if let Some(i) = self.sessions.get(sid) {
+            return Ok(i.clone());
+        }
+        let s = ctx.store.session(sid)?.ok_or_else(|| Error::NotFound {
+            kind: "session",
+            id: sid.to_string(),
+        })?;
+        let info = SessionInfo {
+            map: s.map,
+            intrinsics: s.intrinsics,
+        };
+        self.sessions.insert(sid.to_string(), info.clone());
+        Ok(info)
+    }
+
+    /// The session's keyframe ids in order, re-read when `need` is not among them.
+    pub fn ids(&mut self, ctx: &Context, sid: &str, need: u64) -> Result<&[u64]> {
+        let stale = self
+            .ids
+            .get(sid)
+            .is_none_or(|v| v.binary_search(&need).is_err());
+        if stale {
+            self.ids
+                .insert(sid.to_string(), ctx.store.keyframe_ids(sid)?);
+        }
+        Ok(self.ids.get(sid).map(|v| v.as_slice()).unwrap_or(&[]))
+    }
+
+    /// The session's keyframe ids, re-read unless they reach past `ordinal + 1`.
+    pub fn ids_past(&mut self, ctx: &Context, sid: &str, ordinal: usize) -> Result<Vec<u64>> {
+        match self.ids.get(sid) {
+            Some(v) if v.len() > ordinal + 1 => Ok(v.clone()),
+            _ => {
+                let v = ctx.store.keyframe_ids(sid)?;
+                self.ids.insert(sid.to_string(), v.clone());
+                Ok(v)
+            }
+        }
+    }
+
+    /// The position of keyframe `id` in its session.
+    pub fn ordinal(&mut self, ctx: &Context, sid: &str, id: u64) -> Result<usize> {
+        self.ids(ctx, sid, id)?
+            .binary_search(&id)
+            .map_err(|_| Error::NotFound {
+                kind: "keyframe",
+                id: format!("{sid}/{id}"),
+            })
+    }
+
+    pub fn cache_features(&mut self, sid: &str, id: u64, f: Arc<FeatureSet>) {
+        self.features.insert((sid.to_string(), id), f);
+    }
+
+    /// A keyframe's local features (`None` before it is described).
+    pub fn features(
+        &mut self,
+        ctx: &Context,
+        sid: &str,
+        id: u64,
+    ) -> Result<Option<Arc<FeatureSet>>> {
+        if let Some(f) = self.features.get(&(sid.to_string(), id)) {
+            return Ok(Some(f));
+        }
+        let m = ctx.models()?;
+        let Some(bytes) = ctx.store.local_features(sid, id, &m.local_model_id)? else {
+            return Ok(None);
+        };
+        let f =
+            Arc::new(FeatureSet::from_bytes(&bytes).map_err(|e| {
+                Error::Storage(format!("stored local features of {sid}/{id}: {e}"))
+            })?);
+        self.cache_features(sid, id, f.clone());
+        Ok(Some(f))
+    }
+
+    /// The session's selection state as last committed.
+    pub fn selection(&mut self, ctx: &Context, sid: &str) -> Result<SelectionState> {
+        if let Some(s) = self.selection.get(sid) {
+            return Ok(s.clone());
+        }
+        let s = ctx.selection_state(sid)?;
+        self.selection.insert(sid.to_string(), s.clone());
+        Ok(s)
+    }
+
+    /// The map's accepted (and down-weighted) loops, as ordinals, for suppression.
+    pub fn accepted_loops(&mut self, ctx: &Context, map: &str) -> Result<Vec<AcceptedLoop>> {
+        if let Some(a) = self.accepted.get(map) {
+            return Ok(a.clone());
+        }
+        let mut out = Vec::new();
+        for l in ctx.store.map_loops(map, &LoopStatus::HOLDING)? {
+            let qo = self.ordinal(ctx, &l.session_id, l.query_keyframe_id);
+            let mo = self.ordinal(ctx, &l.match_session_id, l.match_keyframe_id);
+            if let (Ok(qo), Ok(mo)) = (qo, mo) {
+                out.push(AcceptedLoop {
+                    query_session: l.session_id.clone(),
+                    query_ordinal: qo,
+                    match_session: l.match_session_id.clone(),
+                    match_ordinal: mo,
+                });
+            }
+        }
+        self.accepted.insert(map.to_string(), out.clone());
+        Ok(out)
+    }
+}

@@ -1,0 +1,98 @@
+//! The optimiser thread: after an accepted loop, the Sim(3) pose graph of each connected
+//! component of the map ([`crate::loops::map_graph`]) is solved off the request path, stored as
+//! new trajectory revisions in one transaction, then streamed to clients.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use loopd_geometry::pose_graph;
+
+use super::context::Context;
+use super::trajectory::{session_graph_inputs, trajectory};
+use crate::domain::{Alignment, Event, LoopRecord, LoopStatus, Session};
+use crate::error::Result;
+use crate::loops::{MapGraph, SessionChain};
+
+/// The optimiser loop, until the pipeline stops.
+pub(crate) fn run(ctx: &Context) {
+    while let Some(map) = ctx.maps.take(ctx.stop_flag()) {
+        let t = Instant::now();
+        match optimise_map(ctx, &map) {
+            Ok(n) => {
+                ctx.observe("optimise", t.elapsed().as_secs_f64());
+                tracing::info!(map = %map, sessions = n, seconds = t.elapsed().as_secs_f64(), "pose graph optimised");
+            }
+            Err(e) => tracing::error!(map = %map, error = %e, "pose graph optimisation failed"),
+        }
+        ctx.maps.done(&map, false);
+    }
+}
+
+/// Optimises every component of the map that holds a loop; returns the sessions updated.
+fn optimise_map(ctx: &Context, map: &str) -> Result<usize> {
+    let sessions = ctx.store.sessions(Some(map))?;
+    let loops = ctx.store.map_loops(map, &LoopStatus::IN_GRAPH)?;
+    if loops.is_empty() {
+        return Ok(0);
+    }
+    let alignments: HashMap<String, Alignment> = ctx
+        .store
+        .alignments(map)?
+        .into_iter()
+        .map(|a| (a.session_id.clone(), a))
+        .collect();
+    let mut updated = 0;
+    for comp in crate::loops::map_graph::components(&sessions, &loops) {
+        let ids: Vec<&str> = comp.iter().map(|s| s.id.as_str()).collect();
+        let comp_loops: Vec<&LoopRecord> = loops
+            .iter()
+            .filter(|l| ids.contains(&l.session_id.as_str()))
+            .collect();
+        if comp_loops.is_empty() {
+            continue;
+        }
+        updated += optimise_component(ctx, comp, &comp_loops, &alignments)?;
+    }
+    Ok(updated)
+}
+
+fn optimise_component(
+    ctx: &Context,
+    comp: Vec<Session>,
+    loops: &[&LoopRecord],
+    alignments: &HashMap<String, Alignment>,
+) -> Result<usize> {
+    let reference = comp[0].id.clone();
+    let mut chains = Vec::new();
+    for s in comp {
+        let (kfs, rel, _, latest) = session_graph_inputs(&ctx.store, &s.id)?;
+        chains.extend(SessionChain::new(s, &kfs, rel, &latest));
+    }
+    let cfg = &ctx.config.optimisation;
+    let Some(graph) = MapGraph::assemble(chains, &reference, loops, alignments, cfg) else {
+        return Ok(0);
+    };
+    let result = pose_graph::optimize(&graph.nodes, &graph.edges, &MapGraph::params(cfg))?;
+    let statuses = graph.statuses(&result, cfg);
+    let revisions = graph.revisions(&result);
+    // Fault injection for the crash tests: hold the result this long before committing, so a
+    // kill lands inside an optimisation. Unset in production.
+    if let Some(ms) = std::env::var("LOOPD_FAULT_OPTIMISE_DELAY_MS")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+    }
+    ctx.store.commit_optimisation(
+        &revisions,
+        &graph.summary(&result),
+        &statuses,
+        &graph.new_alignments,
+    )?;
+    ctx.metrics.optimisations.inc();
+    for (sid, _) in &revisions {
+        let t = trajectory(&ctx.store, sid)?;
+        ctx.events.publish(sid, Event::TrajectoryUpdated(t));
+    }
+    Ok(revisions.len())
+}
