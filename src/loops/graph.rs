@@ -81,6 +81,20 @@ pub fn chain(
     out
 }
 
+/// [`chain`] with `latest` (keyframe id → pose in the newest revision) as the optimised poses:
+/// every keyframe's current pose.
+pub fn current_poses(
+    kfs: &[KeyframeOdometry],
+    relatives: &[Sim3],
+    latest: &std::collections::HashMap<u64, Sim3>,
+) -> Vec<Sim3> {
+    let optimised: Vec<Option<Sim3>> = kfs
+        .iter()
+        .map(|k| latest.get(&k.keyframe_id).copied())
+        .collect();
+    chain(kfs, relatives, &optimised)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

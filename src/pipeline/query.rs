@@ -65,7 +65,6 @@ pub(crate) fn query(
     };
     let d = PlaceDescriptor::from_bytes(&dtype, &bytes)?;
     let params = selection_params(ctx);
-    indices::ensure(ctx, &info.map)?;
     let best = best_candidate(ctx, caches, info, sid, q, &d, &params)?;
     let mut state = caches.selection(ctx, sid)?;
     let outcome = decide(&mut state, q.ordinal, q.keyframe_id, best, &params);

@@ -30,11 +30,7 @@ pub fn trajectory(store: &Store, session_id: &str) -> Result<Trajectory> {
         });
     }
     let (kfs, rel, revision, latest) = session_graph_inputs(store, session_id)?;
-    let optimised: Vec<Option<loopd_geometry::Sim3>> = kfs
-        .iter()
-        .map(|k| latest.get(&k.keyframe_id).copied())
-        .collect();
-    let poses = graph::chain(&kfs, &rel, &optimised);
+    let poses = graph::current_poses(&kfs, &rel, &latest);
     Ok(Trajectory {
         session_id: session_id.to_string(),
         revision,

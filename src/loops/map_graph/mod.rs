@@ -33,7 +33,7 @@ use loopd_geometry::pose_graph::{
 use loopd_geometry::{Matrix7, Sim3, upper_median};
 
 use super::convert;
-use super::graph::{KeyframeOdometry, chain};
+use super::graph::{KeyframeOdometry, current_poses};
 use crate::config::OptimisationConfig;
 use crate::domain::{Alignment, KeyframePose, LoopRecord, LoopStatus, Session};
 
@@ -127,11 +127,7 @@ impl SessionChain {
         if kfs.is_empty() {
             return None;
         }
-        let optimised: Vec<Option<Sim3>> = kfs
-            .iter()
-            .map(|k| latest.get(&k.keyframe_id).copied())
-            .collect();
-        let poses = chain(kfs, &rel, &optimised);
+        let poses = current_poses(kfs, &rel, latest);
         let steps: Vec<f64> = rel.iter().map(|r| r.translation.norm()).collect();
         let median_step = upper_median(steps).unwrap_or(1.0).max(1e-6);
         Some(Self {
