@@ -24,6 +24,8 @@
 #   `--client-seed N` seeds the client's odometry in `run` mode (`loopd-client run --seed`,
 #          default 0): its patch selection, hence its trajectory and the loops found. One run can
 #          gain or lose a borderline loop, so compare builds over several seeds.
+#   $CLIENT_ARGS is added to `loopd-client run`'s arguments (e.g. CLIENT_ARGS=--no-proximity for
+#          the odometry without its proximity loop closure).
 #   `--keep-data` keeps each server's data directory (its SQLite database, for
 #          `tools/threshold-audit.py`) instead of deleting it; the log names the folder.
 #   `--modes "run drift depth"` picks modes (default all three); `--quick` is `--modes "drift
@@ -267,7 +269,7 @@ run_one() {
   if [[ "$mode" == run ]]; then
     log "$mode/$backend: loopd-client run"
     "$CLIENT" run --server "http://$GRPC" --dataset "$DATASET" --name "$name" \
-      --seed "$CLIENT_SEED" --out "$dir/traj_client.txt" --quiet >"$dir/client.log" 2>&1 \
+      --seed "$CLIENT_SEED" ${CLIENT_ARGS:-} --out "$dir/traj_client.txt" --quiet >"$dir/client.log" 2>&1 \
       || { tail -n 20 "$dir/client.log" >&2; die "client failed ($mode/$backend)"; }
   elif [[ "$mode" == depth ]]; then
     log "$mode/$backend: loopd-client stream (every 2, first 85, depth, ${DEPTH_DRIFT[*]})"

@@ -2,7 +2,9 @@
 # The main job on a fresh machine: build loopd, start the server with loop closure (disk-vlad
 # retrieval, DISK + LightGlue verification, Sim(3) pose graph), run the bundled client's own
 # monocular odometry on TUM fr1_rpy streaming its keyframes and applying the corrections, wait
-# for the pipeline to finish, and report the trajectory error against the ground truth.
+# for the pipeline to finish, and report the trajectory error against the ground truth: the
+# odometry alone, with its proximity loop closure (DPV-SLAM's), with the server's loop closure on
+# top, and DPV-SLAM's and DPVO's published numbers for the sequence.
 # Output lands in ./demo-out/. The first run also builds a disk-vlad vocabulary from Gardens Point
 # (another dataset) into ~/.cache/loopd/vocab/ (a few minutes on 2 cores).
 set -euo pipefail
@@ -19,6 +21,10 @@ if [[ ! -f "$vocab" ]]; then
     --images "$shared/data/gardens_point_walking/day_right" --out "$vocab"
 fi
 rm -rf demo-out && mkdir -p demo-out
+ate() { "$target/loopd" eval ate --ref "$data/groundtruth.txt" --est "$1" --format tum --align sim3 | awk '/rmse/{print $2}'; }
+echo "odometry alone, then with its proximity loop closure (no server)..."
+"$target/loopd-client" vo --dataset "$data" --no-proximity --out demo-out/odometry.tum
+"$target/loopd-client" vo --dataset "$data" --out demo-out/proximity.tum
 "$target/loopd" serve --data-dir demo-out/loopd-data --backend disk-vlad --vocabulary "$vocab" \
   > demo-out/server.json 2> demo-out/server.log &
 server=$!
@@ -35,7 +41,15 @@ curl -sf "http://127.0.0.1:8080/v1/sessions/$session/threshold" | jq -c '{mode, 
 curl -sf "http://127.0.0.1:8080/v1/sessions/$session/loops" | jq -c '.loops[] | {query_keyframe_id, match_keyframe_id, status, inliers, reason}'
 curl -sf "http://127.0.0.1:8080/v1/sessions/$session/trajectory?format=tum" > demo-out/keyframes.tum
 "$target/loopd" eval ate --ref "$data/groundtruth.txt" --est demo-out/client-trajectory.tum --format tum --align sim3
-"$target/loopd" eval ate --ref "$data/groundtruth.txt" --est demo-out/keyframes.tum --format tum --align sim3
+loops=$(curl -sf "http://127.0.0.1:8080/v1/sessions/$session/pipeline" | jq -r '.loops_accepted')
 kill -TERM $server; wait $server || true
 trap - EXIT
+echo
+echo "TUM fr1_rpy, ATE RMSE after Sim(3) alignment (m), every frame:"
+printf '  %-58s %s\n' "odometry alone (loopd-client vo --no-proximity)" "$(ate demo-out/odometry.tum)"
+printf '  %-58s %s\n' "with proximity loop closure (loopd-client vo)" "$(ate demo-out/proximity.tum)"
+printf '  %-58s %s\n' "with server loop closure too (loopd-client run, $loops loops)" "$(ate demo-out/client-trajectory.tum)"
+printf '  %-58s %s\n' "server's keyframe trajectory (its pose graph)" "$(ate demo-out/keyframes.tum)"
+printf '  %-58s %s\n' "DPVO (published, median of 5 runs)" "0.0455"
+printf '  %-58s %s\n' "DPV-SLAM (published, median of 5 runs)" "0.0294"
 echo "demo done: trajectories in demo-out/*.tum, server log in demo-out/server.log"

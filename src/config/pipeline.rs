@@ -32,14 +32,18 @@ pub struct PipelineConfig {
     /// How the descriptor index stores the values it rescores (or scans, with `full`): `f32`,
     /// or `f16` for half the memory.
     pub index_precision: IndexPrecision,
-    /// Temporal exclusion, keyframes.
+    /// Temporal exclusion, keyframes (0: off).
     pub temporal_exclusion: usize,
+    /// Temporal exclusion, seconds of keyframe timestamps (0: off).
+    pub temporal_exclusion_secs: f64,
     /// Newer keyframes needed before a keyframe is queried.
     pub query_delay: usize,
     /// Consecutive passing queries before an attempt.
     pub consecutive_hits: usize,
-    /// Suppression radius around accepted loops, keyframes.
+    /// Suppression radius around accepted loops, keyframes (0: off).
     pub suppression_radius: f64,
+    /// Suppression radius around accepted loops, seconds (0: off).
+    pub suppression_radius_secs: f64,
     /// Maximum spread of a streak's matches (0: off).
     pub consistency_window: usize,
     /// Undescribed keyframes per session before ingestion waits.
@@ -101,10 +105,14 @@ impl From<IndexPrecision> for loopd_index::Precision {
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ThresholdConfig {
-    /// `adaptive` or `fixed`.
+    /// `rolling`, `paper` or `fixed`.
     pub mode: ThresholdMode,
-    /// Scores of the bootstrap median and of the running window.
+    /// Scores of the bootstrap median (and of the paper rule's running window).
     pub bootstrap: usize,
+    /// Scores of the rolling window.
+    pub window: usize,
+    /// The rolling mode's quantile of its window.
+    pub quantile: f64,
     /// The fixed threshold.
     pub fixed: f64,
 }

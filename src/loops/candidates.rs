@@ -1,11 +1,17 @@
 //! Candidate selection after retrieval, as DPV-SLAM's classical loop closure
 //! (`dpvo/loop_closure/retrieval/retrieval_dbow.py`), on keyframe *ordinals* (a keyframe's
-//! position in its session, 0-based):
+//! position in its session, 0-based) and keyframe *timestamps* (seconds):
 //!
-//! 1. retrieval already excluded the query's temporal neighbours (same session, fewer than
-//!    `temporal_exclusion` = 50 keyframes apart) and every keyframe newer than the query;
-//! 2. **suppression**: a candidate `(i, j)` near an accepted loop `(a, b)` of the same pair of
-//!    sessions, `(i − a)² + (j − b)² < r²` with `r = 50`, is dropped;
+//! 1. retrieval already excluded the query's temporal neighbours ([`excluded`]: same session,
+//!    fewer than `temporal_exclusion` keyframes or `temporal_exclusion_secs` seconds apart) and
+//!    every keyframe newer than the query;
+//! 2. **suppression** ([`suppressed`]): a candidate `(i, j)` near an accepted loop `(a, b)` of the
+//!    same pair of sessions, `(i − a)² + (j − b)² < r²` in ordinals or in seconds, is dropped;
+//!
+//! DPV-SLAM counts keyframes (exclusion and radius 50), so the span of its rules in time depends
+//! on the front end's keyframe rate: loopd's defaults are in seconds (the keyframe rules are
+//! kept, 0 = off).
+//!
 //! 3. **temporal consistency**: a candidate is attempted only when the last `consecutive_hits`
 //!    (3) *consecutive* queries each produced one that passed the threshold; the middle one of the
 //!    streak is verified (DPV-SLAM returns the middle pair) and the streak is cleared after each
@@ -17,12 +23,18 @@ use serde::{Deserialize, Serialize};
 /// Candidate-selection settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SelectionParams {
-    /// Same-session keyframes closer than this are never candidates (DPV-SLAM: 50).
+    /// Same-session keyframes closer than this many keyframes are never candidates (DPV-SLAM:
+    /// 50; 0 disables).
     pub temporal_exclusion: usize,
+    /// Same-session keyframes closer than this in time (seconds) are never candidates (0
+    /// disables).
+    pub temporal_exclusion_secs: f64,
     /// Consecutive passing queries needed before an attempt (DPV-SLAM: 3; 1 disables).
     pub consecutive_hits: usize,
     /// Radius around accepted loops in (i, j) ordinal space (DPV-SLAM: 50; 0 disables).
     pub suppression_radius: f64,
+    /// Radius around accepted loops in (t_i, t_j) time, seconds (0 disables).
+    pub suppression_radius_secs: f64,
     /// Maximum spread of the streak's matched ordinals (0: not checked, as DPV-SLAM).
     pub consistency_window: usize,
 }
@@ -31,8 +43,10 @@ impl Default for SelectionParams {
     fn default() -> Self {
         Self {
             temporal_exclusion: 50,
+            temporal_exclusion_secs: 0.0,
             consecutive_hits: 3,
             suppression_radius: 50.0,
+            suppression_radius_secs: 0.0,
             consistency_window: 0,
         }
     }
@@ -47,45 +61,73 @@ pub struct Candidate {
     pub keyframe_id: u64,
     /// Its ordinal in its session.
     pub ordinal: usize,
+    /// Its timestamp, seconds.
+    #[serde(default)]
+    pub timestamp_s: f64,
     /// Descriptor similarity to the query.
     pub score: f64,
 }
+
+/// A keyframe's place in its session: `(ordinal, timestamp in seconds)`.
+pub type Stamp = (usize, f64);
 
 /// An accepted loop, for suppression.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AcceptedLoop {
     /// Query session.
     pub query_session: String,
-    /// Query ordinal.
-    pub query_ordinal: usize,
+    /// Query ordinal and timestamp.
+    pub query: Stamp,
     /// Match session.
     pub match_session: String,
-    /// Match ordinal.
-    pub match_ordinal: usize,
+    /// Match ordinal and timestamp.
+    pub matched: Stamp,
 }
 
-/// Whether `(query_session, i) ↔ c` lies within `radius` of an accepted loop of the same pair.
+/// Whether a keyframe of session `key_session` at `key` is within the temporal exclusion of
+/// query `query` of `query_session` (same session, fewer than `temporal_exclusion` keyframes or
+/// `temporal_exclusion_secs` seconds before or after it), or newer than the query, or the query
+/// itself.
+pub fn excluded(
+    query_session: &str,
+    query: Stamp,
+    key_session: &str,
+    key: Stamp,
+    params: &SelectionParams,
+) -> bool {
+    key_session == query_session
+        && (key.0 + params.temporal_exclusion.max(1) > query.0
+            || (params.temporal_exclusion_secs > 0.0
+                && (query.1 - key.1).abs() < params.temporal_exclusion_secs))
+}
+
+/// Whether `(query_session, query) ↔ c` lies within the suppression radius (in ordinals, or in
+/// seconds) of an accepted loop of the same pair of sessions.
 pub fn suppressed(
     query_session: &str,
-    i: usize,
+    query: Stamp,
     c: &Candidate,
     accepted: &[AcceptedLoop],
-    radius: f64,
+    params: &SelectionParams,
 ) -> bool {
-    if radius <= 0.0 {
+    let (rk, rs) = (params.suppression_radius, params.suppression_radius_secs);
+    if rk <= 0.0 && rs <= 0.0 {
         return false;
     }
+    let inside = |di: f64, dj: f64, r: f64| r > 0.0 && di * di + dj * dj < r * r;
     accepted.iter().any(|l| {
         let (a, b) = if l.query_session == query_session && l.match_session == c.session_id {
-            (l.query_ordinal, l.match_ordinal)
+            (l.query, l.matched)
         } else if l.match_session == query_session && l.query_session == c.session_id {
-            (l.match_ordinal, l.query_ordinal)
+            (l.matched, l.query)
         } else {
             return false;
         };
-        let di = i as f64 - a as f64;
-        let dj = c.ordinal as f64 - b as f64;
-        di * di + dj * dj < radius * radius
+        inside(
+            query.0 as f64 - a.0 as f64,
+            c.ordinal as f64 - b.0 as f64,
+            rk,
+        ) || inside(query.1 - a.1, c.timestamp_s - b.1, rs)
     })
 }
 
@@ -154,6 +196,7 @@ mod tests {
             session_id: "s".into(),
             keyframe_id: ordinal as u64 * 10,
             ordinal,
+            timestamp_s: ordinal as f64 * 0.25,
             score: 0.5,
         }
     }
@@ -209,20 +252,87 @@ mod tests {
         assert!(s.pass(102, 0, cand(12), &p).is_some());
     }
 
+    fn radii(keyframes: f64, secs: f64) -> SelectionParams {
+        SelectionParams {
+            suppression_radius: keyframes,
+            suppression_radius_secs: secs,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn suppression_uses_the_radius_in_ordinal_space_of_the_same_session_pair() {
         let acc = [AcceptedLoop {
             query_session: "s".into(),
-            query_ordinal: 200,
+            query: (200, 50.0),
             match_session: "s".into(),
-            match_ordinal: 20,
+            matched: (20, 5.0),
         }];
+        let p = radii(50.0, 0.0);
         // (230-200)² + (60-20)² = 900 + 1600 = 2500 = 50²: not strictly inside.
-        assert!(!suppressed("s", 230, &cand(60), &acc, 50.0));
-        assert!(suppressed("s", 229, &cand(60), &acc, 50.0));
+        assert!(!suppressed("s", (230, 57.5), &cand(60), &acc, &p));
+        assert!(suppressed("s", (229, 57.25), &cand(60), &acc, &p));
         let mut other = cand(20);
         other.session_id = "t".into();
-        assert!(!suppressed("s", 200, &other, &acc, 50.0));
-        assert!(!suppressed("s", 200, &cand(20), &acc, 0.0));
+        assert!(!suppressed("s", (200, 50.0), &other, &acc, &p));
+        assert!(!suppressed(
+            "s",
+            (200, 50.0),
+            &cand(20),
+            &acc,
+            &radii(0.0, 0.0)
+        ));
+    }
+
+    /// In seconds: (t_i − 50)² + (t_j − 5)² < 2²; ordinals do not matter (here 4 keyframes per
+    /// second, so 2 s span 8 keyframes).
+    #[test]
+    fn suppression_in_seconds_uses_the_timestamps() {
+        let acc = [AcceptedLoop {
+            query_session: "s".into(),
+            query: (200, 50.0),
+            match_session: "s".into(),
+            matched: (20, 5.0),
+        }];
+        let p = radii(0.0, 2.0);
+        // cand(24): t = 6.0; query at 51.5: 1.5² + 1² = 3.25 < 4.
+        assert!(suppressed("s", (206, 51.5), &cand(24), &acc, &p));
+        // cand(28): t = 7.0; 1.5² + 2² > 4.
+        assert!(!suppressed("s", (206, 51.5), &cand(28), &acc, &p));
+    }
+
+    #[test]
+    fn exclusion_in_keyframes_or_seconds_applies_to_the_same_session_only() {
+        let keyframes = SelectionParams {
+            temporal_exclusion: 10,
+            temporal_exclusion_secs: 0.0,
+            ..Default::default()
+        };
+        let secs = SelectionParams {
+            temporal_exclusion: 0,
+            temporal_exclusion_secs: 4.0,
+            ..Default::default()
+        };
+        // 10 keyframes back, 1 s back (a fast keyframe rate): excluded by the count only.
+        assert!(!excluded("s", (100, 30.0), "s", (90, 29.0), &keyframes));
+        assert!(excluded("s", (100, 30.0), "s", (91, 29.1), &keyframes));
+        assert!(excluded("s", (100, 30.0), "s", (90, 29.0), &secs));
+        // 4 s back passes the time rule, 3.9 s does not.
+        assert!(!excluded("s", (100, 30.0), "s", (60, 26.0), &secs));
+        assert!(excluded("s", (100, 30.0), "s", (60, 26.1), &secs));
+        // Other sessions are never excluded.
+        assert!(!excluded("s", (100, 30.0), "t", (100, 30.0), &secs));
+        // With both rules off, only newer keyframes are.
+        let off = SelectionParams {
+            temporal_exclusion: 0,
+            ..secs
+        };
+        let off = SelectionParams {
+            temporal_exclusion_secs: 0.0,
+            ..off
+        };
+        assert!(!excluded("s", (100, 30.0), "s", (99, 29.9), &off));
+        assert!(excluded("s", (100, 30.0), "s", (101, 30.1), &off));
+        assert!(excluded("s", (100, 30.0), "s", (100, 30.0), &off));
     }
 }

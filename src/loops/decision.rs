@@ -17,12 +17,20 @@ pub struct SelectionState {
 }
 
 impl SelectionState {
-    /// The state of a session never queried: the threshold of `mode` (adaptive over `bootstrap`
-    /// scores, or the constant `fixed`) and no streak.
-    pub fn fresh(mode: ThresholdMode, bootstrap: usize, fixed: f64) -> Self {
+    /// The state of a session never queried: the threshold of `mode` (the rolling `quantile` of
+    /// `window` scores after a `bootstrap`, the paper's rule over `bootstrap` scores, or the
+    /// constant `fixed`) and no streak.
+    pub fn fresh(
+        mode: ThresholdMode,
+        bootstrap: usize,
+        window: usize,
+        quantile: f64,
+        fixed: f64,
+    ) -> Self {
         Self {
             threshold: match mode {
-                ThresholdMode::Adaptive => ThresholdState::adaptive(bootstrap),
+                ThresholdMode::Rolling => ThresholdState::rolling(bootstrap, window, quantile),
+                ThresholdMode::Paper => ThresholdState::paper(bootstrap),
                 ThresholdMode::Fixed => ThresholdState::fixed(fixed),
             },
             streak: Streak::default(),
@@ -123,6 +131,7 @@ mod tests {
             session_id: "s".into(),
             keyframe_id: ordinal as u64,
             ordinal,
+            timestamp_s: ordinal as f64,
             score,
         }
     }
@@ -133,7 +142,7 @@ mod tests {
     #[test]
     fn bootstrap_then_a_streak_of_three_attempts_the_middle_pair() {
         let p = SelectionParams::default();
-        let mut s = SelectionState::fresh(ThresholdMode::Adaptive, 5, 0.0);
+        let mut s = SelectionState::fresh(ThresholdMode::Paper, 5, 5, 0.5, 0.0);
         for (k, score) in [0.3, 0.9, 0.5, 0.1, 0.7].into_iter().enumerate() {
             let o = decide(&mut s, 100 + k, k as u64, Some(cand(k, score)), &p);
             assert_eq!(o.decision, QueryDecision::Bootstrap);

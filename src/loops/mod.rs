@@ -18,7 +18,9 @@ pub mod map_graph;
 pub mod threshold;
 pub mod verify;
 
-pub use candidates::{AcceptedLoop, Candidate, SelectionParams, Streak, suppressed};
+pub use candidates::{
+    AcceptedLoop, Candidate, SelectionParams, Stamp, Streak, excluded, suppressed,
+};
 pub use decision::{Attempt, QueryDecision, QueryOutcome, SelectionState, decide};
 pub use map_graph::{MapGraph, SessionChain};
 pub use threshold::{

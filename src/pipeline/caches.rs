@@ -13,7 +13,7 @@ use super::context::Context;
 use super::lifting::Lifted;
 use crate::domain::{Intrinsics, LoopStatus};
 use crate::error::{Error, Result};
-use crate::loops::{AcceptedLoop, SelectionState};
+use crate::loops::{AcceptedLoop, SelectionState, Stamp};
 
 /// Entries kept by each bounded cache: a few keyframes' triplets for each of the last
 /// verifications.
@@ -66,6 +66,8 @@ pub(crate) type KeyframeKey = (String, u64);
 pub(crate) struct Caches {
     sessions: HashMap<String, SessionInfo>,
     ids: HashMap<String, Vec<u64>>,
+    /// Timestamps (seconds) of `ids`, in the same order.
+    stamps: HashMap<String, Vec<f64>>,
     features: Bounded<KeyframeKey, Arc<FeatureSet>>,
     pub lifted: Bounded<KeyframeKey, Arc<Lifted>>,
     /// Odometry relatives `(k−1)_from_k` of each session.
@@ -81,6 +83,7 @@ impl Default for Caches {
         Self {
             sessions: HashMap::new(),
             ids: HashMap::new(),
+            stamps: HashMap::new(),
             features: Bounded::new(BOUNDED),
             lifted: Bounded::new(BOUNDED),
             odometry: HashMap::new(),
@@ -115,21 +118,45 @@ impl Caches {
             .get(sid)
             .is_none_or(|v| v.binary_search(&need).is_err());
         if stale {
-            self.ids
-                .insert(sid.to_string(), ctx.store.keyframe_ids(sid)?);
+            self.reload_ids(ctx, sid)?;
         }
         Ok(self.ids.get(sid).map(|v| v.as_slice()).unwrap_or(&[]))
+    }
+
+    fn reload_ids(&mut self, ctx: &Context, sid: &str) -> Result<Vec<u64>> {
+        let (ids, stamps): (Vec<u64>, Vec<f64>) =
+            ctx.store.keyframe_stamps(sid)?.into_iter().unzip();
+        self.ids.insert(sid.to_string(), ids.clone());
+        self.stamps.insert(sid.to_string(), stamps);
+        Ok(ids)
+    }
+
+    /// Keyframe `id`'s ordinal and timestamp (seconds) in its session.
+    pub fn stamp(&mut self, ctx: &Context, sid: &str, id: u64) -> Result<Stamp> {
+        let ordinal = self.ordinal(ctx, sid, id)?;
+        let t = self
+            .stamps
+            .get(sid)
+            .and_then(|v| v.get(ordinal))
+            .copied()
+            .unwrap_or(0.0);
+        Ok((ordinal, t))
+    }
+
+    /// The timestamp of the keyframe at `ordinal` of a session whose ids are loaded (0 when not).
+    pub fn timestamp_at(&self, sid: &str, ordinal: usize) -> f64 {
+        self.stamps
+            .get(sid)
+            .and_then(|v| v.get(ordinal))
+            .copied()
+            .unwrap_or(0.0)
     }
 
     /// The session's keyframe ids, re-read unless they reach past `ordinal + 1`.
     pub fn ids_past(&mut self, ctx: &Context, sid: &str, ordinal: usize) -> Result<Vec<u64>> {
         match self.ids.get(sid) {
             Some(v) if v.len() > ordinal + 1 => Ok(v.clone()),
-            _ => {
-                let v = ctx.store.keyframe_ids(sid)?;
-                self.ids.insert(sid.to_string(), v.clone());
-                Ok(v)
-            }
+            _ => self.reload_ids(ctx, sid),
         }
     }
 
@@ -179,21 +206,21 @@ impl Caches {
         Ok(s)
     }
 
-    /// The map's accepted (and down-weighted) loops, as ordinals, for suppression.
+    /// The map's accepted (and down-weighted) loops, as ordinals and timestamps, for suppression.
     pub fn accepted_loops(&mut self, ctx: &Context, map: &str) -> Result<Vec<AcceptedLoop>> {
         if let Some(a) = self.accepted.get(map) {
             return Ok(a.clone());
         }
         let mut out = Vec::new();
         for l in ctx.store.map_loops(map, &LoopStatus::HOLDING)? {
-            let qo = self.ordinal(ctx, &l.session_id, l.query_keyframe_id);
-            let mo = self.ordinal(ctx, &l.match_session_id, l.match_keyframe_id);
-            if let (Ok(qo), Ok(mo)) = (qo, mo) {
+            let q = self.stamp(ctx, &l.session_id, l.query_keyframe_id);
+            let m = self.stamp(ctx, &l.match_session_id, l.match_keyframe_id);
+            if let (Ok(query), Ok(matched)) = (q, m) {
                 out.push(AcceptedLoop {
                     query_session: l.session_id.clone(),
-                    query_ordinal: qo,
+                    query,
                     match_session: l.match_session_id.clone(),
-                    match_ordinal: mo,
+                    matched,
                 });
             }
         }

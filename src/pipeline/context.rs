@@ -109,7 +109,13 @@ impl Context {
             Some((model, json)) if model == self.model_id() => Ok(serde_json::from_str(&json)?),
             _ => {
                 let t = &self.config.threshold;
-                Ok(SelectionState::fresh(t.mode, t.bootstrap, t.fixed))
+                Ok(SelectionState::fresh(
+                    t.mode,
+                    t.bootstrap,
+                    t.window,
+                    t.quantile,
+                    t.fixed,
+                ))
             }
         }
     }

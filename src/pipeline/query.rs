@@ -11,14 +11,16 @@ use super::place::{PlaceDescriptor, PlaceKey};
 use super::verification::verify_pair;
 use crate::domain::{Event, LoopRecord, LoopStatus};
 use crate::error::Result;
-use crate::loops::{Candidate, QueryOutcome, SelectionParams, decide, suppressed};
+use crate::loops::{Candidate, QueryOutcome, SelectionParams, decide, excluded, suppressed};
 use crate::store::{QueryRow, QueuedKeyframe};
 
 fn selection_params(ctx: &Context) -> SelectionParams {
     SelectionParams {
         temporal_exclusion: ctx.config.temporal_exclusion,
+        temporal_exclusion_secs: ctx.config.temporal_exclusion_secs,
         consecutive_hits: ctx.config.consecutive_hits,
         suppression_radius: ctx.config.suppression_radius,
+        suppression_radius_secs: ctx.config.suppression_radius_secs,
         consistency_window: ctx.config.consistency_window,
     }
 }
@@ -35,20 +37,36 @@ fn best_candidate(
     params: &SelectionParams,
 ) -> Result<Option<Candidate>> {
     let accepted = caches.accepted_loops(ctx, &info.map)?;
+    let query = caches.stamp(ctx, sid, q.keyframe_id)?;
     let t = Instant::now();
-    let excl = params.temporal_exclusion;
-    let keep = |k: &PlaceKey| k.session_id != sid || k.ordinal + excl <= q.ordinal;
+    let keep = |k: &PlaceKey| {
+        k.session_id != sid
+            || !excluded(
+                sid,
+                query,
+                &k.session_id,
+                (k.ordinal, caches.timestamp_at(sid, k.ordinal)),
+                params,
+            )
+    };
     let hits = indices::search(ctx, &info.map, d, ctx.config.top_k.max(1), &keep)?;
     ctx.observe("retrieve", t.elapsed().as_secs_f64());
-    Ok(hits
-        .into_iter()
-        .map(|h| Candidate {
+    let mut out = None;
+    for h in hits {
+        let (ordinal, timestamp_s) = caches.stamp(ctx, &h.key.session_id, h.key.keyframe_id)?;
+        let c = Candidate {
             session_id: h.key.session_id,
             keyframe_id: h.key.keyframe_id,
-            ordinal: h.key.ordinal,
+            ordinal,
+            timestamp_s,
             score: h.score,
-        })
-        .find(|c| !suppressed(sid, q.ordinal, c, &accepted, params.suppression_radius)))
+        };
+        if !suppressed(sid, query, &c, &accepted, params) {
+            out = Some(c);
+            break;
+        }
+    }
+    Ok(out)
 }
 
 /// Queries keyframe `q` of session `sid`.

@@ -330,14 +330,17 @@ impl Store {
         })
     }
 
-    /// The keyframe ids of a session in order (index = ordinal).
-    pub fn keyframe_ids(&self, session_id: &str) -> Result<Vec<u64>> {
+    /// The keyframe ids of a session in order (index = ordinal), with their timestamps (seconds).
+    pub fn keyframe_stamps(&self, session_id: &str) -> Result<Vec<(u64, f64)>> {
         self.read(|c| {
             let mut stmt = c.prepare(
-                "SELECT keyframe_id FROM keyframes WHERE session_id = ?1 ORDER BY keyframe_id",
+                "SELECT keyframe_id, timestamp FROM keyframes WHERE session_id = ?1
+                 ORDER BY keyframe_id",
             )?;
             let rows = stmt
-                .query_map([session_id], |r| Ok(r.get::<_, i64>(0)? as u64))?
+                .query_map([session_id], |r| {
+                    Ok((r.get::<_, i64>(0)? as u64, r.get::<_, f64>(1)?))
+                })?
                 .collect::<rusqlite::Result<Vec<_>>>()?;
             Ok(rows)
         })

@@ -71,6 +71,10 @@ pub struct RunArgs {
     /// are about as uncertain as they are long.
     #[arg(long, default_value = DEFAULT_ODOMETRY_NOISE, value_parser = super::parse_odometry_noise)]
     pub odometry_noise: super::NoiseArg,
+    /// Odometry without its proximity loop closure (`vo::proximity`): the server's loops are
+    /// then the only ones.
+    #[arg(long)]
+    pub no_proximity: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -131,6 +135,9 @@ struct Applied {
     revision: u64,
     /// Per keyframe id, the absolute server scale last applied.
     scales: std::collections::HashMap<u64, f64>,
+    /// Per keyframe id, the `world_from_camera` the next server correction starts from: the pose
+    /// sent, then the server's pose last applied.
+    reference: std::collections::HashMap<u64, SE3>,
 }
 
 impl Applied {
@@ -139,7 +146,7 @@ impl Applied {
         if t.revision <= self.revision {
             return;
         }
-        runner.apply_corrections(&corrections(t, &mut self.scales));
+        runner.apply_corrections(&corrections(t, &mut self.scales, &mut self.reference));
         self.revision = t.revision;
     }
 }
@@ -148,10 +155,13 @@ impl Applied {
 ///
 /// The server's scale of a keyframe is absolute (relative to the units the keyframe was first
 /// sent in); the odometry has already applied the scale of earlier revisions, so the scale handed
-/// to it is the ratio to the last one applied (`applied`, updated here).
+/// to it is the ratio to the last one applied (`applied`, updated here). Each correction starts
+/// from the keyframe's `reference` pose (the pose sent, or the server's pose last applied;
+/// updated here), so that what the odometry changed since is kept.
 fn corrections(
     t: &pb::Trajectory,
     applied: &mut std::collections::HashMap<u64, f64>,
+    reference: &mut std::collections::HashMap<u64, SE3>,
 ) -> Vec<KeyframeCorrection> {
     t.poses
         .iter()
@@ -160,9 +170,11 @@ fn corrections(
             let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
                 w.qw, w.qx, w.qy, w.qz,
             ));
+            let world_from_camera = SE3::from_parts(q, nalgebra::Vector3::new(w.tx, w.ty, w.tz));
             Some(KeyframeCorrection {
                 frame_id: p.keyframe_id as usize,
-                world_from_camera: SE3::from_parts(q, nalgebra::Vector3::new(w.tx, w.ty, w.tz)),
+                world_from_camera,
+                reference: reference.insert(p.keyframe_id, world_from_camera),
                 scale: {
                     let s = if p.scale > 0.0 { p.scale } else { 1.0 };
                     let before = applied.insert(p.keyframe_id, s).unwrap_or(1.0);
@@ -275,22 +287,23 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     // The odometry runs on its own thread; keyframes go out through the link, corrections come in.
     let sid = session.id.clone();
     let vo_bar = bar.clone();
-    let seed = args.seed;
+    let mut vo_config = VoConfig {
+        seed: args.seed,
+        ..VoConfig::default()
+    };
+    vo_config.proximity.enabled = !args.no_proximity;
     let vo = std::thread::spawn(move || -> anyhow::Result<(VoRunner, Applied)> {
-        let mut runner = VoRunner::new(
-            ds,
-            VoConfig {
-                seed,
-                ..VoConfig::default()
-            },
-        )?;
+        let mut runner = VoRunner::new(ds, vo_config)?;
         let mut applied = Applied::default();
-        let send = |runner: &mut VoRunner, applied_revision: u64| -> anyhow::Result<()> {
+        let send = |runner: &mut VoRunner, applied: &mut Applied| -> anyhow::Result<()> {
             for k in runner.take_stable_keyframes() {
-                if kf_tx
-                    .blocking_send(keyframe_message(&sid, &k, width, height, applied_revision)?)
-                    .is_err()
-                {
+                let message = keyframe_message(&sid, &k, width, height, applied.revision)?;
+                let w = k.world_from_camera;
+                applied.reference.insert(
+                    k.frame_index as u64,
+                    SE3::from_parts(w.rotation, w.translation.vector),
+                );
+                if kf_tx.blocking_send(message).is_err() {
                     anyhow::bail!("the link to the server closed");
                 }
             }
@@ -300,7 +313,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
             while let Ok(t) = corr_rx.try_recv() {
                 applied.apply(&mut runner, &t);
             }
-            send(&mut runner, applied.revision)?;
+            send(&mut runner, &mut applied)?;
             vo_bar.inc(1);
         }
         runner.finish();
@@ -308,7 +321,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         while let Ok(t) = corr_rx.try_recv() {
             applied.apply(&mut runner, &t);
         }
-        send(&mut runner, applied.revision)?;
+        send(&mut runner, &mut applied)?;
         Ok((runner, applied))
     });
 
@@ -425,7 +438,7 @@ mod tests {
     fn corrections_hand_over_the_ratio_to_the_scale_already_applied() {
         let mut applied = std::collections::HashMap::new();
         let s = |t: &pb::Trajectory, a: &mut std::collections::HashMap<u64, f64>| {
-            corrections(t, a)
+            corrections(t, a, &mut Default::default())
                 .iter()
                 .map(|c| (c.frame_id, c.scale))
                 .collect::<Vec<_>>()

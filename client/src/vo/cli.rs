@@ -29,6 +29,28 @@ pub struct VoArgs {
     /// (`VoConfig::depth_prior_weight`; default 10).
     #[arg(long)]
     pub depth_prior_weight: Option<f64>,
+    /// Odometry alone: no proximity loop closure (`vo::proximity`).
+    #[arg(long)]
+    pub no_proximity: bool,
+    /// Proximity loop closure: largest mean flow (full-res px) of an old keyframe's patches in a
+    /// new frame for the two to be paired (`ProximityConfig::max_flow_px`; default 512).
+    #[arg(long)]
+    pub proximity_max_flow_px: Option<f64>,
+    /// Proximity loop closure: keyframes between attempts (default 15).
+    #[arg(long)]
+    pub proximity_every: Option<usize>,
+    /// Proximity loop closure: Gauss–Newton iterations of the global bundle adjustment
+    /// (default 2).
+    #[arg(long)]
+    pub proximity_iterations: Option<usize>,
+    /// Proximity loop closure: fewest tracked patches for a keyframe pair to be kept
+    /// (default 12).
+    #[arg(long)]
+    pub proximity_min_tracked: Option<usize>,
+    /// Proximity loop closure: also track the new frames' patches into the old keyframes
+    /// (default: old patches into new frames only, as DPV-SLAM).
+    #[arg(long)]
+    pub proximity_both_ways: bool,
 }
 
 /// Run `loopd-client vo`.
@@ -41,13 +63,27 @@ pub fn run(args: VoArgs) -> anyhow::Result<()> {
     if let Some(w) = args.depth_prior_weight {
         cfg.depth_prior_weight = w;
     }
+    cfg.proximity.enabled = !args.no_proximity;
+    if let Some(f) = args.proximity_max_flow_px {
+        cfg.proximity.max_flow_px = f;
+    }
+    if let Some(e) = args.proximity_every {
+        cfg.proximity.every = e.max(1);
+    }
+    cfg.proximity.both_ways = args.proximity_both_ways;
+    if let Some(m) = args.proximity_min_tracked {
+        cfg.proximity.min_tracked = m;
+    }
+    if let Some(i) = args.proximity_iterations {
+        cfg.proximity.iterations = i;
+    }
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let start = std::time::Instant::now();
-    let traj = super::run_dataset(
+    let (traj, proximity) = super::run_dataset(
         &args.dataset,
         args.calib.as_deref(),
         &args.out,
@@ -65,5 +101,12 @@ pub fn run(args: VoArgs) -> anyhow::Result<()> {
         args.out.display(),
         traj.len() as f64 / secs.max(1e-9)
     );
+    if let Some(p) = proximity {
+        eprintln!(
+            "proximity loop closure: {} attempts, {} keyframe pairs, {} loop edges, {} global \
+             adjustments, {:.2} s",
+            p.attempts, p.pairs, p.edges, p.global_adjustments, p.seconds
+        );
+    }
     Ok(())
 }

@@ -57,8 +57,63 @@ pub struct VoConfig {
     /// Correct each new frame's predicted rotation before its edges are measured
     /// ([`super::rotation_prior`]; not in DPVO).
     pub rotation_prior: bool,
+    /// Proximity loop closure (DPV-SLAM's, [`super::proximity`]): patches of keyframes that left
+    /// the removal window are measured in new frames that the odometry puts close to them, and a
+    /// global bundle adjustment runs over every keyframe.
+    pub proximity: ProximityConfig,
     /// Seed for patch selection and initial depths.
     pub seed: u64,
+}
+
+/// Parameters of the proximity loop closure, with DPV-SLAM's `config/default.yaml` values where
+/// it has them (pixel quantities × [`DPVO_RES`]).
+#[derive(Debug, Clone)]
+pub struct ProximityConfig {
+    /// On or off.
+    pub enabled: bool,
+    /// Frames tracked between two attempts. DPV-SLAM's `GLOBAL_OPT_FREQ` (15) counts keyframes
+    /// of the graph instead; with this odometry, which removes about 6 of 7 frames on TUM
+    /// fr1_rpy, that made 7 attempts and a median ATE of 0.0451 m over 5 seeds, against 48
+    /// attempts and 0.0352 m for 15 frames (`loopd-client vo`, docs/bench/loop-closure-defaults.md).
+    pub every: usize,
+    /// An old keyframe i and a new frame j are paired when the mean flow of i's patches into j
+    /// (DPVO's `flow_mag`, β = 0.5, by the odometry's poses and depths) is below this, full-res
+    /// px. DPV-SLAM's `BACKEND_THRESH` is 64 1/4-res px (256 full-res); on TUM fr1_rpy
+    /// (`loopd-client vo`, 5 seeds) 256 px gave a median ATE of 0.0352 m, 512 px 0.0299 m and
+    /// 1024 px the same pairs as 512 (the visibility test and `max_pairs` bind first).
+    pub max_flow_px: f64,
+    /// ... and at least this fraction of i's patches reprojects in front of j and inside its image
+    /// (DPV-SLAM: 0.75).
+    pub min_visible: f64,
+    /// Old keyframes farther back than this many keyframes are not paired, and their images and
+    /// patch templates are released (DPV-SLAM `MAX_EDGE_AGE`: 1000).
+    pub max_age: usize,
+    /// Most pairs per attempt, lowest flow first, one per (i ± 1, j ± 1) neighbourhood
+    /// (DPV-SLAM `reduce_edges`: 1000, NMS 1).
+    pub max_pairs: usize,
+    /// A pair is kept when at least this many of its patches are tracked (forward–backward check
+    /// passed).
+    pub min_tracked: usize,
+    /// Gauss–Newton iterations of the global bundle adjustment.
+    pub iterations: usize,
+    /// Also track the new frame's patches into the old keyframe (DPV-SLAM: old into new only).
+    pub both_ways: bool,
+}
+
+impl Default for ProximityConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            every: 15,
+            max_flow_px: 128.0 * DPVO_RES,
+            min_visible: 0.75,
+            max_age: 1000,
+            max_pairs: 1000,
+            min_tracked: 12,
+            iterations: 2,
+            both_ways: false,
+        }
+    }
 }
 
 impl Default for VoConfig {
@@ -82,6 +137,7 @@ impl Default for VoConfig {
             huber_px: 2.0,
             depth_prior_weight: 10.0,
             rotation_prior: true,
+            proximity: ProximityConfig::default(),
             seed: 0,
         }
     }

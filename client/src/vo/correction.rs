@@ -8,6 +8,14 @@
 //! s, and W'_b = W'_a·a_from_b'; b's inverse depths are divided by s as well. Stored relative
 //! motions of removed frames get their translation scaled by the s of the keyframe they refer to
 //! (DPV-SLAM `_rescale_deltas`), on both sides for a removed keyframe.
+//!
+//! The server computes a correction from the pose it was sent. When the odometry has moved that
+//! keyframe since (the proximity loop closure's global bundle adjustment moves old keyframes), a
+//! correction that names that `reference` pose is applied as the world Sim(3) C that takes the
+//! reference to the server's pose, to the keyframe's current pose:
+//! R' = R_c·R_cur and t' = t_srv + s·R_c·(t_cur − t_ref), with R_c = R_srv·R_refᵀ
+//! (`world_from_camera` rotations R, camera centres t). A keyframe still at its reference gets
+//! the server's pose exactly.
 
 use loopd_geometry::SE3;
 
@@ -22,6 +30,28 @@ pub struct KeyframeCorrection {
     pub world_from_camera: SE3,
     /// Sim(3) scale of the correction (1 = rigid).
     pub scale: f64,
+    /// The `world_from_camera` the server's correction starts from (the pose sent, or the last
+    /// correction applied); `None`: set the server's pose as it is.
+    pub reference: Option<SE3>,
+}
+
+impl KeyframeCorrection {
+    /// The corrected `world_from_camera` of a keyframe now at `current` (module docs).
+    pub fn target(&self, current: &SE3) -> SE3 {
+        let Some(r) = self.reference else {
+            return self.world_from_camera;
+        };
+        let s = if self.scale > 0.0 && self.scale.is_finite() {
+            self.scale
+        } else {
+            1.0
+        };
+        let rc = self.world_from_camera.rotation * r.rotation.inverse();
+        SE3::from_parts(
+            rc * current.rotation,
+            self.world_from_camera.translation + rc * (current.translation - r.translation) * s,
+        )
+    }
 }
 
 fn scaled(p: &SE3, s: f64) -> SE3 {
@@ -39,13 +69,14 @@ impl Odometry {
         for (i, kf) in self.kfs.iter_mut().enumerate() {
             if let Some(c) = by_id.get(&kf.frame_id) {
                 let old = kf.camera_from_world.inverse();
-                kf.camera_from_world = c.world_from_camera.inverse();
+                let new = c.target(&old);
+                kf.camera_from_world = new.inverse();
                 if c.scale > 0.0 && c.scale.is_finite() {
                     kf.patches.iter_mut().for_each(|p| p.inv_depth /= c.scale);
                 }
                 changed += 1;
                 if anchor.is_none_or(|a| a.0 < i) {
-                    anchor = Some((i, old, c.world_from_camera, c.scale));
+                    anchor = Some((i, old, new, c.scale));
                 }
             }
         }

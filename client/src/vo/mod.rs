@@ -10,7 +10,8 @@
 //!
 //! Files: [`config`] (defaults), [`image`] (pyramids), [`patches`] (selection), [`lk`]
 //! (correspondence), [`projection`] (reprojection and Jacobians), [`ba`] (solver),
-//! [`motion`] (motion model), [`rotation_prior`] (a new frame's rotation before its edges), [`odometry`] (the graph and the loop), [`correction`]
+//! [`motion`] (motion model), [`rotation_prior`] (a new frame's rotation before its edges), [`odometry`] (the graph and the loop),
+//! [`proximity`] (DPV-SLAM's proximity loop closure and global bundle adjustment), [`correction`]
 //! (loop-closure callback), [`runner`] (datasets in, TUM trajectories out).
 
 pub mod ba;
@@ -23,10 +24,11 @@ pub mod motion;
 pub mod odometry;
 pub mod patches;
 pub mod projection;
+pub mod proximity;
 pub mod rotation_prior;
 pub mod runner;
 
-pub use config::VoConfig;
+pub use config::{ProximityConfig, VoConfig};
 pub use correction::KeyframeCorrection;
 pub use odometry::{FrameOutcome, Odometry, StableKeyframe};
 pub use runner::{VoRunner, run_dataset};

@@ -42,6 +42,9 @@ pub(crate) struct Keyframe {
     pub timestamp_s: f64,
     pub camera_from_world: SE3,
     pub pyramid: Option<Pyramid>,
+    /// The prepared image, kept (as 8-bit grey) after `pyramid` is released while the proximity
+    /// loop closure may still pair this keyframe.
+    pub archive: Option<super::proximity::Archive>,
     pub patches: Vec<Patch>,
     pub exported: bool,
 }
@@ -101,6 +104,14 @@ pub struct Odometry {
     pub(crate) height: usize,
     pub(crate) kfs: Vec<Keyframe>,
     pub(crate) edges: Vec<Edge>,
+    /// Edges out of the local window (pruned by the removal window) and proximity loop edges:
+    /// kept for the global bundle adjustment (DPV-SLAM's inactive factors); empty when the
+    /// proximity loop closure is off.
+    pub(crate) inactive: Vec<Edge>,
+    /// Frames tracked since the last proximity attempt.
+    pub(crate) since_proximity: usize,
+    /// What the proximity loop closure did so far.
+    pub(crate) proximity_stats: super::proximity::ProximityStats,
     pub(crate) deltas: std::collections::HashMap<usize, Delta>,
     pub(crate) initialized: bool,
     pub(crate) stable: Vec<StableKeyframe>,
@@ -119,6 +130,9 @@ impl Odometry {
             height,
             kfs: Vec::new(),
             edges: Vec::new(),
+            inactive: Vec::new(),
+            since_proximity: 0,
+            proximity_stats: Default::default(),
             deltas: Default::default(),
             initialized: false,
             stable: Vec::new(),
@@ -212,6 +226,7 @@ impl Odometry {
             timestamp_s,
             camera_from_world: pose,
             pyramid: Some(pyr),
+            archive: None,
             patches,
             exported: false,
         });
@@ -225,6 +240,11 @@ impl Odometry {
         } else if self.initialized {
             self.update();
             self.keyframe_removal();
+            self.since_proximity += 1;
+            if self.cfg.proximity.enabled && self.since_proximity >= self.cfg.proximity.every {
+                self.since_proximity = 0;
+                self.proximity_loop_closure();
+            }
         }
         self.release_old();
         FrameOutcome::Keyframe
@@ -346,10 +366,26 @@ impl Odometry {
     /// Measure patch `j` of keyframe `s` in keyframe `t`, starting from `guess` (or from the
     /// reprojection once initialised).
     fn measure(&self, s: usize, j: usize, t: usize, guess: Option<[f32; 2]>) -> Option<Edge> {
+        let source_pyr = self.kfs[s].pyramid.as_ref()?;
+        let target_pyr = self.kfs[t].pyramid.as_ref()?;
+        self.measure_with([source_pyr, target_pyr], s, j, t, guess, 2)
+    }
+
+    /// [`Self::measure`] with the source and target keyframes' pyramids given (either may have
+    /// been rebuilt from its archive) and the pyramid level Lucas–Kanade starts from once
+    /// initialised.
+    pub(crate) fn measure_with(
+        &self,
+        [source_pyr, target_pyr]: [&Pyramid; 2],
+        s: usize,
+        j: usize,
+        t: usize,
+        guess: Option<[f32; 2]>,
+        start_level: usize,
+    ) -> Option<Edge> {
         let (src, tgt) = (&self.kfs[s], &self.kfs[t]);
         let p = &src.patches[j];
         let template = p.template.as_ref()?;
-        let target_pyr = tgt.pyramid.as_ref()?;
         let t_from_s = tgt.camera_from_world * src.camera_from_world.inverse();
         let pz = transform(&t_from_s, &p.ray, p.inv_depth);
         let (init, a, level) = if self.initialized && pz.z > MIN_REPROJECTED_Z {
@@ -357,7 +393,7 @@ impl Odometry {
             (
                 [c.x as f32, c.y as f32],
                 self.local_affine(&t_from_s, p, &c),
-                2,
+                start_level.min(self.cfg.pyramid_levels - 1),
             )
         } else {
             (
@@ -383,7 +419,7 @@ impl Odometry {
             p.uv[0] - (a_inv[0] * corr[0] + a_inv[1] * corr[1]),
             p.uv[1] - (a_inv[2] * corr[0] + a_inv[3] * corr[1]),
         ];
-        let back = back_template.track(src.pyramid.as_ref()?, back_init, a_inv, back_level)?;
+        let back = back_template.track(source_pyr, back_init, a_inv, back_level)?;
         let fb = ((back.pos[0] - p.uv[0]).powi(2) + (back.pos[1] - p.uv[1]).powi(2)).sqrt() as f64;
         if fb > self.cfg.fb_max_px {
             return None;
@@ -433,15 +469,42 @@ impl Odometry {
             return;
         }
         let lo = self.first_active.min(n - 1);
-        let m = self.cfg.patches_per_frame;
         let t0 = if self.initialized {
             n.saturating_sub(self.cfg.optimization_window)
         } else {
             1
         }
         .max(1)
-        .max(lo + 1)
-            - lo;
+        .max(lo + 1);
+        self.edges.sort_by_key(|e| (e.source, e.patch, e.target));
+        let edges: Vec<Edge> = self
+            .edges
+            .iter()
+            .filter(|e| e.source >= lo && e.target >= lo)
+            .copied()
+            .collect();
+        let stats = self.adjust(lo, t0, &edges, self.cfg.ba_iterations);
+        tracing::trace!(
+            n,
+            edges = edges.len(),
+            before = stats.cost_before,
+            after = stats.cost_after,
+            "update"
+        );
+    }
+
+    /// [`ba::solve`] over keyframes `lo..` (poses below `t0` fixed, `t0 > lo`) and their patch
+    /// depths, with `edges` (between those keyframes, sorted by source and patch), and the
+    /// result written back.
+    pub(crate) fn adjust(
+        &mut self,
+        lo: usize,
+        t0: usize,
+        edges: &[Edge],
+        iterations: usize,
+    ) -> ba::BaStats {
+        let n = self.kfs.len();
+        let m = self.cfg.patches_per_frame;
         let mut poses: Vec<SE3> = self.kfs[lo..].iter().map(|k| k.camera_from_world).collect();
         let mut bpatches = vec![
             BaPatch {
@@ -452,7 +515,7 @@ impl Odometry {
         ];
         let mut depths = vec![1.0; (n - lo) * m];
         for (i, kf) in self.kfs[lo..].iter().enumerate() {
-            for (j, p) in kf.patches.iter().enumerate() {
+            for (j, p) in kf.patches.iter().enumerate().take(m) {
                 bpatches[i * m + j] = BaPatch {
                     source: i,
                     ray: p.ray,
@@ -460,11 +523,9 @@ impl Odometry {
                 depths[i * m + j] = p.inv_depth;
             }
         }
-        self.edges.sort_by_key(|e| (e.source, e.patch, e.target));
-        let bedges: Vec<BaEdge> = self
-            .edges
+        let bedges: Vec<BaEdge> = edges
             .iter()
-            .filter(|e| e.source >= lo && e.target >= lo)
+            .filter(|e| e.patch < m)
             .map(|e| BaEdge {
                 patch: (e.source - lo) * m + e.patch,
                 target: e.target - lo,
@@ -473,7 +534,7 @@ impl Odometry {
             })
             .collect();
         let opts = BaOptions {
-            iterations: self.cfg.ba_iterations,
+            iterations,
             huber_px: self.cfg.huber_px,
             width: self.width as f64,
             height: self.height as f64,
@@ -483,24 +544,18 @@ impl Odometry {
             &self.k,
             &opts,
             &mut poses,
-            t0,
+            t0 - lo,
             &bpatches,
             &mut depths,
             &bedges,
         );
-        tracing::trace!(
-            n,
-            edges = bedges.len(),
-            before = stats.cost_before,
-            after = stats.cost_after,
-            "update"
-        );
         for (i, kf) in self.kfs[lo..].iter_mut().enumerate() {
             kf.camera_from_world = poses[i];
-            for (j, p) in kf.patches.iter_mut().enumerate() {
+            for (j, p) in kf.patches.iter_mut().enumerate().take(m) {
                 p.inv_depth = depths[i * m + j];
             }
         }
+        stats
     }
 
     /// DPVO `motionmag(i, j)`: mean over patches of i of 0.5·|full flow| + 0.5·|translation-only
@@ -543,6 +598,10 @@ impl Odometry {
         }
         let n = self.kfs.len();
         let cutoff = n.saturating_sub(self.cfg.removal_window);
+        if self.cfg.proximity.enabled {
+            self.inactive
+                .extend(self.edges.iter().filter(|e| e.source < cutoff).copied());
+        }
         self.edges.retain(|e| e.source >= cutoff);
         self.first_active = self
             .edges
@@ -578,13 +637,15 @@ impl Odometry {
                 next,
             },
         );
-        self.edges.retain(|e| e.source != k && e.target != k);
-        for e in &mut self.edges {
-            if e.source > k {
-                e.source -= 1;
-            }
-            if e.target > k {
-                e.target -= 1;
+        for edges in [&mut self.edges, &mut self.inactive] {
+            edges.retain(|e| e.source != k && e.target != k);
+            for e in edges.iter_mut() {
+                if e.source > k {
+                    e.source -= 1;
+                }
+                if e.target > k {
+                    e.target -= 1;
+                }
             }
         }
         self.kfs.remove(k);
@@ -609,23 +670,43 @@ impl Odometry {
         }
     }
 
-    /// Free images and templates no new edge can use (older than the patch lifetime).
+    /// Free images and templates no new edge can use: older than the patch lifetime, or, with
+    /// the proximity loop closure, older than its `max_age` (until then the image is kept as
+    /// 8-bit grey and the templates stay).
     fn release_old(&mut self) {
         let n = self.kfs.len();
         let keep_from = n.saturating_sub(self.cfg.patch_lifetime + 1);
-        for kf in &mut self.kfs[..keep_from] {
-            kf.pyramid = None;
-            for p in &mut kf.patches {
-                p.template = None;
+        let proximity = &self.cfg.proximity;
+        let archive_from = if proximity.enabled {
+            n.saturating_sub(proximity.max_age + self.cfg.removal_window)
+        } else {
+            keep_from
+        };
+        for (i, kf) in self.kfs[..keep_from].iter_mut().enumerate() {
+            if let Some(pyr) = kf.pyramid.take()
+                && i >= archive_from
+            {
+                kf.archive = Some(super::proximity::Archive::from_image(&pyr.levels[0]));
+            }
+            if i < archive_from {
+                kf.archive = None;
+                for p in &mut kf.patches {
+                    p.template = None;
+                }
             }
         }
     }
 
-    /// DPVO `terminate`: 12 more updates, then every keyframe is published.
+    /// DPVO `terminate`: 12 more updates, a last proximity attempt (DPV-SLAM), then every
+    /// keyframe is published.
     pub fn finish(&mut self) {
         if self.initialized {
             for _ in 0..self.cfg.init_updates {
                 self.update();
+            }
+            if self.cfg.proximity.enabled {
+                self.since_proximity = 0;
+                self.proximity_loop_closure();
             }
         }
         let n = self.kfs.len();

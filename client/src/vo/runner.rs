@@ -8,6 +8,7 @@ use super::config::VoConfig;
 use super::correction::KeyframeCorrection;
 use super::image::ImageF32;
 use super::odometry::{FrameOutcome, Odometry};
+use super::proximity::ProximityStats;
 use crate::camera::{Camera, CameraError};
 use crate::dataset::{self, Dataset, DatasetError};
 
@@ -131,16 +132,21 @@ impl VoRunner {
     }
 }
 
+/// Every frame's `(timestamp_s, world_from_camera)`, in sequence order.
+pub type Trajectory = Vec<(f64, Isometry3<f64>)>;
+
 /// Run odometry over a whole dataset and write its TUM trajectory to `out`; `progress` is
-/// called after each frame with (frames done, frames total).
+/// called after each frame with (frames done, frames total). Returns the trajectory and what the
+/// proximity loop closure did (`None` when it was off).
 pub fn run_dataset(
     dataset_path: &Path,
     calib: Option<&Path>,
     out: &Path,
     cfg: VoConfig,
     mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<(f64, Isometry3<f64>)>, VoError> {
+) -> Result<(Trajectory, Option<ProximityStats>), VoError> {
     let ds = dataset::open(dataset_path, calib)?;
+    let proximity = cfg.proximity.enabled;
     let total = ds.frames.len();
     let mut runner = VoRunner::new(ds, cfg)?;
     let mut done = 0;
@@ -150,5 +156,6 @@ pub fn run_dataset(
     }
     let traj = runner.finish();
     dataset::write_tum_trajectory(out, &traj)?;
-    Ok(traj)
+    let stats = proximity.then(|| runner.odometry.proximity_stats());
+    Ok((traj, stats))
 }

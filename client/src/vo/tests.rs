@@ -402,6 +402,7 @@ fn synthetic_odometry(poses: &[SE3]) -> Odometry {
             timestamp_s: i as f64 / 30.0,
             camera_from_world: *p,
             pyramid: None,
+            archive: None,
             patches,
             exported: false,
         });
@@ -461,11 +462,13 @@ fn removed_keyframe_pose_blends_both_neighbours() {
             frame_id: 0,
             world_from_camera: at(0.0).inverse(),
             scale: 2.0,
+            reference: None,
         },
         super::KeyframeCorrection {
             frame_id: 2,
             world_from_camera: at(4.6).inverse(),
             scale: 2.0,
+            reference: None,
         },
     ]);
     assert_eq!(n, 2);
@@ -586,6 +589,7 @@ fn correction_moves_the_window_with_its_newest_corrected_keyframe() {
                 frame_id: i,
                 world_from_camera: g * SE3::from_parts(w.rotation, w.translation * s),
                 scale: s,
+                reference: None,
             }
         })
         .collect();
@@ -654,4 +658,177 @@ fn rotation_prior_keeps_the_rotation_through_pan_reversals() {
         without > 2.0 * with,
         "without: {without:.2} deg, with: {with:.2} deg"
     );
+}
+
+/// A correction with a reference pose is the world Sim(3) C = (s, R_c, t_c) that takes the
+/// reference to the server's pose, applied to wherever the keyframe is now: target(P) = C·P
+/// (rotation R_c·R_P, centre s·R_c·t_P + t_c), computed here from C directly.
+#[test]
+fn correction_with_a_reference_applies_the_servers_sim3_to_the_current_pose() {
+    let rot = |x: f64, y: f64, z: f64| nalgebra::UnitQuaternion::from_euler_angles(x, y, z);
+    let (s, rc, tc) = (1.7, rot(0.2, -0.4, 0.9), Vector3::new(0.3, -1.2, 2.0));
+    let apply = |p: &SE3| SE3::from_parts(rc * p.rotation, rc * p.translation * s + tc);
+    let reference = SE3::from_parts(rot(0.1, 0.5, -0.3), Vector3::new(1.0, 2.0, -0.5));
+    let current = SE3::from_parts(rot(0.15, 0.45, -0.2), Vector3::new(1.1, 1.8, -0.4));
+    let c = super::KeyframeCorrection {
+        frame_id: 0,
+        world_from_camera: apply(&reference),
+        scale: s,
+        reference: Some(reference),
+    };
+    let close = |a: &SE3, b: &SE3| (a.inverse() * *b).log().norm() < 1e-9;
+    assert!(close(&c.target(&reference), &c.world_from_camera));
+    assert!(close(&c.target(&current), &apply(&current)));
+    // Without a reference the server's pose is set as it is.
+    let absolute = super::KeyframeCorrection {
+        reference: None,
+        ..c
+    };
+    assert!(close(&absolute.target(&current), &c.world_from_camera));
+}
+
+/// Keyframes out along x and back (camera_from_world of a camera at x, looking along z): the
+/// proximity pairs join each new keyframe to the old one at the same place (± 1, the NMS
+/// neighbourhood), and only old keyframes out of the removal window are paired.
+#[test]
+fn proximity_pairs_join_a_return_to_the_old_keyframe_at_the_same_place() {
+    let xs: Vec<f64> = (0..25)
+        .map(|i| 0.1 * i as f64)
+        .chain((0..25).map(|i| 0.1 * (24 - i) as f64 + 0.03))
+        .collect();
+    let poses: Vec<SE3> = xs
+        .iter()
+        .map(|&x| {
+            SE3::from_parts(
+                nalgebra::UnitQuaternion::identity(),
+                Vector3::new(-x, 0.0, 0.0),
+            )
+        })
+        .collect();
+    let vo = synthetic_odometry(&poses);
+    let mut vo = vo;
+    for kf in &mut vo.kfs {
+        kf.archive = Some(super::proximity::Archive::from_image(&ImageF32::new(8, 8)));
+    }
+    // The new frames need images to be measured in; the old ones an archive.
+    let n = vo.kfs.len();
+    for j in n - 15..n {
+        vo.kfs[j].pyramid = Some(Pyramid::build(ImageF32::new(64, 48), 1));
+    }
+    let pairs = vo.proximity_pairs();
+    assert!(!pairs.is_empty());
+    let l = n - vo.cfg.removal_window;
+    let (new_lo, new_hi) = (n - 15, n - vo.cfg.keyframe_index);
+    for &(i, j) in &pairs {
+        assert!(i < l && j >= new_lo && j < new_hi, "({i}, {j})");
+        // The flow is DPVO's flow_mag: half the full flow, half the translation-only flow, which
+        // are equal here (no rotation): fx·|Δx|·d for inverse depth d = 0.5.
+        let f = vo.proximity_flow(i, j).unwrap();
+        assert!((f - K.fx * (xs[i] - xs[j]).abs() * 0.5).abs() < 1e-9, "{f}");
+        assert!(f < vo.cfg.proximity.max_flow_px);
+    }
+    // Lowest flow first with NMS: every new frame's nearest old keyframe (by position) is taken,
+    // or a pair within (± 1, ± 1) of it, which suppressed it.
+    for j in new_lo..new_hi {
+        let nearest = (0..l)
+            .min_by(|&a, &b| (xs[a] - xs[j]).abs().total_cmp(&(xs[b] - xs[j]).abs()))
+            .unwrap();
+        assert!(
+            pairs
+                .iter()
+                .any(|&(pi, pj)| pi.abs_diff(nearest) <= 1 && pj.abs_diff(j) <= 1),
+            "new {j}: nearest {nearest} not paired near {pairs:?}"
+        );
+    }
+    // No pair is above the flow limit.
+    vo.cfg.proximity.max_flow_px = 1e-6;
+    assert!(vo.proximity_pairs().is_empty());
+}
+
+/// The global adjustment with the inactive edges and loop edges: a trajectory out and back whose
+/// return drifted (a growing offset), with odometry edges measured along the drifted poses (a
+/// drifting odometry's) and loop edges from the old keyframes' patches at their true pixels in
+/// the returning frames. Without the loop edges the drifted trajectory is already optimal and
+/// stays; with them the return is pulled back onto the old keyframes.
+#[test]
+fn global_adjustment_with_loop_edges_removes_the_drift_of_a_return() {
+    let truth: Vec<SE3> = (0..40)
+        .map(|i| {
+            let x = if i < 20 {
+                0.1 * i as f64
+            } else {
+                0.1 * (39 - i) as f64
+            };
+            SE3::from_parts(
+                nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.01 * i as f64, 0.0),
+                Vector3::new(-x, 0.02 * (i % 3) as f64, 0.0),
+            )
+        })
+        .collect();
+    // Drift on the way back: keyframe i moved by 0.01·(i − 19) m along x (camera_from_world).
+    let drifted: Vec<SE3> = truth
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let d = 0.01 * i.saturating_sub(19) as f64;
+            SE3::from_parts(
+                nalgebra::UnitQuaternion::identity(),
+                Vector3::new(d, 0.0, 0.0),
+            ) * *p
+        })
+        .collect();
+    let edges = |vo: &Odometry, poses: &[SE3], s: usize, t: usize| -> Vec<super::odometry::Edge> {
+        (0..vo.cfg.patches_per_frame)
+            .filter_map(|k| {
+                let p = &vo.kfs[s].patches[k];
+                let x = transform(&(poses[t] * poses[s].inverse()), &p.ray, p.inv_depth);
+                (x.z > 0.2).then(|| {
+                    let c = project(&K, &x);
+                    super::odometry::Edge {
+                        source: s,
+                        patch: k,
+                        target: t,
+                        uv: [c.x, c.y],
+                        weight: 1.0,
+                    }
+                })
+            })
+            .collect()
+    };
+    let error = |vo: &Odometry| {
+        vo.kfs[30..]
+            .iter()
+            .zip(&truth[30..])
+            .map(|(k, t)| {
+                (k.camera_from_world.inverse().translation - t.inverse().translation).norm()
+            })
+            .fold(0.0, f64::max)
+    };
+    let run = |with_loops: bool| {
+        let mut vo = synthetic_odometry(&drifted);
+        for s in 0..40 {
+            for t in s + 1..(s + 4).min(40) {
+                let e = edges(&vo, &drifted, s, t);
+                vo.inactive.extend(e);
+            }
+        }
+        if with_loops {
+            for t in 30..40 {
+                let e = edges(&vo, &truth, 39 - t, t);
+                vo.inactive.extend(e);
+            }
+        }
+        let before = error(&vo);
+        vo.cfg.proximity.iterations = 10;
+        vo.global_adjustment();
+        (before, error(&vo))
+    };
+    let (before, without) = run(false);
+    assert!(before > 0.15, "{before}");
+    assert!(
+        (without - before).abs() < 0.05 * before,
+        "{before} -> {without}"
+    );
+    let (_, with) = run(true);
+    assert!(with < 0.5 * before, "{before} -> {with}");
 }

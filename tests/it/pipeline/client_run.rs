@@ -81,6 +81,10 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
             loopd_client::commands::run::DEFAULT_ODOMETRY_NOISE,
         )
         .unwrap(),
+        // Without the proximity loop closure the odometry does not move a keyframe after sending
+        // it, so each written pose must be the server's exactly (a keyframe it moved gets the
+        // server's Sim(3) applied to its current pose: client/src/vo/correction.rs).
+        no_proximity: true,
         quiet: true,
     };
     tokio::task::spawn_blocking(move || loopd_client::commands::run::run(args))

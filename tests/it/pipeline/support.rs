@@ -87,11 +87,13 @@ pub fn test_config_text(suppression: &str) -> String {
 backend = "disk-vlad"
 vocabulary = "{}"
 temporal_exclusion = 10
+temporal_exclusion_secs = 0.0
 consecutive_hits = 1
 suppression_radius = {suppression}
+suppression_radius_secs = 0.0
 query_delay = 1
 [pipeline.threshold]
-mode = "adaptive"
+mode = "paper"
 bootstrap = 5
 [pipeline.verification]
 # Two keyframes on each side (DPV-SLAM's triplet is 1): runs the worker's chaining of odometry

@@ -32,7 +32,7 @@ async fn threshold_state_is_served_over_grpc_and_http_and_survives_a_restart() {
         .expect("threshold")
         .into_inner();
     // Queries from ordinal 10 on have a candidate: 19 valid scores, 5 of them bootstrap it.
-    assert_eq!(t.mode, "adaptive");
+    assert_eq!(t.mode, "paper");
     assert!(t.ready, "{t:?}");
     assert_eq!(t.collected.len(), 5, "{t:?}");
     assert_eq!(t.history[0].reason, "bootstrap");
@@ -53,7 +53,7 @@ async fn threshold_state_is_served_over_grpc_and_http_and_survives_a_restart() {
         server.http_addr
     );
     let j: serde_json::Value = crate::http_client::Client::new().get_json(&url).await;
-    assert_eq!(j["mode"], "adaptive");
+    assert_eq!(j["mode"], "paper");
     assert_eq!(j["ready"], true);
     assert!((j["value"].as_f64().unwrap() - t.value).abs() < 1e-12);
     let collected: Vec<f64> = j["collected"]

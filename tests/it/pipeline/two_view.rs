@@ -51,8 +51,10 @@ vocabulary = "{}"
 whitening = "{}"
 index_precision = "int8"
 temporal_exclusion = 10
+temporal_exclusion_secs = 0.0
 consecutive_hits = 1
 suppression_radius = 0.0
+suppression_radius_secs = 0.0
 [pipeline.threshold]
 mode = "fixed"
 fixed = 0.0
