@@ -7,8 +7,10 @@
 # angle_deg --delta 10`, median and RMSE in degrees.
 # With evo installed (EVO=path/to/evo_ape), each run is cross-checked with `evo_ape tum -as`.
 #
-# Usage: tools/bench-vo.sh [--seeds N] [--out DIR] [--no-rotation-prior] [--depth-prior-weight W]
-# (--no-rotation-prior: the motion model's prediction alone, as before the rotation prior)
+# Usage: tools/bench-vo.sh [--seeds N] [--out DIR] [--no-proximity] [--no-rotation-prior]
+#                          [--depth-prior-weight W]
+# (the odometry runs with its proximity loop closure, the default; --no-proximity: the odometry
+# alone; --no-rotation-prior: the motion model's prediction alone, as before the rotation prior)
 # Binaries from ${CARGO_TARGET_DIR:-target}/release. Throughput: `cargo bench -p loopd-client --bench vo_fps`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -22,8 +24,9 @@ while [[ $# -gt 0 ]]; do
     --seeds) SEEDS="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
     --no-rotation-prior) VO_EXTRA+=(--no-rotation-prior); shift ;;
+    --no-proximity) VO_EXTRA+=(--no-proximity); shift ;;
     --depth-prior-weight) VO_EXTRA+=(--depth-prior-weight "$2"); shift 2 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
