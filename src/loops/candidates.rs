@@ -325,11 +325,8 @@ mod tests {
         // With both rules off, only newer keyframes are.
         let off = SelectionParams {
             temporal_exclusion: 0,
-            ..secs
-        };
-        let off = SelectionParams {
             temporal_exclusion_secs: 0.0,
-            ..off
+            ..Default::default()
         };
         assert!(!excluded("s", (100, 30.0), "s", (99, 29.9), &off));
         assert!(excluded("s", (100, 30.0), "s", (101, 30.1), &off));

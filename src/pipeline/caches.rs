@@ -134,13 +134,7 @@ impl Caches {
     /// Keyframe `id`'s ordinal and timestamp (seconds) in its session.
     pub fn stamp(&mut self, ctx: &Context, sid: &str, id: u64) -> Result<Stamp> {
         let ordinal = self.ordinal(ctx, sid, id)?;
-        let t = self
-            .stamps
-            .get(sid)
-            .and_then(|v| v.get(ordinal))
-            .copied()
-            .unwrap_or(0.0);
-        Ok((ordinal, t))
+        Ok((ordinal, self.timestamp_at(sid, ordinal)))
     }
 
     /// The timestamp of the keyframe at `ordinal` of a session whose ids are loaded (0 when not).

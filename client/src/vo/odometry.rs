@@ -477,12 +477,12 @@ impl Odometry {
         .max(1)
         .max(lo + 1);
         self.edges.sort_by_key(|e| (e.source, e.patch, e.target));
-        let edges: Vec<Edge> = self
-            .edges
-            .iter()
-            .filter(|e| e.source >= lo && e.target >= lo)
-            .copied()
-            .collect();
+        let edges = self.ba_edges(
+            lo,
+            self.edges
+                .iter()
+                .filter(|e| e.source >= lo && e.target >= lo),
+        );
         let stats = self.adjust(lo, t0, &edges, self.cfg.ba_iterations);
         tracing::trace!(
             n,
@@ -493,14 +493,32 @@ impl Odometry {
         );
     }
 
+    /// `edges` (between keyframes `lo..`, sorted by source and patch) as the solver's edges of
+    /// [`Self::adjust`] over `lo..`.
+    pub(crate) fn ba_edges<'a>(
+        &self,
+        lo: usize,
+        edges: impl Iterator<Item = &'a Edge>,
+    ) -> Vec<BaEdge> {
+        let m = self.cfg.patches_per_frame;
+        edges
+            .filter(|e| e.patch < m)
+            .map(|e| BaEdge {
+                patch: (e.source - lo) * m + e.patch,
+                target: e.target - lo,
+                uv: e.uv,
+                weight: e.weight,
+            })
+            .collect()
+    }
+
     /// [`ba::solve`] over keyframes `lo..` (poses below `t0` fixed, `t0 > lo`) and their patch
-    /// depths, with `edges` (between those keyframes, sorted by source and patch), and the
-    /// result written back.
+    /// depths, with `bedges` ([`Self::ba_edges`]), and the result written back.
     pub(crate) fn adjust(
         &mut self,
         lo: usize,
         t0: usize,
-        edges: &[Edge],
+        bedges: &[BaEdge],
         iterations: usize,
     ) -> ba::BaStats {
         let n = self.kfs.len();
@@ -523,16 +541,6 @@ impl Odometry {
                 depths[i * m + j] = p.inv_depth;
             }
         }
-        let bedges: Vec<BaEdge> = edges
-            .iter()
-            .filter(|e| e.patch < m)
-            .map(|e| BaEdge {
-                patch: (e.source - lo) * m + e.patch,
-                target: e.target - lo,
-                uv: e.uv,
-                weight: e.weight,
-            })
-            .collect();
         let opts = BaOptions {
             iterations,
             huber_px: self.cfg.huber_px,
@@ -547,7 +555,7 @@ impl Odometry {
             t0 - lo,
             &bpatches,
             &mut depths,
-            &bedges,
+            bedges,
         );
         for (i, kf) in self.kfs[lo..].iter_mut().enumerate() {
             kf.camera_from_world = poses[i];
@@ -561,16 +569,9 @@ impl Odometry {
     /// DPVO `motionmag(i, j)`: mean over patches of i of 0.5·|full flow| + 0.5·|translation-only
     /// flow| into j (full-res px).
     pub(crate) fn motion_magnitude(&self, i: usize, j: usize) -> f64 {
-        let (a, b) = (&self.kfs[i], &self.kfs[j]);
-        let j_from_i = b.camera_from_world * a.camera_from_world.inverse();
-        let t_only = SE3::from_parts(nalgebra::UnitQuaternion::identity(), j_from_i.translation);
         let mut sum = 0.0;
         let mut cnt = 0usize;
-        for p in &a.patches {
-            let c0 = nalgebra::Vector2::new(p.uv[0] as f64, p.uv[1] as f64);
-            let c1 = project(&self.k, &transform(&j_from_i, &p.ray, p.inv_depth));
-            let c2 = project(&self.k, &transform(&t_only, &p.ray, p.inv_depth));
-            let f = 0.5 * (c1 - c0).norm() + 0.5 * (c2 - c0).norm();
+        for (f, _) in self.patch_flows(i, j) {
             if f.is_finite() {
                 sum += f;
                 cnt += 1;
@@ -581,6 +582,21 @@ impl Odometry {
         } else {
             sum / cnt as f64
         }
+    }
+
+    /// Per patch of keyframe i: DPVO's flow into keyframe j, 0.5·|full flow| + 0.5·|translation-only
+    /// flow| (full-res px), and the patch's depth z in j.
+    pub(crate) fn patch_flows(&self, i: usize, j: usize) -> impl Iterator<Item = (f64, f64)> + '_ {
+        let (a, b) = (&self.kfs[i], &self.kfs[j]);
+        let j_from_i = b.camera_from_world * a.camera_from_world.inverse();
+        let t_only = SE3::from_parts(nalgebra::UnitQuaternion::identity(), j_from_i.translation);
+        a.patches.iter().map(move |p| {
+            let c0 = nalgebra::Vector2::new(p.uv[0] as f64, p.uv[1] as f64);
+            let x = transform(&j_from_i, &p.ray, p.inv_depth);
+            let c1 = project(&self.k, &x);
+            let c2 = project(&self.k, &transform(&t_only, &p.ray, p.inv_depth));
+            (0.5 * (c1 - c0).norm() + 0.5 * (c2 - c0).norm(), x.z)
+        })
     }
 
     /// DPVO `keyframe()`: with i = n−5, j = n−3, remove keyframe k = n−4 when the mean

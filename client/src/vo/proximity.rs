@@ -30,12 +30,8 @@
 use std::collections::HashMap;
 use std::time::Instant;
 
-use nalgebra::UnitQuaternion;
-
 use super::image::{ImageF32, Pyramid};
 use super::odometry::{Edge, Odometry};
-use super::projection::{project, transform};
-use loopd_geometry::SE3;
 
 /// A keyframe's prepared image as 8-bit grey (a quarter of the f32 image's memory), rebuilt into a
 /// pyramid when the keyframe is paired.
@@ -97,25 +93,15 @@ impl Odometry {
     /// DPVO's `flow_mag` (β = 0.5) of keyframe i's patches in keyframe j, full-res px; `None`
     /// when fewer than `min_visible` of them lie in front of j.
     pub(crate) fn proximity_flow(&self, i: usize, j: usize) -> Option<f64> {
-        let (a, b) = (&self.kfs[i], &self.kfs[j]);
-        let j_from_i = b.camera_from_world * a.camera_from_world.inverse();
-        let t_only = SE3::from_parts(UnitQuaternion::identity(), j_from_i.translation);
         let (mut sum, mut visible) = (0.0, 0usize);
-        for p in &a.patches {
-            let x = transform(&j_from_i, &p.ray, p.inv_depth);
-            if x.z <= 0.2 {
-                continue;
-            }
-            let c0 = nalgebra::Vector2::new(p.uv[0] as f64, p.uv[1] as f64);
-            let c1 = project(&self.k, &x);
-            let c2 = project(&self.k, &transform(&t_only, &p.ray, p.inv_depth));
-            let f = 0.5 * (c1 - c0).norm() + 0.5 * (c2 - c0).norm();
-            if f.is_finite() {
+        for (f, z) in self.patch_flows(i, j) {
+            if z > 0.2 && f.is_finite() {
                 sum += f;
                 visible += 1;
             }
         }
-        let need = (self.cfg.proximity.min_visible * a.patches.len() as f64).ceil() as usize;
+        let need =
+            (self.cfg.proximity.min_visible * self.kfs[i].patches.len() as f64).ceil() as usize;
         (visible > 0 && visible >= need).then(|| sum / visible as f64)
     }
 
@@ -221,8 +207,9 @@ impl Odometry {
         if n < 2 {
             return;
         }
-        let mut edges: Vec<Edge> = self.inactive.iter().chain(&self.edges).copied().collect();
+        let mut edges: Vec<&Edge> = self.inactive.iter().chain(&self.edges).collect();
         edges.sort_by_key(|e| (e.source, e.patch, e.target));
+        let edges = self.ba_edges(0, edges.into_iter());
         let stats = self.adjust(0, 1, &edges, self.cfg.proximity.iterations);
         tracing::debug!(
             keyframes = n,
