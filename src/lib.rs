@@ -8,6 +8,7 @@
 //! `loopd-features`, `loopd-place`, `loopd-bovw` and `loopd-index`, free of I/O.
 
 pub mod api;
+pub mod cli;
 pub mod config;
 pub mod domain;
 pub mod error;

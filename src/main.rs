@@ -42,6 +42,9 @@ enum Command {
     /// Build place-recognition vocabularies (VLAD centres or a bag-of-words tree).
     #[command(subcommand)]
     Vocab(loopd_place::cli::VocabCommand),
+    /// Pose graphs as g2o files: optimise one offline, or export the server's.
+    #[command(subcommand)]
+    Graph(loopd::cli::graph::GraphCommand),
 }
 
 /// `loopd eval ...`.
@@ -109,6 +112,10 @@ fn main() -> anyhow::Result<()> {
         Command::Vocab(cmd) => {
             init_logging(LogFormat::Text, "warn");
             loopd_place::cli::run_vocab(cmd)
+        }
+        Command::Graph(cmd) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd::cli::graph::run(cmd)
         }
     }
 }

@@ -34,6 +34,8 @@ mod trajectory;
 mod verification;
 mod worker;
 
+pub(crate) use optimise::map_graphs;
+
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;

@@ -9,9 +9,11 @@ use loopd_geometry::pose_graph;
 
 use super::context::Context;
 use super::trajectory::{session_graph_inputs, trajectory};
-use crate::domain::{Alignment, Event, LoopRecord, LoopStatus, Session};
+use crate::config::OptimisationConfig;
+use crate::domain::{Alignment, Event, LoopRecord, LoopStatus};
 use crate::error::Result;
 use crate::loops::{MapGraph, SessionChain};
+use crate::store::Store;
 
 /// The optimiser loop, until the pipeline stops.
 pub(crate) fn run(ctx: &Context) {
@@ -30,18 +32,31 @@ pub(crate) fn run(ctx: &Context) {
 
 /// Optimises every component of the map that holds a loop; returns the sessions updated.
 fn optimise_map(ctx: &Context, map: &str) -> Result<usize> {
-    let sessions = ctx.store.sessions(Some(map))?;
-    let loops = ctx.store.map_loops(map, &LoopStatus::IN_GRAPH)?;
-    if loops.is_empty() {
-        return Ok(0);
+    let mut updated = 0;
+    for graph in map_graphs(&ctx.store, &ctx.config.optimisation, map)? {
+        updated += optimise_graph(ctx, graph)?;
     }
-    let alignments: HashMap<String, Alignment> = ctx
-        .store
+    Ok(updated)
+}
+
+/// The pose graphs the optimiser solves for `map`: one per connected component of its sessions
+/// that holds a loop in the graph (`loopd graph export` writes the same graphs).
+pub(crate) fn map_graphs(
+    store: &Store,
+    cfg: &OptimisationConfig,
+    map: &str,
+) -> Result<Vec<MapGraph>> {
+    let sessions = store.sessions(Some(map))?;
+    let loops = store.map_loops(map, &LoopStatus::IN_GRAPH)?;
+    if loops.is_empty() {
+        return Ok(Vec::new());
+    }
+    let alignments: HashMap<String, Alignment> = store
         .alignments(map)?
         .into_iter()
         .map(|a| (a.session_id.clone(), a))
         .collect();
-    let mut updated = 0;
+    let mut graphs = Vec::new();
     for comp in crate::loops::map_graph::components(&sessions, &loops) {
         let ids: Vec<&str> = comp.iter().map(|s| s.id.as_str()).collect();
         let comp_loops: Vec<&LoopRecord> = loops
@@ -51,27 +66,26 @@ fn optimise_map(ctx: &Context, map: &str) -> Result<usize> {
         if comp_loops.is_empty() {
             continue;
         }
-        updated += optimise_component(ctx, comp, &comp_loops, &alignments)?;
+        let reference = comp[0].id.clone();
+        let mut chains = Vec::new();
+        for s in comp {
+            let (kfs, rel, _, latest) = session_graph_inputs(store, &s.id)?;
+            chains.extend(SessionChain::new(s, &kfs, rel, &latest));
+        }
+        graphs.extend(MapGraph::assemble(
+            chains,
+            &reference,
+            &comp_loops,
+            &alignments,
+            cfg,
+        ));
     }
-    Ok(updated)
+    Ok(graphs)
 }
 
-fn optimise_component(
-    ctx: &Context,
-    comp: Vec<Session>,
-    loops: &[&LoopRecord],
-    alignments: &HashMap<String, Alignment>,
-) -> Result<usize> {
-    let reference = comp[0].id.clone();
-    let mut chains = Vec::new();
-    for s in comp {
-        let (kfs, rel, _, latest) = session_graph_inputs(&ctx.store, &s.id)?;
-        chains.extend(SessionChain::new(s, &kfs, rel, &latest));
-    }
+/// Solves one component's graph and commits the new revisions; returns the sessions updated.
+fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
     let cfg = &ctx.config.optimisation;
-    let Some(graph) = MapGraph::assemble(chains, &reference, loops, alignments, cfg) else {
-        return Ok(0);
-    };
     let result = pose_graph::optimize(&graph.nodes, &graph.edges, &MapGraph::params(cfg))?;
     let statuses = graph.statuses(&result, cfg);
     let revisions = graph.revisions(&result);

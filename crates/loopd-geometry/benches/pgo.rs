@@ -3,6 +3,13 @@
 //! 10000 100000). With `--reference` it also runs `optimize_reference` (the quadrature Jacobians
 //! and full annealing of the first implementation) on the same graph and prints its time and the
 //! largest position difference between the two solutions.
+//!
+//! The `update_s` column is the incremental case of a map server: the graph is solved without its
+//! newest true loop (the one with the largest query node), then that loop arrives and the graph is
+//! solved again warm-started at the previous solution, as the server re-optimises from the latest
+//! revision; `update_s` / `update_its` are that second solve's time and iterations. (The
+//! server's odometry-consistency gate is off here: with this scenario's drift it refuses every
+//! loop.)
 
 use std::time::Instant;
 
@@ -24,7 +31,7 @@ fn main() {
         }
     };
     println!(
-        "{:>8} {:>7} {:>6} {:>9} {:>6} {:>12} {:>12} {:>10}{}",
+        "{:>8} {:>7} {:>6} {:>9} {:>6} {:>12} {:>12} {:>10} {:>9} {:>10}{}",
         "nodes",
         "edges",
         "false",
@@ -33,6 +40,8 @@ fn main() {
         "rmse0_m",
         "rmse_m",
         "flagged",
+        "update_s",
+        "update_its",
         if reference {
             "   ref_time_s ref_iters  max_diff_m"
         } else {
@@ -63,8 +72,9 @@ fn main() {
             .iter()
             .filter(|l| l.status != LoopStatus::Accepted)
             .count();
+        let (update_s, update_its) = incremental_update(&p);
         print!(
-            "{n:>8} {:>7} {:>6} {dt:>9.3} {:>6} {rmse0:>12.4} {rmse:>12.5} {flagged:>10}",
+            "{n:>8} {:>7} {:>6} {dt:>9.3} {:>6} {rmse0:>12.4} {rmse:>12.5} {flagged:>10} {update_s:>9.3} {update_its:>10}",
             p.edges.len(),
             p.false_loop_edges.len(),
             res.iterations
@@ -79,4 +89,23 @@ fn main() {
         }
         println!();
     }
+}
+
+/// Time and iterations of re-solving after the newest true loop arrives, warm-started at the
+/// solution without it.
+fn incremental_update(p: &loopd_geometry::synthetic::Problem) -> (f64, usize) {
+    use loopd_geometry::EdgeKind;
+    let newest = (0..p.edges.len())
+        .filter(|&k| p.edges[k].kind == EdgeKind::Loop && !p.false_loop_edges.contains(&k))
+        .max_by_key(|&k| p.edges[k].i.max(p.edges[k].j))
+        .expect("a true loop");
+    let without: Vec<_> = (0..p.edges.len())
+        .filter(|&k| k != newest)
+        .map(|k| p.edges[k])
+        .collect();
+    let params = PoseGraphParams::default();
+    let before = optimize(&p.initial, &without, &params).expect("pgo");
+    let t = Instant::now();
+    let after = optimize(&before.poses, &p.edges, &params).expect("pgo");
+    (t.elapsed().as_secs_f64(), after.iterations)
 }

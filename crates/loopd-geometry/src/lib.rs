@@ -1,6 +1,6 @@
 //! Geometry core of loopd: Lie groups, similarity alignment, robust estimation and the pose graph.
 //!
-//! This crate has no I/O and depends only on nalgebra and faer (plus a seeded RNG), so every
+//! This crate has no I/O (the [`g2o`] format is read from and written to strings) and depends only on nalgebra and faer (plus a seeded RNG), so every
 //! algorithm can be tested alone.
 //!
 //! # Conventions (used everywhere in this crate)
@@ -17,6 +17,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod g2o;
 pub mod lie;
 pub mod loop_ba;
 pub mod pose_graph;
@@ -39,7 +40,8 @@ pub use error::GeometryError;
 pub use lie::{LieGroup, RelativeResidual, relative_residual};
 pub use loop_ba::{LoopBa, LoopBaParams, LoopTrack, refine_loop_ba};
 pub use pose_graph::{
-    Edge, EdgeKind, LoopReport, LoopStatus, PoseGraphParams, PoseGraphResult, RobustKernel,
+    Edge, EdgeKind, LoopReport, LoopStatus, PoseGraphParams, PoseGraphResult, RelativeEdge,
+    RobustKernel, Se3Edge,
 };
 pub use ransac::{InlierTest, RansacParams, RansacResult, ransac_sim3};
 pub use se3::SE3;

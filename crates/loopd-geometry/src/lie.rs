@@ -63,6 +63,21 @@ pub trait LieGroup<const D: usize>: Copy + Sized {
     }
 }
 
+/// `ψ(−A) = I + ½·A + A²/12 − A⁴/720 + A⁶/30240 − A⁸/1209600 + A¹⁰/47900160`, the Bernoulli
+/// series of `ψ(x) = x/(eˣ − 1)` at `x = −A`: with `A = ad(ξ)` it is `J_r(ξ)⁻¹`. The series
+/// converges for a spectral radius of `A` below 2π; its first omitted term is
+/// `≈ 2·(radius/2π)¹²` relative, below 1e-15 up to a radius of 0.3, where callers use it.
+pub(crate) fn bernoulli_series<const D: usize>(a: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
+    let id = SMatrix::<f64, D, D>::identity();
+    let a2 = a * a;
+    // Horner in A²: A²·(1/12 + A²·(−1/720 + A²·(1/30240 + A²·(−1/1209600 + A²/47900160)))).
+    let mut p = a2 * (1.0 / 47_900_160.0) + id * (-1.0 / 1_209_600.0);
+    p = a2 * p + id * (1.0 / 30_240.0);
+    p = a2 * p + id * (-1.0 / 720.0);
+    p = a2 * p + id * (1.0 / 12.0);
+    id + a * 0.5 + a2 * p
+}
+
 /// Residual of a relative-pose measurement and its Jacobians.
 #[derive(Clone, Copy, Debug)]
 pub struct RelativeResidual<const D: usize> {

@@ -208,4 +208,64 @@ impl LieGroup<6> for SE3 {
     fn act_jacobian(&self, p: &Vector3<f64>) -> nalgebra::Matrix3x6<f64> {
         SE3::act_jacobian(self, p)
     }
+    /// `J_r(ξ)⁻¹` by the Bernoulli series of `ad(ξ)` for rotations up to
+    /// [`JACOBIAN_SERIES_ANGLE`] (exact to rounding there: the eigenvalues of `ad` are `0, ±iθ`),
+    /// else by inverting the quadrature [`LieGroup::right_jacobian`].
+    fn right_jacobian_inverse(xi: &Vector6<f64>) -> Option<Matrix6<f64>> {
+        if xi.fixed_rows::<3>(3).norm() <= JACOBIAN_SERIES_ANGLE {
+            return Some(crate::lie::bernoulli_series(&ad(xi)));
+        }
+        Self::right_jacobian(xi).try_inverse()
+    }
+    /// `J_l(ξ)⁻¹ = J_r(−ξ)⁻¹`.
+    fn left_jacobian_inverse(xi: &Vector6<f64>) -> Option<Matrix6<f64>> {
+        Self::right_jacobian_inverse(&(-xi))
+    }
+}
+
+/// Rotation angle (rad) up to which `J_r⁻¹` is evaluated by its series.
+const JACOBIAN_SERIES_ANGLE: f64 = 0.3;
+
+/// The SE(3) `ad(ξ)` in `[ρ, ω]` order, `d/du Ad(Exp(u·ξ))` at `u = 0`: `[[ω^, ρ^], [0, ω^]]`.
+fn ad(xi: &Vector6<f64>) -> Matrix6<f64> {
+    let wx = so3::hat(&xi.fixed_rows::<3>(3).into_owned());
+    let mut m = Matrix6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&wx);
+    m.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&so3::hat(&xi.fixed_rows::<3>(0).into_owned()));
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&wx);
+    m
+}
+
+#[cfg(test)]
+mod jacobian_tests {
+    use super::*;
+
+    /// `ad` is the derivative of the closed-form adjoint (central differences of `Ad(Exp(uξ))`),
+    /// and the series `J_r⁻¹` agrees with the inverse of the quadrature `J_r` (an independent
+    /// evaluation) to rounding up to the switch angle, with large translations.
+    #[test]
+    fn series_inverse_matches_quadrature_and_ad_is_the_adjoints_derivative() {
+        let x = Vector6::new(0.7, -1.2, 2.0, 0.3, -0.1, 0.2);
+        let h = 1e-6;
+        let num = (SE3::exp(&(x * h)).adjoint() - SE3::exp(&(x * -h)).adjoint()) / (2.0 * h);
+        assert!((num - ad(&x)).norm() < 1e-8, "{}", (num - ad(&x)).norm());
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        for &(t, rho) in &[
+            (0.0, 1.0),
+            (1e-7, 1.0),
+            (1e-3, 1e3),
+            (0.1, 10.0),
+            (0.299, 1e2),
+        ] {
+            let w = axis * t;
+            let x = Vector6::new(0.4 * rho, -0.2 * rho, 0.9 * rho, w.x, w.y, w.z);
+            let series = <SE3 as LieGroup<6>>::right_jacobian_inverse(&x).unwrap();
+            let quad = <SE3 as LieGroup<6>>::right_jacobian(&x)
+                .try_inverse()
+                .unwrap();
+            let err = (series - quad).norm() / quad.norm();
+            assert!(err < 1e-13, "θ={t} |ρ|~{rho}: rel err {err:e}");
+        }
+    }
 }

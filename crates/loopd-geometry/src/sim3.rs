@@ -270,14 +270,7 @@ pub(crate) fn right_jacobian_inverse_series(xi: &Vector7) -> Option<Matrix7> {
     if theta2 + xi[6] * xi[6] > JACOBIAN_SERIES_RADIUS * JACOBIAN_SERIES_RADIUS {
         return None;
     }
-    let a = ad(xi);
-    let a2 = a * a;
-    // Horner in ad²: ad²·(1/12 + ad²·(−1/720 + ad²·(1/30240 + ad²·(−1/1209600 + ad²/47900160)))).
-    let mut p = a2 * (1.0 / 47_900_160.0) + Matrix7::identity() * (-1.0 / 1_209_600.0);
-    p = a2 * p + Matrix7::identity() * (1.0 / 30_240.0);
-    p = a2 * p + Matrix7::identity() * (-1.0 / 720.0);
-    p = a2 * p + Matrix7::identity() * (1.0 / 12.0);
-    Some(Matrix7::identity() + a * 0.5 + a2 * p)
+    Some(crate::lie::bernoulli_series(&ad(xi)))
 }
 
 #[cfg(test)]

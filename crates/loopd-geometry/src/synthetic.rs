@@ -12,7 +12,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::pose_graph::{Edge, EdgeKind};
+use nalgebra::SVector;
+
+use crate::lie::LieGroup;
+use crate::pose_graph::{Edge, EdgeKind, RelativeEdge};
 use crate::sim3::{Matrix7, Sim3, Vector7};
 
 /// Scenario parameters.
@@ -186,4 +189,80 @@ pub fn max_difference(a: &[Sim3], b: &[Sim3]) -> f64 {
         .zip(b)
         .map(|(x, y)| (x.translation - y.translation).norm())
         .fold(0.0, f64::max)
+}
+
+/// Maximum position difference between two solutions in any group (m): `‖t_a − t_b‖` of the
+/// homogeneous matrices' translation columns.
+pub fn max_position_difference<G: LieGroup<D>, const D: usize>(a: &[G], b: &[G]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let d = x.to_matrix().fixed_view::<3, 1>(0, 3) - y.to_matrix().fixed_view::<3, 1>(0, 3);
+            d.norm()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Replaces `fraction` of the loop edges (kind [`EdgeKind::Loop`]) by false loops, as the GNC
+/// and PCM evaluations corrupt the standard benchmarks: each chosen edge keeps its information
+/// matrix but joins two random nodes at least two apart with a random measurement `Exp(ξ)` — the
+/// translation part of ξ uniform in the cube `[−extent, extent]³`, rotation vector with a uniform direction and an angle
+/// uniform in `[0, π)`, and for Sim(3) a log-scale uniform in `[−0.3, 0.3]`. Returns the indices of
+/// the replaced edges, ascending. Deterministic in `seed`.
+pub fn corrupt_loops<G: LieGroup<D>, const D: usize>(
+    edges: &mut [RelativeEdge<G, D>],
+    n_nodes: usize,
+    fraction: f64,
+    extent: f64,
+    seed: u64,
+) -> Vec<usize> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut loops: Vec<usize> = (0..edges.len())
+        .filter(|&k| edges[k].kind == EdgeKind::Loop)
+        .collect();
+    let count = ((loops.len() as f64) * fraction).round() as usize;
+    // Partial Fisher–Yates: the first `count` of a random permutation.
+    for k in 0..count.min(loops.len()) {
+        let pick = rng.random_range(k..loops.len());
+        loops.swap(k, pick);
+    }
+    let mut chosen: Vec<usize> = loops.into_iter().take(count).collect();
+    chosen.sort_unstable();
+    if n_nodes < 3 {
+        return Vec::new();
+    }
+    for &k in &chosen {
+        let (i, j) = loop {
+            let i = rng.random_range(0..n_nodes);
+            let j = rng.random_range(0..n_nodes);
+            if i.abs_diff(j) >= 2 {
+                break (i, j);
+            }
+        };
+        let axis = loop {
+            let v = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            let n: f64 = v.norm();
+            if n > 1e-3 && n <= 1.0 {
+                break v / n;
+            }
+        };
+        let angle = rng.random_range(0.0..std::f64::consts::PI);
+        let mut xi = SVector::<f64, D>::zeros();
+        for r in 0..3 {
+            xi[r] = rng.random_range(-extent..extent);
+            xi[3 + r] = axis[r] * angle;
+        }
+        if D == 7 {
+            xi[6] = rng.random_range(-0.3..0.3);
+        }
+        let e = &mut edges[k];
+        e.i = i;
+        e.j = j;
+        e.i_from_j = G::exp(&xi);
+    }
+    chosen
 }

@@ -329,6 +329,17 @@ impl MapGraph {
         })
     }
 
+    /// `(session id, keyframe id)` of every node, in node order.
+    pub fn node_names(&self) -> Vec<(&str, u64)> {
+        self.order
+            .iter()
+            .flat_map(|&g| {
+                let c = &self.chains[g];
+                c.ids.iter().map(move |&k| (c.session.id.as_str(), k))
+            })
+            .collect()
+    }
+
     /// The solver settings of `cfg`: a Cauchy kernel on loop edges, the χ² gates.
     pub fn params(cfg: &OptimisationConfig) -> PoseGraphParams {
         PoseGraphParams {

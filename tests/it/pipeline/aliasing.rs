@@ -83,5 +83,78 @@ async fn aliasing_case(odometry_noise: Option<pb::OdometryNoise>) {
         worst < 0.05,
         "the trajectory moved {worst:.3} m from the (consistent) client poses"
     );
+    if odometry_noise.is_none() {
+        let in_graph = loops.iter().filter(|l| in_graph(l)).count();
+        exported_graph_matches_the_store(dir.path(), &session, n as usize, in_graph);
+    }
     server.shutdown().await;
+}
+
+/// `loopd graph export` writes the session's graph as the optimiser assembles it — a node per
+/// keyframe, an odometry edge per step, a loop edge per loop in the graph — and `loopd graph
+/// optimize` reads it back and lowers its error.
+fn exported_graph_matches_the_store(
+    data_dir: &std::path::Path,
+    session: &str,
+    keyframes: usize,
+    loops: usize,
+) {
+    use loopd_geometry::EdgeKind;
+    use loopd_geometry::g2o::{self, G2oGraph};
+    let out = data_dir.join("exported.g2o");
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_loopd"))
+            .args(args)
+            .output()
+            .expect("run loopd");
+        assert!(
+            o.status.success(),
+            "loopd {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let dir = data_dir.to_str().unwrap();
+    run(&[
+        "graph",
+        "export",
+        "--data-dir",
+        dir,
+        "--session",
+        session,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&out).unwrap();
+    let G2oGraph::Sim3(g) = g2o::parse(&text).expect("parse the export") else {
+        panic!("a Sim(3) graph");
+    };
+    assert_eq!(g.poses.len(), keyframes);
+    let count = |k: EdgeKind| g.edges.iter().filter(|e| e.kind == k).count();
+    assert_eq!(count(EdgeKind::Odometry), keyframes - 1);
+    assert_eq!(count(EdgeKind::Loop), loops);
+    assert!(text.contains(&format!("# node 0 session {session} keyframe ")));
+    let solved = data_dir.join("solved.g2o");
+    let json = run(&[
+        "graph",
+        "optimize",
+        out.to_str().unwrap(),
+        "--robust",
+        "cauchy",
+        "--json",
+        "--out",
+        solved.to_str().unwrap(),
+    ]);
+    let summary: serde_json::Value = serde_json::from_str(json.trim()).expect("one JSON line");
+    assert_eq!(summary["nodes"], keyframes);
+    assert_eq!(summary["loops"], loops);
+    assert!(summary["final_error"].as_f64().unwrap() <= summary["initial_error"].as_f64().unwrap());
+    let G2oGraph::Sim3(back) = g2o::parse(&std::fs::read_to_string(&solved).unwrap()).unwrap()
+    else {
+        panic!("a Sim(3) graph");
+    };
+    assert_eq!(
+        (back.poses.len(), back.edges.len()),
+        (g.poses.len(), g.edges.len())
+    );
 }

@@ -1,7 +1,9 @@
-//! Sim(3) pose-graph optimisation.
+//! Pose-graph optimisation over Sim(3) (monocular maps, the server's graphs) or SE(3) (metric
+//! front ends, the standard g2o benchmarks; see [`crate::g2o`]).
 //!
-//! Nodes are keyframe poses `world_from_kf` (Sim(3)); edges are relative measurements
-//! `z = i_from_j` with a 7×7 information matrix Ω (in the `[ρ, ω, σ]` tangent order). The
+//! Nodes are keyframe poses `world_from_kf`; edges are relative measurements `z = i_from_j` with
+//! a D×D information matrix Ω in the group's tangent order (`[ρ, ω, σ]` for Sim(3), `[ρ, ω]` for
+//! SE(3)). The
 //! residual of an edge is `r = Log(z⁻¹·T_i⁻¹·T_j)` (see [`crate::relative_residual`]); the cost is
 //! `Σ_odometry rᵀΩr + Σ_loops ρ(rᵀΩr)` with a robust kernel ρ on loop edges only.
 //!
@@ -27,6 +29,8 @@ mod solver;
 use nalgebra::SMatrix;
 
 use crate::error::GeometryError;
+use crate::lie::LieGroup;
+use crate::se3::SE3;
 use crate::sim3::{Matrix7, Sim3};
 
 pub use robust::{LoopStatus, RobustKernel};
@@ -40,20 +44,26 @@ pub enum EdgeKind {
     Loop,
 }
 
-/// A relative Sim(3) measurement between nodes `i` and `j`.
+/// A relative measurement between nodes `i` and `j` in the group `G` of dimension `D`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Edge {
+pub struct RelativeEdge<G, const D: usize> {
     /// Index of node i.
     pub i: usize,
     /// Index of node j.
     pub j: usize,
     /// Measured `i_from_j`.
-    pub i_from_j: Sim3,
+    pub i_from_j: G,
     /// Information matrix (inverse covariance) of the residual, symmetric positive definite.
-    pub information: Matrix7,
+    pub information: SMatrix<f64, D, D>,
     /// Odometry or loop.
     pub kind: EdgeKind,
 }
+
+/// A relative Sim(3) measurement (the server's graphs).
+pub type Edge = RelativeEdge<Sim3, 7>;
+
+/// A relative SE(3) measurement (metric graphs, g2o's `EDGE_SE3:QUAT`).
+pub type Se3Edge = RelativeEdge<SE3, 6>;
 
 /// Optimiser settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -87,6 +97,68 @@ impl Default for PoseGraphParams {
     }
 }
 
+impl PoseGraphParams {
+    /// Plain least squares as GTSAM's and g2o's Levenberg–Marquardt run it on the standard
+    /// benchmarks: no kernel and no gates, at most 100 iterations (GTSAM's cap), initial
+    /// damping λ = 1e-8. Marquardt's `(1 + λ)·H_kk` damping slows ill-conditioned graphs even at
+    /// small λ: on parking-garage λ₀ = 1e-4 needs 16 iterations, 1e-8 needs 8, 1e-14 (Gauss–Newton)
+    /// 5; on torus3D, whose large first steps need damping, 1e-8 is as good as any
+    /// (`benches/g2o.rs`, docs/bench/pgo-g2o.md).
+    pub fn least_squares() -> Self {
+        Self {
+            max_iterations: 100,
+            initial_lambda: 1e-8,
+            kernel: None,
+            rejection_chi2: None,
+            odometry_gate_chi2: None,
+            ..Self::default()
+        }
+    }
+}
+
+/// How loop edges are made robust against false loops, as `loopd graph optimize --robust` names
+/// it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Robustness {
+    /// Plain least squares ([`PoseGraphParams::least_squares`]).
+    None,
+    /// The server's treatment: loops inconsistent with the odometry chain between their nodes
+    /// refused first ([`consistency`], gate [`chi2_999`]), then the annealed Cauchy kernel of
+    /// [`PoseGraphParams::default`] and the χ² gate [`chi2_999`] that rejects loops.
+    Cauchy,
+    /// Graduated non-convexity on truncated least squares with threshold `√chi2_999(D)`
+    /// ([`RobustKernel::TruncatedLeastSquares`]).
+    Gnc,
+    /// The odometry consistency gate of `Cauchy`, then GNC on the loops it lets through.
+    GatedGnc,
+}
+
+/// The 99.9 % quantile of χ²(D) for a D-dimensional residual: 22.458 (SE(3), D = 6) and 24.322
+/// (Sim(3), D = 7).
+pub fn chi2_999(dim: usize) -> f64 {
+    if dim == 6 { 22.458 } else { 24.322 }
+}
+
+impl PoseGraphParams {
+    /// [`PoseGraphParams::least_squares`] with the loop treatment `r` for D-dimensional residuals.
+    pub fn with_robustness(r: Robustness, dim: usize) -> Self {
+        let gate = chi2_999(dim);
+        let tls = Some(RobustKernel::TruncatedLeastSquares { scale: gate.sqrt() });
+        let (kernel, rejection_chi2, odometry_gate_chi2) = match r {
+            Robustness::None => (None, None, None),
+            Robustness::Cauchy => (Self::default().kernel, Some(gate), Some(gate)),
+            Robustness::Gnc => (tls, None, None),
+            Robustness::GatedGnc => (tls, None, Some(gate)),
+        };
+        Self {
+            kernel,
+            rejection_chi2,
+            odometry_gate_chi2,
+            ..Self::least_squares()
+        }
+    }
+}
+
 /// Outcome of one loop edge.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopReport {
@@ -106,12 +178,12 @@ pub struct LoopReport {
 
 /// Optimisation result.
 #[derive(Clone, Debug, PartialEq)]
-pub struct PoseGraphResult {
+pub struct PoseGraphResult<G = Sim3> {
     /// Optimised `world_from_kf` poses (node 0 unchanged).
-    pub poses: Vec<Sim3>,
+    pub poses: Vec<G>,
     /// Total LM iterations over all solves.
     pub iterations: usize,
-    /// Robust cost of the initial poses.
+    /// Robust cost `Σ ρ(rᵀΩr)` of the initial poses (without GTSAM's and g2o's ½).
     pub initial_cost: f64,
     /// Robust cost at the end (rejected loops excluded).
     pub final_cost: f64,
@@ -119,18 +191,25 @@ pub struct PoseGraphResult {
     pub loops: Vec<LoopReport>,
 }
 
-/// Optimises the pose graph. `poses` are the initial `world_from_kf`; node 0 stays fixed.
+/// Optimises the pose graph (Sim(3) or SE(3)). `poses` are the initial `world_from_kf`; node 0
+/// stays fixed.
 ///
 /// # Errors
 /// Edges that name a missing node or a self-loop, information matrices that are not SPD,
 /// non-finite input, or a failed factorisation.
-pub fn optimize(
-    poses: &[Sim3],
-    edges: &[Edge],
+pub fn optimize<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     params: &PoseGraphParams,
-) -> Result<PoseGraphResult, GeometryError> {
+) -> Result<PoseGraphResult<G>, GeometryError> {
     validate(poses, edges)?;
     robust::optimize_robust(poses, edges, params)
+}
+
+/// `½ Σ rᵀΩr` over all edges at `poses`: the error GTSAM's `NonlinearFactorGraph::error` and g2o
+/// report (plain least squares, no kernel), for comparisons with them.
+pub fn half_chi2<G: LieGroup<D>, const D: usize>(poses: &[G], edges: &[RelativeEdge<G, D>]) -> f64 {
+    0.5 * solver::chi2_all(poses, edges).iter().sum::<f64>()
 }
 
 /// Marginal covariances of `nodes` at `poses` (typically an optimum from [`optimize`]): the
@@ -154,7 +233,7 @@ pub fn marginal_covariances(
             reason: format!("node {k} of a graph with {} nodes", poses.len()),
         });
     }
-    let mut pat = solver::Pattern::new(poses.len(), edges)?;
+    let mut pat = solver::Pattern::new(7, poses.len(), &pairs(edges))?;
     let weights = vec![1.0; edges.len()];
     solver::marginal_covariances(
         &mut pat,
@@ -194,12 +273,23 @@ fn jr_inverse_quadrature(r: &crate::sim3::Vector7) -> Option<Matrix7> {
     <Sim3 as crate::lie::LieGroup<7>>::right_jacobian(r).try_inverse()
 }
 
-fn validate(poses: &[Sim3], edges: &[Edge]) -> Result<(), GeometryError> {
+/// The node pairs `(i, j)` of the edges, which is all the sparsity pattern needs.
+pub(crate) fn pairs<G, const D: usize>(edges: &[RelativeEdge<G, D>]) -> Vec<(usize, usize)> {
+    edges.iter().map(|e| (e.i, e.j)).collect()
+}
+
+fn validate<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
+) -> Result<(), GeometryError> {
     for p in poses {
-        if !(p.scale.is_finite() && p.scale > 0.0) {
-            return Err(GeometryError::InvalidScale(p.scale));
+        let m = p.to_matrix();
+        // The linear part is s·R: a positive determinant s³ (Sim(3)) or 1 (SE(3)).
+        let det = m.fixed_view::<3, 3>(0, 0).determinant();
+        if !(det.is_finite() && det > 0.0) {
+            return Err(GeometryError::InvalidScale(det.cbrt()));
         }
-        if !p.translation.iter().all(|v| v.is_finite()) {
+        if !m.iter().all(|v| v.is_finite()) {
             return Err(GeometryError::NonFinite("pose translation"));
         }
     }
@@ -220,7 +310,7 @@ fn validate(poses: &[Sim3], edges: &[Edge]) -> Result<(), GeometryError> {
                 reason: format!("edge {k} connects node {} to itself", e.i),
             });
         }
-        let om: SMatrix<f64, 7, 7> = e.information;
+        let om: SMatrix<f64, D, D> = e.information;
         if (om - om.transpose()).norm() > 1e-9 * om.norm() || om.cholesky().is_none() {
             return Err(GeometryError::BadInformation(k));
         }

@@ -2,7 +2,9 @@
 //!
 //! Kernels act on the squared Mahalanobis norm `s = rᵀΩr`:
 //! - Cauchy, scale c: `ρ(s) = c²·ln(1 + s/c²)`, weight `ρ'(s) = 1/(1 + s/c²)`;
-//! - Huber, scale c: `ρ(s) = s` for `s ≤ c²`, else `2c√s − c²`; weight `min(1, c/√s)`.
+//! - Huber, scale c: `ρ(s) = s` for `s ≤ c²`, else `2c√s − c²`; weight `min(1, c/√s)`;
+//! - truncated least squares (TLS), threshold c: `ρ(s) = min(s, c²)`, weight 1 or 0, minimised
+//!   by graduated non-convexity ([`gnc_weight`]) instead of the annealing below.
 //!
 //! Solving is iteratively re-weighted least squares: weights from the current χ², then an LM
 //! solve with those weights. The kernel scale starts at `max(c, √(max initial loop χ²))` (every
@@ -17,10 +19,9 @@
 //! before all of this.
 
 use super::solver::{self, JrInverse, LmSettings, Pattern};
-use super::{Edge, EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult};
+use super::{EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult, RelativeEdge};
 use crate::error::GeometryError;
 use crate::lie::LieGroup;
-use crate::sim3::Sim3;
 
 /// Robust kernel on loop-edge χ².
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -33,6 +34,13 @@ pub enum RobustKernel {
     /// Huber kernel with threshold `c` on the Mahalanobis norm.
     Huber {
         /// Scale c.
+        scale: f64,
+    },
+    /// Truncated least squares with threshold `c` on the Mahalanobis norm (a loop with
+    /// `χ² > c²` costs `c²` whatever its error), solved by graduated non-convexity (GNC-TLS,
+    /// Yang, Antonante, Tzoumas & Carlone, RA-L 2020): no χ² gate is needed after it.
+    TruncatedLeastSquares {
+        /// Threshold c (e.g. `√χ²₀.₉₉₉(D)`).
         scale: f64,
     },
 }
@@ -51,7 +59,9 @@ pub enum LoopStatus {
 impl RobustKernel {
     fn scale(&self) -> f64 {
         match *self {
-            Self::Cauchy { scale } | Self::Huber { scale } => scale,
+            Self::Cauchy { scale }
+            | Self::Huber { scale }
+            | Self::TruncatedLeastSquares { scale } => scale,
         }
     }
 
@@ -59,6 +69,7 @@ impl RobustKernel {
         match *self {
             Self::Cauchy { .. } => Self::Cauchy { scale: c },
             Self::Huber { .. } => Self::Huber { scale: c },
+            Self::TruncatedLeastSquares { .. } => Self::TruncatedLeastSquares { scale: c },
         }
     }
 
@@ -73,6 +84,7 @@ impl RobustKernel {
                     scale / chi2.sqrt()
                 }
             }
+            Self::TruncatedLeastSquares { scale } => f64::from(u8::from(chi2 <= scale * scale)),
         }
     }
 
@@ -87,11 +99,39 @@ impl RobustKernel {
                     2.0 * scale * chi2.sqrt() - scale * scale
                 }
             }
+            Self::TruncatedLeastSquares { scale } => chi2.min(scale * scale),
         }
     }
 }
 
-fn robust_cost(edges: &[Edge], chi2: &[f64], kernel: Option<RobustKernel>, active: &[bool]) -> f64 {
+/// The GNC weight of a residual with `χ² = s` for the TLS threshold `c²` at continuation
+/// parameter μ (Yang et al. 2020, eq. 14): the minimiser over `w ∈ [0, 1]` of the surrogate
+/// `w·s + μ(1 − w)c²/(μ + w)`,
+/// `w = 1` for `s ≤ μ/(μ+1)·c²`, `w = 0` for `s ≥ (μ+1)/μ·c²`, else `w = c·√(μ(μ+1)/s) − μ`.
+/// As μ → 0 the surrogate is convex (every weight near 1 for `s` ≲ `c²/μ`); as μ → ∞ it is
+/// TLS itself.
+pub fn gnc_weight(s: f64, c2: f64, mu: f64) -> f64 {
+    if s <= mu / (mu + 1.0) * c2 {
+        1.0
+    } else if s >= (mu + 1.0) / mu * c2 {
+        0.0
+    } else {
+        ((c2 * mu * (mu + 1.0) / s).sqrt() - mu).clamp(0.0, 1.0)
+    }
+}
+
+/// Factor of μ per GNC step (the paper's 1.4).
+const GNC_FACTOR: f64 = 1.4;
+
+/// GNC stops when `Σ w(1 − w)` over the loops is below this (the weights are binary).
+const GNC_BINARY_TOLERANCE: f64 = 1e-6;
+
+fn robust_cost<G, const D: usize>(
+    edges: &[RelativeEdge<G, D>],
+    chi2: &[f64],
+    kernel: Option<RobustKernel>,
+    active: &[bool],
+) -> f64 {
     edges
         .iter()
         .zip(chi2)
@@ -104,8 +144,8 @@ fn robust_cost(edges: &[Edge], chi2: &[f64], kernel: Option<RobustKernel>, activ
         .sum()
 }
 
-fn weights_for(
-    edges: &[Edge],
+fn weights_for<G, const D: usize>(
+    edges: &[RelativeEdge<G, D>],
     chi2: &[f64],
     kernel: Option<RobustKernel>,
     active: &[bool],
@@ -149,20 +189,20 @@ pub(super) const REFERENCE_SCHEDULE: Schedule = Schedule {
     stage_iterations: usize::MAX,
 };
 
-struct Run<'a> {
-    edges: &'a [Edge],
+struct Run<'a, G, const D: usize> {
+    edges: &'a [RelativeEdge<G, D>],
     /// Pattern and symbolic factorisation, shared by every solve.
     pattern: Pattern,
-    lm: LmSettings,
+    lm: LmSettings<D>,
     iterations: usize,
 }
 
-impl Run<'_> {
-    fn lm(&mut self, x: &[Sim3], w: &[f64]) -> Result<Vec<Sim3>, GeometryError> {
+impl<G: LieGroup<D>, const D: usize> Run<'_, G, D> {
+    fn lm(&mut self, x: &[G], w: &[f64]) -> Result<Vec<G>, GeometryError> {
         self.lm_capped(x, w, usize::MAX)
     }
 
-    fn lm_capped(&mut self, x: &[Sim3], w: &[f64], cap: usize) -> Result<Vec<Sim3>, GeometryError> {
+    fn lm_capped(&mut self, x: &[G], w: &[f64], cap: usize) -> Result<Vec<G>, GeometryError> {
         let lm = LmSettings {
             max_iterations: self.lm.max_iterations.min(cap),
             ..self.lm
@@ -172,13 +212,56 @@ impl Run<'_> {
         Ok(x)
     }
 
+    /// GNC-TLS from `x`: a plain least-squares solve, then weighted solves (each capped at the
+    /// schedule's stage iterations) while μ grows from `c²/(2·max χ² − c²)` by
+    /// [`GNC_FACTOR`] until the loop weights are binary; loops ending with weight < ½ are
+    /// deactivated, and the inliers are solved once more to convergence.
+    fn gnc(
+        &mut self,
+        mut x: Vec<G>,
+        c2: f64,
+        active: &mut [bool],
+        stage_iterations: usize,
+    ) -> Result<Vec<G>, GeometryError> {
+        let edges = self.edges;
+        let loops: Vec<usize> = (0..edges.len())
+            .filter(|&k| edges[k].kind == EdgeKind::Loop && active[k])
+            .collect();
+        let mut w = weights_for(edges, &solver::chi2_all(&x, edges), None, active);
+        x = self.lm(&x, &w)?;
+        let chi2 = solver::chi2_all(&x, edges);
+        let max_loop = loops.iter().map(|&k| chi2[k]).fold(0.0, f64::max);
+        if max_loop > c2 {
+            let mut mu = c2 / (2.0 * max_loop - c2);
+            for _ in 0..200 {
+                let chi2 = solver::chi2_all(&x, edges);
+                for &k in &loops {
+                    w[k] = gnc_weight(chi2[k], c2, mu);
+                }
+                x = self.lm_capped(&x, &w, stage_iterations)?;
+                let spread: f64 = loops.iter().map(|&k| w[k] * (1.0 - w[k])).sum();
+                if spread < GNC_BINARY_TOLERANCE {
+                    break;
+                }
+                mu *= GNC_FACTOR;
+            }
+            for &k in &loops {
+                if w[k] < 0.5 {
+                    active[k] = false;
+                }
+            }
+        }
+        let w = weights_for(edges, &solver::chi2_all(&x, edges), None, active);
+        self.lm(&x, &w)
+    }
+
     /// Re-weight at a fixed kernel until the weights change by less than 1e-3 (≤ 10 rounds).
     fn irls(
         &mut self,
-        mut x: Vec<Sim3>,
+        mut x: Vec<G>,
         k: Option<RobustKernel>,
         active: &[bool],
-    ) -> Result<Vec<Sim3>, GeometryError> {
+    ) -> Result<Vec<G>, GeometryError> {
         let mut w = weights_for(self.edges, &solver::chi2_all(&x, self.edges), k, active);
         for _ in 0..10 {
             x = self.lm(&x, &w)?;
@@ -197,29 +280,23 @@ impl Run<'_> {
     }
 }
 
-pub(super) fn optimize_robust(
-    poses: &[Sim3],
-    edges: &[Edge],
+pub(super) fn optimize_robust<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     params: &PoseGraphParams,
-) -> Result<PoseGraphResult, GeometryError> {
-    optimize_robust_with(
-        poses,
-        edges,
-        params,
-        <Sim3 as LieGroup<7>>::right_jacobian_inverse,
-        &SCHEDULE,
-    )
+) -> Result<PoseGraphResult<G>, GeometryError> {
+    optimize_robust_with(poses, edges, params, G::right_jacobian_inverse, &SCHEDULE)
 }
 
 /// [`optimize_robust`] with a given evaluation of `J_r⁻¹` and annealing schedule (tests compare
 /// the closed form with the quadrature reference, and schedules with each other).
-pub(super) fn optimize_robust_with(
-    poses: &[Sim3],
-    edges: &[Edge],
+pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     params: &PoseGraphParams,
-    jr_inverse: JrInverse,
+    jr_inverse: JrInverse<D>,
     schedule: &Schedule,
-) -> Result<PoseGraphResult, GeometryError> {
+) -> Result<PoseGraphResult<G>, GeometryError> {
     let innovations = match params.odometry_gate_chi2 {
         Some(_) => super::consistency::loop_innovations(poses, edges),
         None => vec![None; edges.len()],
@@ -232,7 +309,7 @@ pub(super) fn optimize_robust_with(
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
     let mut run = Run {
         edges,
-        pattern: Pattern::new(poses.len(), edges)?,
+        pattern: Pattern::new(D, poses.len(), &super::pairs(edges))?,
         lm: LmSettings {
             max_iterations: params.max_iterations,
             initial_lambda: params.initial_lambda,
@@ -241,40 +318,87 @@ pub(super) fn optimize_robust_with(
         },
         iterations: 0,
     };
-    let mut x = poses.to_vec();
-    if let Some(k) = params.kernel {
-        let c_final = k.scale();
-        let max_loop = edges
-            .iter()
-            .zip(&chi2_0)
-            .zip(&active)
-            .filter(|((e, _), a)| e.kind == EdgeKind::Loop && **a)
-            .map(|((_, c), _)| *c)
-            .fold(0.0, f64::max);
-        let mut c = c_final.max(max_loop.sqrt());
-        while c > c_final {
-            let chi2 = solver::chi2_all(&x, edges);
-            let w = weights_for(edges, &chi2, Some(k.with_scale(c)), &active);
-            x = run.lm_capped(&x, &w, schedule.stage_iterations)?;
-            c = (c * schedule.factor).max(c_final);
-        }
-    }
-    x = run.irls(x, params.kernel, &active)?;
-    if let Some(gate) = params.rejection_chi2 {
-        let chi2 = solver::chi2_all(&x, edges);
-        let mut any = false;
-        for ((e, c), a) in edges.iter().zip(&chi2).zip(active.iter_mut()) {
-            if e.kind == EdgeKind::Loop && *c > gate {
-                *a = false;
-                any = true;
+    let x = match params.kernel {
+        Some(RobustKernel::TruncatedLeastSquares { scale }) => run.gnc(
+            poses.to_vec(),
+            scale * scale,
+            &mut active,
+            schedule.stage_iterations,
+        )?,
+        _ => run.anneal_and_gate(poses.to_vec(), &chi2_0, params, &mut active, schedule)?,
+    };
+    Ok(report(
+        edges,
+        x,
+        run.iterations,
+        initial_cost,
+        params,
+        &active,
+        &innovations,
+    ))
+}
+
+impl<G: LieGroup<D>, const D: usize> Run<'_, G, D> {
+    /// The Cauchy (or Huber) path: anneal the kernel scale from `√(max initial loop χ²)` down
+    /// to its own (`chi2_0` at the initial poses), re-weight at it, then deactivate the loops
+    /// above the χ² gate and re-weight once more without them.
+    fn anneal_and_gate(
+        &mut self,
+        mut x: Vec<G>,
+        chi2_0: &[f64],
+        params: &PoseGraphParams,
+        active: &mut [bool],
+        schedule: &Schedule,
+    ) -> Result<Vec<G>, GeometryError> {
+        let edges = self.edges;
+        if let Some(k) = params.kernel {
+            let c_final = k.scale();
+            let max_loop = edges
+                .iter()
+                .zip(chi2_0)
+                .zip(active.iter())
+                .filter(|((e, _), a)| e.kind == EdgeKind::Loop && **a)
+                .map(|((_, c), _)| *c)
+                .fold(0.0, f64::max);
+            let mut c = c_final.max(max_loop.sqrt());
+            while c > c_final {
+                let chi2 = solver::chi2_all(&x, edges);
+                let w = weights_for(edges, &chi2, Some(k.with_scale(c)), active);
+                x = self.lm_capped(&x, &w, schedule.stage_iterations)?;
+                c = (c * schedule.factor).max(c_final);
             }
         }
-        if any {
-            x = run.irls(x, params.kernel, &active)?;
+        x = self.irls(x, params.kernel, active)?;
+        if let Some(gate) = params.rejection_chi2 {
+            let chi2 = solver::chi2_all(&x, edges);
+            let mut any = false;
+            for ((e, c), a) in edges.iter().zip(&chi2).zip(active.iter_mut()) {
+                if e.kind == EdgeKind::Loop && *c > gate {
+                    *a = false;
+                    any = true;
+                }
+            }
+            if any {
+                x = self.irls(x, params.kernel, active)?;
+            }
         }
+        Ok(x)
     }
+}
+
+/// The result: each loop's final χ², weight and status (rejected: deactivated by a gate or by
+/// GNC; down-weighted: final weight < ½).
+fn report<G: LieGroup<D>, const D: usize>(
+    edges: &[RelativeEdge<G, D>],
+    x: Vec<G>,
+    iterations: usize,
+    initial_cost: f64,
+    params: &PoseGraphParams,
+    active: &[bool],
+    innovations: &[Option<f64>],
+) -> PoseGraphResult<G> {
     let chi2 = solver::chi2_all(&x, edges);
-    let weights = weights_for(edges, &chi2, params.kernel, &active);
+    let weights = weights_for(edges, &chi2, params.kernel, active);
     let loops = edges
         .iter()
         .enumerate()
@@ -293,11 +417,11 @@ pub(super) fn optimize_robust_with(
             },
         })
         .collect();
-    Ok(PoseGraphResult {
+    PoseGraphResult {
+        final_cost: robust_cost(edges, &chi2, params.kernel, active),
         poses: x,
-        iterations: run.iterations,
+        iterations,
         initial_cost,
-        final_cost: robust_cost(edges, &chi2, params.kernel, &active),
         loops,
-    })
+    }
 }

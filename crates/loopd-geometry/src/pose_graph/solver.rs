@@ -1,4 +1,5 @@
-//! Weighted Levenberg–Marquardt on the Sim(3) pose graph with a sparse Cholesky solve (faer).
+//! Weighted Levenberg–Marquardt on a pose graph over a Lie group `G` of dimension `D` (Sim(3),
+//! D = 7, or SE(3), D = 6) with a sparse Cholesky solve (faer).
 //!
 //! For fixed edge weights `w_e` it minimises `Σ_e w_e·r_eᵀΩ_e r_e` over right perturbations of
 //! nodes 1..n (node 0 fixed). The normal equations `H·δ = −g` with
@@ -24,15 +25,20 @@ use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, Par, Side};
 
-use super::Edge;
+use nalgebra::{SMatrix, SVector};
+
+use super::RelativeEdge;
 use crate::error::GeometryError;
-use crate::sim3::{Matrix7, Sim3, Vector7};
+use crate::lie::LieGroup;
 
 /// Evaluates `J_r(r)⁻¹` of a residual; `None` where it is singular.
-pub(crate) type JrInverse = fn(&Vector7) -> Option<Matrix7>;
+pub(crate) type JrInverse<const D: usize> = fn(&SVector<f64, D>) -> Option<SMatrix<f64, D, D>>;
 
 /// Residual `Log(z⁻¹·T_i⁻¹·T_j)` without Jacobians.
-pub(crate) fn residual(poses: &[Sim3], e: &Edge) -> Vector7 {
+pub(crate) fn residual<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    e: &RelativeEdge<G, D>,
+) -> SVector<f64, D> {
     e.i_from_j
         .inverse()
         .compose(&poses[e.i].inverse().compose(&poses[e.j]))
@@ -40,7 +46,10 @@ pub(crate) fn residual(poses: &[Sim3], e: &Edge) -> Vector7 {
 }
 
 /// `rᵀΩr` of every edge.
-pub(crate) fn chi2_all(poses: &[Sim3], edges: &[Edge]) -> Vec<f64> {
+pub(crate) fn chi2_all<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
+) -> Vec<f64> {
     edges
         .iter()
         .map(|e| {
@@ -54,16 +63,18 @@ fn weighted_cost(chi2: &[f64], weights: &[f64]) -> f64 {
     chi2.iter().zip(weights).map(|(c, w)| c * w).sum()
 }
 
-/// Lower-triangle CSC pattern of `H` (7×7 blocks over the free nodes 1..n, renumbered by a
+/// Lower-triangle CSC pattern of `H` (D×D blocks over the free nodes 1..n, renumbered by a
 /// fill-reducing ordering), where each edge's off-diagonal block goes, and the symbolic
 /// Cholesky factorisation.
 ///
 /// The free nodes are put in approximate-minimum-degree order of the node graph once, so the
 /// matrix is assembled already permuted and the numeric factorisation needs no permutation pass.
-/// Column `7b + c` (block column `b` in that order) holds first the diagonal block's rows
-/// `7b + c .. 7b + 7`, then, for every block `h > b` joined to `b` by an edge (ascending), the 7
-/// rows `7h .. 7h + 7`.
+/// Column `Db + c` (block column `b` in that order) holds first the diagonal block's rows
+/// `Db + c .. Db + D`, then, for every block `h > b` joined to `b` by an edge (ascending), the D
+/// rows `Dh .. Dh + D`.
 pub(crate) struct Pattern {
+    /// Block size D.
+    d: usize,
     symbolic: SymbolicSparseColMat<usize>,
     llt: SymbolicCholesky<usize>,
     n_free: usize,
@@ -79,10 +90,10 @@ pub(crate) struct Pattern {
 }
 
 /// Approximate-minimum-degree order of the free nodes: `pos[b]` is the new index of node `b + 1`.
-fn block_order(n_free: usize, edges: &[Edge]) -> Result<Vec<usize>, GeometryError> {
+fn block_order(n_free: usize, pairs: &[(usize, usize)]) -> Result<Vec<usize>, GeometryError> {
     let mut adj: Vec<Vec<usize>> = vec![Vec::new(); n_free];
-    for e in edges {
-        if let Some((hi, lo)) = off_block(e) {
+    for &(i, j) in pairs {
+        if let Some((hi, lo)) = off_block(i, j) {
             adj[lo].push(hi);
         }
     }
@@ -113,19 +124,25 @@ fn block_order(n_free: usize, edges: &[Edge]) -> Result<Vec<usize>, GeometryErro
 }
 
 impl Pattern {
-    pub(crate) fn new(n_nodes: usize, edges: &[Edge]) -> Result<Self, GeometryError> {
+    /// The pattern of a graph of `n_nodes` nodes with D×D blocks and edges between the node
+    /// pairs `(i, j)`.
+    pub(crate) fn new(
+        d: usize,
+        n_nodes: usize,
+        pairs: &[(usize, usize)],
+    ) -> Result<Self, GeometryError> {
         let n_free = n_nodes.saturating_sub(1);
-        let dim = 7 * n_free;
-        let pos = block_order(n_free, edges)?;
+        let dim = d * n_free;
+        let pos = block_order(n_free, pairs)?;
         // Ordered block indices (hi, lo) of an edge's off-diagonal block, and whether i is hi.
-        let ordered = |e: &Edge| {
-            off_block(e).map(|_| {
-                let (a, b) = (pos[e.i - 1], pos[e.j - 1]);
+        let ordered = |&(i, j): &(usize, usize)| {
+            off_block(i, j).map(|_| {
+                let (a, b) = (pos[i - 1], pos[j - 1]);
                 if a > b { (a, b, true) } else { (b, a, false) }
             })
         };
         let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_free];
-        for e in edges {
+        for e in pairs {
             if let Some((hi, lo, _)) = ordered(e) {
                 below[lo].push(hi);
             }
@@ -134,7 +151,7 @@ impl Pattern {
             b.sort_unstable();
             b.dedup();
         }
-        let edge_block = edges
+        let edge_block = pairs
             .iter()
             .map(|e| {
                 ordered(e).map(|(hi, lo, i_is_hi)| {
@@ -143,15 +160,15 @@ impl Pattern {
                 })
             })
             .collect();
-        let nnz = n_free * DIAG_NNZ + 49 * below.iter().map(Vec::len).sum::<usize>();
+        let nnz = n_free * d * (d + 1) / 2 + d * d * below.iter().map(Vec::len).sum::<usize>();
         let mut col_ptr = Vec::with_capacity(dim + 1);
         let mut row_idx = Vec::with_capacity(nnz);
         col_ptr.push(0);
         for (b, hs) in below.iter().enumerate() {
-            for c in 0..7 {
-                row_idx.extend(7 * b + c..7 * b + 7);
+            for c in 0..d {
+                row_idx.extend(d * b + c..d * b + d);
                 for &h in hs {
-                    row_idx.extend(7 * h..7 * h + 7);
+                    row_idx.extend(d * h..d * h + d);
                 }
                 col_ptr.push(row_idx.len());
             }
@@ -169,16 +186,16 @@ impl Pattern {
         let mut up_idx = Vec::with_capacity(nnz);
         up_ptr.push(0);
         for (b, ls) in above.iter().enumerate() {
-            for c in 0..7 {
+            for c in 0..d {
                 for &l in ls {
-                    up_idx.extend(7 * l..7 * l + 7);
+                    up_idx.extend(d * l..d * l + d);
                 }
-                up_idx.extend(7 * b..=7 * b + c);
+                up_idx.extend(d * b..=d * b + c);
                 up_ptr.push(up_idx.len());
             }
         }
         let upper = SymbolicSparseColMat::new_checked(dim, dim, up_ptr, None, up_idx);
-        // 7×7 blocks make dense supernodes: the supernodal factorisation is several times faster
+        // 6×6 and 7×7 blocks make dense supernodes: the supernodal factorisation is several times faster
         // than faer's automatic (simplicial) choice on pose graphs.
         let params = CholeskySymbolicParams {
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
@@ -199,6 +216,7 @@ impl Pattern {
             .map_err(|e| GeometryError::Solver(format!("workspace: {e:?}")))?;
         let l_values = vec![0.0; llt.len_val()];
         Ok(Self {
+            d,
             symbolic,
             llt,
             n_free,
@@ -212,12 +230,13 @@ impl Pattern {
     /// Position in the value array of entry `(r, c)` of the diagonal block at ordered block
     /// index `b` (`r ≥ c`).
     fn diag_pos(&self, b: usize, r: usize, c: usize) -> usize {
-        self.symbolic.col_ptr()[7 * b + c] + (r - c)
+        self.symbolic.col_ptr()[self.d * b + c] + (r - c)
     }
 
     /// Position of entry `(r, c)` of the `k`-th off-diagonal block below block `lo`.
     fn off_pos(&self, lo: usize, k: usize, r: usize, c: usize) -> usize {
-        self.symbolic.col_ptr()[7 * lo + c] + (7 - c) + 7 * k + r
+        let d = self.d;
+        self.symbolic.col_ptr()[d * lo + c] + (d - c) + d * k + r
     }
 }
 
@@ -225,15 +244,13 @@ impl Pattern {
 /// on 3k-node graphs), and the result does not depend on the thread count.
 const PAR: Par = Par::Seq;
 
-/// Number of lower-triangle entries of one 7×7 diagonal block.
-const DIAG_NNZ: usize = 28;
-
-/// Free-node block indices `(hi, lo)` of an edge's off-diagonal block, if both nodes are free.
-fn off_block(e: &Edge) -> Option<(usize, usize)> {
-    if e.i == 0 || e.j == 0 {
+/// Free-node block indices `(hi, lo)` of the off-diagonal block of an edge between nodes `i` and
+/// `j`, if both nodes are free.
+fn off_block(i: usize, j: usize) -> Option<(usize, usize)> {
+    if i == 0 || j == 0 {
         return None;
     }
-    let (a, b) = (e.i - 1, e.j - 1);
+    let (a, b) = (i - 1, j - 1);
     Some(if a > b { (a, b) } else { (b, a) })
 }
 
@@ -244,25 +261,25 @@ struct System {
     grad: Vec<f64>,
 }
 
-fn add_diag(pat: &Pattern, h: &mut [f64], b: usize, blk: &Matrix7) {
-    for c in 0..7 {
+fn add_diag<const D: usize>(pat: &Pattern, h: &mut [f64], b: usize, blk: &SMatrix<f64, D, D>) {
+    for c in 0..D {
         let p0 = pat.diag_pos(b, c, c);
-        for r in c..7 {
+        for r in c..D {
             h[p0 + r - c] += blk[(r, c)];
         }
     }
 }
 
-fn linearize(
+fn linearize<G: LieGroup<D>, const D: usize>(
     pat: &Pattern,
-    poses: &[Sim3],
-    edges: &[Edge],
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     weights: &[f64],
-    jr_inverse: JrInverse,
+    jr_inverse: JrInverse<D>,
 ) -> Result<System, GeometryError> {
     let mut sys = System {
         h: vec![0.0; pat.symbolic.compute_nnz()],
-        grad: vec![0.0; 7 * pat.n_free],
+        grad: vec![0.0; D * pat.n_free],
     };
     for (k, (e, &w)) in edges.iter().zip(weights).enumerate() {
         if w == 0.0 {
@@ -279,7 +296,7 @@ fn linearize(
             let b = pat.pos[e.i - 1];
             add_diag(pat, &mut sys.h, b, &(ji_t_om * d_i));
             let g = ji_t_om * r;
-            for (s, v) in sys.grad[7 * b..7 * b + 7].iter_mut().zip(g.iter()) {
+            for (s, v) in sys.grad[D * b..D * b + D].iter_mut().zip(g.iter()) {
                 *s += v;
             }
         }
@@ -287,7 +304,7 @@ fn linearize(
             let b = pat.pos[e.j - 1];
             add_diag(pat, &mut sys.h, b, &(jj_t_om * d_j));
             let g = jj_t_om * r;
-            for (s, v) in sys.grad[7 * b..7 * b + 7].iter_mut().zip(g.iter()) {
+            for (s, v) in sys.grad[D * b..D * b + D].iter_mut().zip(g.iter()) {
                 *s += v;
             }
         }
@@ -298,9 +315,9 @@ fn linearize(
             } else {
                 jj_t_om * d_i
             };
-            for c in 0..7 {
+            for c in 0..D {
                 let p0 = pat.off_pos(lo, slot, 0, c);
-                for r in 0..7 {
+                for r in 0..D {
                     sys.h[p0 + r] += blk[(r, c)];
                 }
             }
@@ -341,12 +358,12 @@ fn factorize<'a>(
     .map_err(|e| GeometryError::Solver(format!("numeric Cholesky: {e:?}")))
 }
 
-fn solve_damped(
+fn solve_damped<const D: usize>(
     pat: &mut Pattern,
     sys: &System,
     vals: &mut Vec<f64>,
     lambda: f64,
-) -> Result<Vec<Vector7>, GeometryError> {
+) -> Result<Vec<SVector<f64, D>>, GeometryError> {
     let llt = factorize(
         &pat.llt,
         &mut pat.l_values,
@@ -356,50 +373,53 @@ fn solve_damped(
         vals,
         lambda,
     )?;
-    let mut rhs = Mat::<f64>::from_fn(7 * pat.n_free, 1, |i, _| -sys.grad[i]);
+    let mut rhs = Mat::<f64>::from_fn(D * pat.n_free, 1, |i, _| -sys.grad[i]);
     llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), PAR, MemStack::new(&mut pat.stack));
     Ok(pat
         .pos
         .iter()
-        .map(|&b| Vector7::from_fn(|r, _| rhs[(7 * b + r, 0)]))
+        .map(|&b| SVector::<f64, D>::from_fn(|r, _| rhs[(D * b + r, 0)]))
         .collect())
 }
 
 /// LM settings of one solve.
 #[derive(Clone, Copy)]
-pub(crate) struct LmSettings {
+pub(crate) struct LmSettings<const D: usize> {
     pub(crate) max_iterations: usize,
     pub(crate) initial_lambda: f64,
     pub(crate) relative_tolerance: f64,
-    pub(crate) jr_inverse: JrInverse,
+    pub(crate) jr_inverse: JrInverse<D>,
 }
 
 /// Runs LM with fixed weights from `poses`; returns the new poses and the iterations used.
 /// `pat` must have been built for these nodes and edges.
-pub(crate) fn solve(
+pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
     pat: &mut Pattern,
-    poses: &[Sim3],
-    edges: &[Edge],
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     weights: &[f64],
-    lm: &LmSettings,
-) -> Result<(Vec<Sim3>, usize), GeometryError> {
+    lm: &LmSettings<D>,
+) -> Result<(Vec<G>, usize), GeometryError> {
     let mut x = poses.to_vec();
     if x.len() < 2 {
         return Ok((x, 0));
     }
     let mut vals = Vec::new();
     let mut cost = weighted_cost(&chi2_all(&x, edges), weights);
+    // Below this the poses fit every weighted edge to rounding (e.g. odometry alone on its own
+    // chain): there is nothing to reduce, and each damped retry would only cost a factorisation.
+    let floor = 1e-15 * edges.len() as f64;
     let mut lambda = lm.initial_lambda;
     let mut it = 0;
-    while it < lm.max_iterations {
+    while it < lm.max_iterations && cost > floor {
         it += 1;
         let sys = linearize(pat, &x, edges, weights, lm.jr_inverse)?;
         let mut accepted = false;
         for _ in 0..20 {
-            let delta = solve_damped(pat, &sys, &mut vals, lambda)?;
+            let delta = solve_damped::<D>(pat, &sys, &mut vals, lambda)?;
             let mut cand = x.clone();
             for (k, d) in delta.iter().enumerate() {
-                cand[k + 1] = x[k + 1].compose(&Sim3::exp(d));
+                cand[k + 1] = x[k + 1].compose(&G::exp(d));
             }
             let new_cost = weighted_cost(&chi2_all(&cand, edges), weights);
             if new_cost.is_finite() && new_cost <= cost {
@@ -413,6 +433,12 @@ pub(crate) fn solve(
                 }
                 break;
             }
+            if new_cost.is_finite() && new_cost - cost <= lm.relative_tolerance * cost {
+                // Up by no more than the tolerance: the cost is at its minimum to rounding, and
+                // more damping would only spend factorisations proving it (measured: 1.2 s of a
+                // warm-started 10k-node update, `benches/pgo.rs`).
+                return Ok((x, it));
+            }
             lambda *= 4.0;
         }
         if !accepted {
@@ -425,16 +451,16 @@ pub(crate) fn solve(
 /// Gauss–Newton marginal covariances `Σ_k = (H⁻¹)_kk` of the right perturbations `δ_k`
 /// (`T_k = T̂_k·Exp(δ_k)`) of `nodes` at `poses`, with `H` the undamped normal matrix of `edges`
 /// at `weights` and node 0 fixed (its covariance is zero). Each block is read from the solution
-/// of `H·X = E_k` for the 7 unit columns `E_k` of node k, solved in batches of nodes.
-pub(crate) fn marginal_covariances(
+/// of `H·X = E_k` for the D unit columns `E_k` of node k, solved in batches of nodes.
+pub(crate) fn marginal_covariances<G: LieGroup<D>, const D: usize>(
     pat: &mut Pattern,
-    poses: &[Sim3],
-    edges: &[Edge],
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
     weights: &[f64],
     nodes: &[usize],
-    jr_inverse: JrInverse,
-) -> Result<Vec<Matrix7>, GeometryError> {
-    let mut out = vec![Matrix7::zeros(); nodes.len()];
+    jr_inverse: JrInverse<D>,
+) -> Result<Vec<SMatrix<f64, D, D>>, GeometryError> {
+    let mut out = vec![SMatrix::<f64, D, D>::zeros(); nodes.len()];
     let free: Vec<(usize, usize)> = nodes
         .iter()
         .enumerate()
@@ -445,7 +471,7 @@ pub(crate) fn marginal_covariances(
         return Ok(out);
     }
     let sys = linearize(pat, poses, edges, weights, jr_inverse)?;
-    let dim = 7 * pat.n_free;
+    let dim = D * pat.n_free;
     let mut vals = Vec::new();
     let llt = factorize(
         &pat.llt,
@@ -457,18 +483,18 @@ pub(crate) fn marginal_covariances(
         0.0,
     )?;
     const BATCH: usize = 16;
-    let mut scratch = MemBuffer::try_new(llt.solve_in_place_scratch::<f64>(7 * BATCH, PAR))
+    let mut scratch = MemBuffer::try_new(llt.solve_in_place_scratch::<f64>(D * BATCH, PAR))
         .map_err(|e| GeometryError::Solver(format!("workspace: {e:?}")))?;
     for chunk in free.chunks(BATCH) {
-        let mut rhs = Mat::<f64>::zeros(dim, 7 * chunk.len());
+        let mut rhs = Mat::<f64>::zeros(dim, D * chunk.len());
         for (c, &(_, b)) in chunk.iter().enumerate() {
-            for r in 0..7 {
-                rhs[(7 * b + r, 7 * c + r)] = 1.0;
+            for r in 0..D {
+                rhs[(D * b + r, D * c + r)] = 1.0;
             }
         }
         llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), PAR, MemStack::new(&mut scratch));
         for (c, &(slot, b)) in chunk.iter().enumerate() {
-            out[slot] = Matrix7::from_fn(|r, q| rhs[(7 * b + r, 7 * c + q)]);
+            out[slot] = SMatrix::<f64, D, D>::from_fn(|r, q| rhs[(D * b + r, D * c + q)]);
         }
     }
     Ok(out)

@@ -1,0 +1,4 @@
+//! Offline subcommands of the `loopd` binary that need the server's crate (its store and its
+//! graph assembly); the others live with the crates they drive (`loopd_features::cli`, ...).
+
+pub mod graph;
