@@ -86,7 +86,12 @@ pub(crate) fn map_graphs(
 /// Solves one component's graph and commits the new revisions; returns the sessions updated.
 fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
     let cfg = &ctx.config.optimisation;
-    let result = pose_graph::optimize(&graph.nodes, &graph.edges, &MapGraph::params(cfg))?;
+    let result = pose_graph::optimize_from(
+        &graph.nodes,
+        &graph.edges,
+        &MapGraph::params(cfg),
+        &graph.settled_outliers,
+    )?;
     let statuses = graph.statuses(&result, cfg);
     let revisions = graph.revisions(&result);
     // Fault injection for the crash tests: hold the result this long before committing, so a

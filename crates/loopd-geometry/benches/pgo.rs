@@ -7,14 +7,20 @@
 //! The `update_s` column is the incremental case of a map server: the graph is solved without its
 //! newest true loop (the one with the largest query node), then that loop arrives and the graph is
 //! solved again warm-started at the previous solution, as the server re-optimises from the latest
-//! revision; `update_s` / `update_its` are that second solve's time and iterations. (The
+//! revision, with the loops it rejected passed as settled (`optimize_from`); `update_s` /
+//! `update_its` are that second solve's time and iterations, `update_diff_m` its largest position
+//! difference to the cold solve of the whole graph and `same_status` whether every loop got the
+//! same status. (The
 //! server's odometry-consistency gate is off here: with this scenario's drift it refuses every
 //! loop.)
 
 use std::time::Instant;
 
-use loopd_geometry::pose_graph::{optimize, optimize_reference};
-use loopd_geometry::synthetic::{Scenario, generate, max_difference, position_error};
+use loopd_geometry::pose_graph::{optimize, optimize_from, optimize_reference};
+use loopd_geometry::synthetic::{
+    Scenario, generate, hold_out_newest_loop, max_difference, position_error,
+    rejected_with_held_out,
+};
 use loopd_geometry::{LoopStatus, PoseGraphParams};
 
 fn main() {
@@ -31,7 +37,7 @@ fn main() {
         }
     };
     println!(
-        "{:>8} {:>7} {:>6} {:>9} {:>6} {:>12} {:>12} {:>10} {:>9} {:>10}{}",
+        "{:>8} {:>7} {:>6} {:>9} {:>6} {:>12} {:>12} {:>10} {:>9} {:>10} {:>14} {:>12}{}",
         "nodes",
         "edges",
         "false",
@@ -42,6 +48,8 @@ fn main() {
         "flagged",
         "update_s",
         "update_its",
+        "update_diff_m",
+        "same_status",
         if reference {
             "   ref_time_s ref_iters  max_diff_m"
         } else {
@@ -72,9 +80,9 @@ fn main() {
             .iter()
             .filter(|l| l.status != LoopStatus::Accepted)
             .count();
-        let (update_s, update_its) = incremental_update(&p);
+        let (update_s, update_its, update_diff, same) = incremental_update(&p, &res);
         print!(
-            "{n:>8} {:>7} {:>6} {dt:>9.3} {:>6} {rmse0:>12.4} {rmse:>12.5} {flagged:>10} {update_s:>9.3} {update_its:>10}",
+            "{n:>8} {:>7} {:>6} {dt:>9.3} {:>6} {rmse0:>12.4} {rmse:>12.5} {flagged:>10} {update_s:>9.3} {update_its:>10} {update_diff:>14.2e} {same:>12}",
             p.edges.len(),
             p.false_loop_edges.len(),
             res.iterations
@@ -93,19 +101,23 @@ fn main() {
 
 /// Time and iterations of re-solving after the newest true loop arrives, warm-started at the
 /// solution without it.
-fn incremental_update(p: &loopd_geometry::synthetic::Problem) -> (f64, usize) {
-    use loopd_geometry::EdgeKind;
-    let newest = (0..p.edges.len())
-        .filter(|&k| p.edges[k].kind == EdgeKind::Loop && !p.false_loop_edges.contains(&k))
-        .max_by_key(|&k| p.edges[k].i.max(p.edges[k].j))
-        .expect("a true loop");
-    let without: Vec<_> = (0..p.edges.len())
-        .filter(|&k| k != newest)
-        .map(|k| p.edges[k])
-        .collect();
+fn incremental_update(
+    p: &loopd_geometry::synthetic::Problem,
+    cold: &loopd_geometry::PoseGraphResult,
+) -> (f64, usize, f64, bool) {
+    let (newest, without) = hold_out_newest_loop(p);
     let params = PoseGraphParams::default();
     let before = optimize(&p.initial, &without, &params).expect("pgo");
+    let settled = rejected_with_held_out(&before, newest);
     let t = Instant::now();
-    let after = optimize(&before.poses, &p.edges, &params).expect("pgo");
-    (t.elapsed().as_secs_f64(), after.iterations)
+    let after = optimize_from(&before.poses, &p.edges, &params, &settled).expect("pgo");
+    let dt = t.elapsed().as_secs_f64();
+    let statuses =
+        |r: &loopd_geometry::PoseGraphResult| r.loops.iter().map(|l| l.status).collect::<Vec<_>>();
+    (
+        dt,
+        after.iterations,
+        max_difference(&after.poses, &cold.poses),
+        statuses(&after) == statuses(cold),
+    )
 }

@@ -266,3 +266,32 @@ pub fn corrupt_loops<G: LieGroup<D>, const D: usize>(
     }
     chosen
 }
+
+/// The warm-update case of a map server: the index of the problem's newest true loop (the one
+/// with the largest node) and the problem's edges without it.
+pub fn hold_out_newest_loop(p: &Problem) -> (usize, Vec<Edge>) {
+    let newest = (0..p.edges.len())
+        .filter(|&k| p.edges[k].kind == EdgeKind::Loop && !p.false_loop_edges.contains(&k))
+        .max_by_key(|&k| p.edges[k].i.max(p.edges[k].j))
+        .expect("a true loop");
+    let mut without = p.edges.clone();
+    without.remove(newest);
+    (newest, without)
+}
+
+/// The loops `before` (a solve without edge `held_out`) rejected, as indices into the edge list
+/// with `held_out` back in place: the `settled_outliers` of `pose_graph::optimize_from`.
+pub fn rejected_with_held_out(before: &crate::PoseGraphResult, held_out: usize) -> Vec<usize> {
+    before
+        .loops
+        .iter()
+        .filter(|l| l.status == crate::LoopStatus::Rejected)
+        .map(|l| {
+            if l.edge >= held_out {
+                l.edge + 1
+            } else {
+                l.edge
+            }
+        })
+        .collect()
+}

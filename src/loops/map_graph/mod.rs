@@ -165,6 +165,10 @@ pub struct MapGraph {
     pub edges: Vec<Edge>,
     /// The loop id of each loop edge, in edge order.
     pub loop_ids: Vec<u64>,
+    /// Edge indices of the loops the previous optimisation rejected (stored as `outlier`): the
+    /// solve is warm-started at the latest revision, and these do not set where its annealing
+    /// starts ([`loopd_geometry::pose_graph::optimize_from`]).
+    pub settled_outliers: Vec<usize>,
     /// Sessions aligned for the first time by this graph.
     pub new_alignments: Vec<Alignment>,
 }
@@ -290,6 +294,7 @@ impl MapGraph {
             }
         }
         let mut loop_ids: Vec<u64> = Vec::new();
+        let mut settled_outliers = Vec::new();
         for l in loops {
             let Some(e) = endpoints(&chains, &index_of, l) else {
                 continue;
@@ -305,6 +310,9 @@ impl MapGraph {
             } else {
                 cfg.loop_sigma_triangulated
             };
+            if l.status == LoopStatus::Outlier {
+                settled_outliers.push(edges.len());
+            }
             edges.push(Edge {
                 i: om + e.match_node,
                 j: oq + e.query_node,
@@ -325,6 +333,7 @@ impl MapGraph {
             nodes,
             edges,
             loop_ids,
+            settled_outliers,
             new_alignments,
         })
     }

@@ -206,6 +206,32 @@ pub fn optimize<G: LieGroup<D>, const D: usize>(
     robust::optimize_robust(poses, edges, params)
 }
 
+/// [`optimize`] warm-started at a previous solution: `poses` are that solution (with any new
+/// nodes chained on), and `settled_outliers` the edge indices of the loops the previous solve
+/// rejected. Those loops stay in the graph and are judged again, but their χ² — large by
+/// construction — no longer sets the scale the Cauchy annealing starts from, so an update after
+/// one new loop anneals only as far as that loop needs, instead of replaying the whole schedule
+/// from the false loops' χ² (`benches/pgo.rs`, `update_s`).
+///
+/// # Errors
+/// As [`optimize`].
+pub fn optimize_from<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    edges: &[RelativeEdge<G, D>],
+    params: &PoseGraphParams,
+    settled_outliers: &[usize],
+) -> Result<PoseGraphResult<G>, GeometryError> {
+    validate(poses, edges)?;
+    robust::optimize_robust_with(
+        poses,
+        edges,
+        params,
+        G::right_jacobian_inverse,
+        &robust::SCHEDULE,
+        settled_outliers,
+    )
+}
+
 /// `½ Σ rᵀΩr` over all edges at `poses`: the error GTSAM's `NonlinearFactorGraph::error` and g2o
 /// report (plain least squares, no kernel), for comparisons with them.
 pub fn half_chi2<G: LieGroup<D>, const D: usize>(poses: &[G], edges: &[RelativeEdge<G, D>]) -> f64 {
@@ -265,6 +291,7 @@ pub fn optimize_reference(
         params,
         jr_inverse_quadrature,
         &robust::REFERENCE_SCHEDULE,
+        &[],
     )
 }
 
@@ -387,6 +414,7 @@ mod tests {
             &params,
             jr_inverse_quadrature,
             &REFERENCE_SCHEDULE,
+            &[],
         )
         .expect("reference");
         let fast = optimize_robust_with(
@@ -395,6 +423,7 @@ mod tests {
             &params,
             <Sim3 as LieGroup<7>>::right_jacobian_inverse,
             &REFERENCE_SCHEDULE,
+            &[],
         )
         .expect("closed form");
         let d = max_difference(&fast.poses, &reference.poses);
@@ -408,6 +437,30 @@ mod tests {
         assert!(d < 1e-6 && ds < 1e-6, "Δt {d:e}, Δσ {ds:e}");
         let statuses = |r: &PoseGraphResult| r.loops.iter().map(|l| l.status).collect::<Vec<_>>();
         assert_eq!(statuses(&fast), statuses(&reference));
+    }
+
+    /// An update warm-started at the previous solution, with the loops it rejected passed as
+    /// settled, lands on the cold solve of the whole graph (same poses to 1e-6 m, same loop
+    /// decisions) in a fraction of its iterations.
+    #[test]
+    fn warm_update_with_settled_outliers_reproduces_the_cold_solve() {
+        let p = problem();
+        let params = PoseGraphParams::default();
+        let cold = optimize(&p.initial, &p.edges, &params).expect("cold");
+        let (newest, without) = crate::synthetic::hold_out_newest_loop(&p);
+        let before = optimize(&p.initial, &without, &params).expect("before");
+        let settled = crate::synthetic::rejected_with_held_out(&before, newest);
+        assert!(!settled.is_empty(), "the false loops were rejected");
+        let warm = optimize_from(&before.poses, &p.edges, &params, &settled).expect("warm");
+        let d = max_difference(&warm.poses, &cold.poses);
+        println!(
+            "warm {} vs cold {} iterations, {d:e} m",
+            warm.iterations, cold.iterations
+        );
+        assert!(d < 1e-6, "Δt {d:e}");
+        let statuses = |r: &PoseGraphResult| r.loops.iter().map(|l| l.status).collect::<Vec<_>>();
+        assert_eq!(statuses(&warm), statuses(&cold));
+        assert!(3 * warm.iterations < cold.iterations);
     }
 
     /// `optimize` (closed form, shortened annealing) lands on the reference optimum with the

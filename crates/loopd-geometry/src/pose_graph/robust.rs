@@ -285,7 +285,14 @@ pub(super) fn optimize_robust<G: LieGroup<D>, const D: usize>(
     edges: &[RelativeEdge<G, D>],
     params: &PoseGraphParams,
 ) -> Result<PoseGraphResult<G>, GeometryError> {
-    optimize_robust_with(poses, edges, params, G::right_jacobian_inverse, &SCHEDULE)
+    optimize_robust_with(
+        poses,
+        edges,
+        params,
+        G::right_jacobian_inverse,
+        &SCHEDULE,
+        &[],
+    )
 }
 
 /// [`optimize_robust`] with a given evaluation of `J_r⁻¹` and annealing schedule (tests compare
@@ -296,6 +303,7 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
     params: &PoseGraphParams,
     jr_inverse: JrInverse<D>,
     schedule: &Schedule,
+    settled_outliers: &[usize],
 ) -> Result<PoseGraphResult<G>, GeometryError> {
     let innovations = match params.odometry_gate_chi2 {
         Some(_) => super::consistency::loop_innovations(poses, edges),
@@ -325,7 +333,17 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
             &mut active,
             schedule.stage_iterations,
         )?,
-        _ => run.anneal_and_gate(poses.to_vec(), &chi2_0, params, &mut active, schedule)?,
+        _ => {
+            // A loop rejected by the previous solve does not set where the annealing starts (see
+            // `super::optimize_from`).
+            let mut chi2_start = chi2_0.clone();
+            for &k in settled_outliers {
+                if let Some(c) = chi2_start.get_mut(k) {
+                    *c = 0.0;
+                }
+            }
+            run.anneal_and_gate(poses.to_vec(), &chi2_start, params, &mut active, schedule)?
+        }
     };
     Ok(report(
         edges,
@@ -339,8 +357,8 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
 }
 
 impl<G: LieGroup<D>, const D: usize> Run<'_, G, D> {
-    /// The Cauchy (or Huber) path: anneal the kernel scale from `√(max initial loop χ²)` down
-    /// to its own (`chi2_0` at the initial poses), re-weight at it, then deactivate the loops
+    /// The Cauchy (or Huber) path: anneal the kernel scale from `√(max χ²)` of the loops in
+    /// `chi2_0` (their χ² at the initial poses, 0 for those that may not set it) down to its own, re-weight at it, then deactivate the loops
     /// above the χ² gate and re-weight once more without them.
     fn anneal_and_gate(
         &mut self,
