@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context as _, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use loopd_geometry::g2o::{self, G2oGraph, G2oPoses, Graph};
+use loopd_geometry::g2o::{self, G2oGraph, Graph};
 use loopd_geometry::pose_graph::{self, Robustness, half_chi2};
 use loopd_geometry::{
     EdgeKind, LieGroup, LoopStatus, PoseGraphParams, PoseGraphResult, RelativeEdge, SE3,
@@ -113,21 +113,35 @@ fn optimize(a: &OptimizeArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot read {}", a.input.display()))?;
     let graph = g2o::parse(&text).with_context(|| format!("{}", a.input.display()))?;
     let t = Instant::now();
-    let (summary, poses) = match &graph {
+    let (summary, solved) = match &graph {
         G2oGraph::Se3(g) => {
             let r =
                 pose_graph::optimize(&g.poses, &g.edges, &params(a.robust, a.max_iterations, 6))?;
-            (summarise(g, &r), G2oPoses::Se3(r.poses))
+            let summary = summarise(g, &r);
+            (
+                summary,
+                G2oGraph::Se3(Graph {
+                    poses: r.poses,
+                    ..g.clone()
+                }),
+            )
         }
         G2oGraph::Sim3(g) => {
             let r =
                 pose_graph::optimize(&g.poses, &g.edges, &params(a.robust, a.max_iterations, 7))?;
-            (summarise(g, &r), G2oPoses::Sim3(r.poses))
+            let summary = summarise(g, &r);
+            (
+                summary,
+                G2oGraph::Sim3(Graph {
+                    poses: r.poses,
+                    ..g.clone()
+                }),
+            )
         }
     };
     let seconds = t.elapsed().as_secs_f64();
     if let Some(out) = &a.out {
-        write_atomically(out, &g2o::write(&graph, Some(&poses)))?;
+        write_atomically(out, &g2o::write(&solved))?;
     }
     let mut s = summary;
     s["seconds"] = json!(seconds);
@@ -137,7 +151,7 @@ fn optimize(a: &OptimizeArgs) -> anyhow::Result<()> {
         println!("{s}");
     } else {
         println!(
-            "{}: {} nodes, {} edges ({} loops); error ½Σrᵀ Ωr {:.6} → {:.6} in {} iterations, {:.3} s; loops flagged: {}",
+            "{}: {} nodes, {} edges ({} loops); error ½Σ rᵀΩr {:.6} → {:.6} in {} iterations, {:.3} s; loops flagged: {}",
             a.input.display(),
             s["nodes"],
             s["edges"],
@@ -244,23 +258,17 @@ fn export(a: &ExportArgs) -> anyhow::Result<()> {
         }
         let ids: Vec<u64> = (0..graph.nodes.len() as u64).collect();
         let body = if a.se3 {
-            g2o::write(
-                &G2oGraph::Se3(Graph {
-                    ids,
-                    poses: graph.nodes.iter().map(|p| p.to_se3()).collect(),
-                    edges: graph.edges.iter().map(se3_edge).collect(),
-                }),
-                None,
-            )
+            g2o::write(&G2oGraph::Se3(Graph {
+                ids,
+                poses: graph.nodes.iter().map(|p| p.to_se3()).collect(),
+                edges: graph.edges.iter().map(se3_edge).collect(),
+            }))
         } else {
-            g2o::write(
-                &G2oGraph::Sim3(Graph {
-                    ids,
-                    poses: graph.nodes.clone(),
-                    edges: graph.edges.clone(),
-                }),
-                None,
-            )
+            g2o::write(&G2oGraph::Sim3(Graph {
+                ids,
+                poses: graph.nodes.clone(),
+                edges: graph.edges.clone(),
+            }))
         };
         text.push_str(&body);
         match &a.out {

@@ -23,7 +23,7 @@ use std::time::Instant;
 
 use loopd_geometry::g2o::{self, G2oGraph, Graph};
 use loopd_geometry::pose_graph::{Robustness, half_chi2, optimize};
-use loopd_geometry::synthetic::{corrupt_loops, max_position_difference};
+use loopd_geometry::synthetic::{corrupt_loops, half_extent, max_difference, without_edges};
 use loopd_geometry::{EdgeKind, LoopStatus, PoseGraphParams, SE3};
 
 struct Reference {
@@ -56,15 +56,13 @@ fn gtsam(file: &Path, repeat: usize) -> Option<Reference> {
         );
         return None;
     }
-    let line = String::from_utf8_lossy(&out.stdout);
-    let field = |k: &str| -> Option<f64> {
-        let at = line.find(&format!("\"{k}\": "))? + k.len() + 4;
-        line[at..].split([',', '}']).next()?.trim().parse().ok()
-    };
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| eprintln!("GTSAM reference printed no JSON line: {e}"))
+        .ok()?;
     Some(Reference {
-        final_error: field("final_error")?,
-        iterations: field("iterations")? as u64,
-        time_s: field("time_s")?,
+        final_error: v["final_error"].as_f64()?,
+        iterations: v["iterations"].as_u64()?,
+        time_s: v["time_s"].as_f64()?,
     })
 }
 
@@ -192,26 +190,13 @@ fn outlier_table(files: &[PathBuf]) {
         let solution = optimize(&g.poses, &g.edges, &PoseGraphParams::least_squares())
             .expect("clean solve")
             .poses;
-        let (lo, hi) = solution.iter().fold(
-            ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-            |(mut lo, mut hi), p| {
-                for r in 0..3 {
-                    lo[r] = lo[r].min(p.translation[r]);
-                    hi[r] = hi[r].max(p.translation[r]);
-                }
-                (lo, hi)
-            },
-        );
-        let extent = (0..3).map(|r| 0.5 * (hi[r] - lo[r])).fold(0.0, f64::max);
+        let extent = half_extent(&solution);
         for fraction in [0.1, 0.3, 0.5] {
             let mut edges = g.edges.clone();
             let false_edges = corrupt_loops(&mut edges, g.poses.len(), fraction, extent, 7);
             let loops = edges.iter().filter(|e| e.kind == EdgeKind::Loop).count();
             // The outlier-free solution of this graph: its true edges only.
-            let inliers: Vec<_> = (0..edges.len())
-                .filter(|k| false_edges.binary_search(k).is_err())
-                .map(|k| edges[k])
-                .collect();
+            let inliers = without_edges(&edges, &false_edges);
             let clean = optimize(&g.poses, &inliers, &PoseGraphParams::least_squares())
                 .expect("outlier-free solve")
                 .poses;
@@ -234,7 +219,7 @@ fn outlier_table(files: &[PathBuf]) {
                 println!(
                     "{name:<16} {:>4.0}% {loops:>7} {method:>8} {:>12.4e} {:>13} {:>12} {dt:>8.2}",
                     fraction * 100.0,
-                    max_position_difference(&res.poses, &clean),
+                    max_difference(&res.poses, &clean),
                     format!("{}/{}", flagged(true), false_edges.len()),
                     format!("{}/{}", flagged(false), loops - false_edges.len()),
                 );

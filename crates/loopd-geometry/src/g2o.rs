@@ -68,6 +68,8 @@ fn err(line: usize, reason: impl Into<String>) -> G2oError {
 /// The group-specific half of the format.
 trait Element<const D: usize>: LieGroup<D> {
     const VERTEX: &'static str;
+    /// Tags written for odometry and loop edges (SE(3) files tell them apart by ids).
+    const EDGE_TAGS: [&'static str; 2];
     /// Numbers of a pose after the id(s): 7 for SE(3), 8 for Sim(3).
     const POSE_LEN: usize;
     fn from_numbers(v: &[f64]) -> Result<Self, String>;
@@ -92,6 +94,7 @@ fn pose_numbers(t: &Vector3<f64>, q: &UnitQuaternion<f64>) -> Vec<f64> {
 
 impl Element<6> for SE3 {
     const VERTEX: &'static str = "VERTEX_SE3:QUAT";
+    const EDGE_TAGS: [&'static str; 2] = ["EDGE_SE3:QUAT"; 2];
     const POSE_LEN: usize = 7;
     fn from_numbers(v: &[f64]) -> Result<Self, String> {
         Ok(SE3::from_parts(
@@ -106,6 +109,7 @@ impl Element<6> for SE3 {
 
 impl Element<7> for Sim3 {
     const VERTEX: &'static str = "VERTEX_SIM3:QUAT";
+    const EDGE_TAGS: [&'static str; 2] = ["EDGE_SIM3:QUAT", "EDGE_SIM3_LOOP:QUAT"];
     const POSE_LEN: usize = 8;
     fn from_numbers(v: &[f64]) -> Result<Self, String> {
         Sim3::try_from_parts(rotation(v)?, Vector3::new(v[0], v[1], v[2]), v[7])
@@ -336,38 +340,15 @@ fn parse_graph<G: Element<D>, const D: usize>(lines: &[Line]) -> Result<Graph<G,
 
 /// Writes a graph in the format [`parse`] reads, vertices by id, `FIX` on node 0 (the gauge),
 /// numbers in Rust's shortest round-trip form (so `parse(write(g))` is `g` up to quaternion
-/// normalisation). `poses` replaces the graph's poses (e.g. an optimised solution) when given.
-///
-/// # Panics
-/// If `poses` is given with another length than the graph's nodes.
-pub fn write(graph: &G2oGraph, poses: Option<&G2oPoses>) -> String {
-    match (graph, poses) {
-        (G2oGraph::Se3(g), Some(G2oPoses::Se3(p))) => write_graph(g, p, ["EDGE_SE3:QUAT"; 2]),
-        (G2oGraph::Se3(g), _) => write_graph(g, &g.poses, ["EDGE_SE3:QUAT"; 2]),
-        (G2oGraph::Sim3(g), Some(G2oPoses::Sim3(p))) => {
-            write_graph(g, p, ["EDGE_SIM3:QUAT", "EDGE_SIM3_LOOP:QUAT"])
-        }
-        (G2oGraph::Sim3(g), _) => {
-            write_graph(g, &g.poses, ["EDGE_SIM3:QUAT", "EDGE_SIM3_LOOP:QUAT"])
-        }
+/// normalisation).
+pub fn write(graph: &G2oGraph) -> String {
+    match graph {
+        G2oGraph::Se3(g) => write_graph(g),
+        G2oGraph::Sim3(g) => write_graph(g),
     }
 }
 
-/// Poses to write in place of a graph's own (see [`write`]).
-#[derive(Clone, Debug, PartialEq)]
-pub enum G2oPoses {
-    /// For an SE(3) graph.
-    Se3(Vec<SE3>),
-    /// For a Sim(3) graph.
-    Sim3(Vec<Sim3>),
-}
-
-fn write_graph<G: Element<D>, const D: usize>(
-    g: &Graph<G, D>,
-    poses: &[G],
-    edge_tags: [&str; 2],
-) -> String {
-    assert_eq!(poses.len(), g.ids.len(), "one pose per node");
+fn write_graph<G: Element<D>, const D: usize>(g: &Graph<G, D>) -> String {
     let mut out = String::new();
     let mut order: Vec<usize> = (0..g.ids.len()).collect();
     order.sort_by_key(|&k| g.ids[k]);
@@ -383,11 +364,11 @@ fn write_graph<G: Element<D>, const D: usize>(
             "{} {} {}",
             G::VERTEX,
             g.ids[k],
-            join(&poses[k].numbers())
+            join(&g.poses[k].numbers())
         );
     }
     for e in &g.edges {
-        let tag = edge_tags[usize::from(e.kind == EdgeKind::Loop)];
+        let tag = G::EDGE_TAGS[usize::from(e.kind == EdgeKind::Loop)];
         let mut info = Vec::with_capacity(D * (D + 1) / 2);
         for r in 0..D {
             for c in r..D {
@@ -437,7 +418,7 @@ FIX 11
         assert_eq!(g.edges[1].information[(0, 1)], 1.0);
         assert_eq!(g.edges[1].information[(1, 0)], 1.0);
         assert_eq!(g.edges[1].information[(3, 3)], 400.0);
-        let again = parse(&write(&G2oGraph::Se3(g.clone()), None)).expect("re-parse");
+        let again = parse(&write(&G2oGraph::Se3(g.clone()))).expect("re-parse");
         assert_eq!(again, G2oGraph::Se3(g));
     }
 
@@ -468,7 +449,7 @@ FIX 11
                 edge(0, 2, EdgeKind::Loop),
             ],
         };
-        let text = write(&G2oGraph::Sim3(g.clone()), None);
+        let text = write(&G2oGraph::Sim3(g.clone()));
         assert!(text.contains("EDGE_SIM3_LOOP:QUAT 0 2"));
         let G2oGraph::Sim3(back) = parse(&text).expect("parse") else {
             panic!("a Sim(3) file");

@@ -183,17 +183,9 @@ pub fn position_error(est: &[Sim3], truth: &[Sim3]) -> (f64, f64) {
     (rmse, errs.iter().cloned().fold(0.0, f64::max))
 }
 
-/// Maximum position difference between two solutions (m).
-pub fn max_difference(a: &[Sim3], b: &[Sim3]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x.translation - y.translation).norm())
-        .fold(0.0, f64::max)
-}
-
-/// Maximum position difference between two solutions in any group (m): `‖t_a − t_b‖` of the
+/// Maximum position difference between two solutions (m), in either group: `‖t_a − t_b‖` of the
 /// homogeneous matrices' translation columns.
-pub fn max_position_difference<G: LieGroup<D>, const D: usize>(a: &[G], b: &[G]) -> f64 {
+pub fn max_difference<G: LieGroup<D>, const D: usize>(a: &[G], b: &[G]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| {
@@ -201,6 +193,29 @@ pub fn max_position_difference<G: LieGroup<D>, const D: usize>(a: &[G], b: &[G])
             d.norm()
         })
         .fold(0.0, f64::max)
+}
+
+/// Half the largest side of the axis-aligned bounding box of the poses' positions (m): the
+/// extent [`corrupt_loops`] spreads false measurements over.
+pub fn half_extent<G: LieGroup<D>, const D: usize>(poses: &[G]) -> f64 {
+    (0..3)
+        .map(|r| {
+            let v = poses.iter().map(|p| p.to_matrix()[(r, 3)]);
+            0.5 * (v.clone().fold(f64::NEG_INFINITY, f64::max) - v.fold(f64::INFINITY, f64::min))
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The edges without those at the ascending indices `removed` (e.g. the false loops of
+/// [`corrupt_loops`]: the graph whose solution is the outlier-free one).
+pub fn without_edges<G: Copy, const D: usize>(
+    edges: &[RelativeEdge<G, D>],
+    removed: &[usize],
+) -> Vec<RelativeEdge<G, D>> {
+    (0..edges.len())
+        .filter(|k| removed.binary_search(k).is_err())
+        .map(|k| edges[k])
+        .collect()
 }
 
 /// Replaces `fraction` of the loop edges (kind [`EdgeKind::Loop`]) by false loops, as the GNC
@@ -216,6 +231,9 @@ pub fn corrupt_loops<G: LieGroup<D>, const D: usize>(
     extent: f64,
     seed: u64,
 ) -> Vec<usize> {
+    if n_nodes < 3 {
+        return Vec::new();
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut loops: Vec<usize> = (0..edges.len())
         .filter(|&k| edges[k].kind == EdgeKind::Loop)
@@ -228,9 +246,6 @@ pub fn corrupt_loops<G: LieGroup<D>, const D: usize>(
     }
     let mut chosen: Vec<usize> = loops.into_iter().take(count).collect();
     chosen.sort_unstable();
-    if n_nodes < 3 {
-        return Vec::new();
-    }
     for &k in &chosen {
         let (i, j) = loop {
             let i = rng.random_range(0..n_nodes);

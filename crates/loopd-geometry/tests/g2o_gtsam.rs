@@ -87,26 +87,18 @@ fn torus3d_reaches_gtsams_error() {
 fn gnc_recovers_the_outlier_free_solution_at_30_percent_false_loops() {
     use loopd_geometry::LoopStatus;
     use loopd_geometry::pose_graph::Robustness;
-    use loopd_geometry::synthetic::{corrupt_loops, max_position_difference};
+    use loopd_geometry::synthetic::{corrupt_loops, half_extent, max_difference, without_edges};
     let path = shared_dir().join("data/pgo_g2o/smallGrid3D.g2o");
     let G2oGraph::Se3(g) = g2o::parse(&std::fs::read_to_string(&path).unwrap()).unwrap() else {
         panic!("an SE(3) graph");
     };
     // False measurements spread over the map: the half-size of the solution's bounding box.
     let solution = optimize(&g.poses, &g.edges, &PoseGraphParams::least_squares()).unwrap();
-    let extent = (0..3)
-        .map(|r| {
-            let v = solution.poses.iter().map(|p| p.translation[r]);
-            0.5 * (v.clone().fold(f64::NEG_INFINITY, f64::max) - v.fold(f64::INFINITY, f64::min))
-        })
-        .fold(0.0, f64::max);
+    let extent = half_extent(&solution.poses);
     let mut edges = g.edges.clone();
     let false_edges = corrupt_loops(&mut edges, g.poses.len(), 0.3, extent, 7);
     assert!(false_edges.len() > 40);
-    let inliers: Vec<_> = (0..edges.len())
-        .filter(|k| false_edges.binary_search(k).is_err())
-        .map(|k| edges[k])
-        .collect();
+    let inliers = without_edges(&edges, &false_edges);
     let clean = optimize(&g.poses, &inliers, &PoseGraphParams::least_squares()).unwrap();
     let gnc = optimize(
         &g.poses,
@@ -123,9 +115,9 @@ fn gnc_recovers_the_outlier_free_solution_at_30_percent_false_loops() {
             l.edge
         );
     }
-    let d = max_position_difference(&gnc.poses, &clean.poses);
+    let d = max_difference(&gnc.poses, &clean.poses);
     assert!(d < 1e-4, "{d} m from the outlier-free solution");
     // Plain least squares is pulled far off by the same false loops (the test has teeth).
     let plain = optimize(&g.poses, &edges, &PoseGraphParams::least_squares()).unwrap();
-    assert!(max_position_difference(&plain.poses, &clean.poses) > 0.5);
+    assert!(max_difference(&plain.poses, &clean.poses) > 0.5);
 }

@@ -114,6 +114,24 @@ impl PoseGraphParams {
             ..Self::default()
         }
     }
+
+    /// [`PoseGraphParams::least_squares`] with the loop treatment `r` for D-dimensional residuals.
+    pub fn with_robustness(r: Robustness, dim: usize) -> Self {
+        let gate = chi2_999(dim);
+        let tls = Some(RobustKernel::TruncatedLeastSquares { scale: gate.sqrt() });
+        let (kernel, rejection_chi2, odometry_gate_chi2) = match r {
+            Robustness::None => (None, None, None),
+            Robustness::Cauchy => (Self::default().kernel, Some(gate), Some(gate)),
+            Robustness::Gnc => (tls, None, None),
+            Robustness::GatedGnc => (tls, None, Some(gate)),
+        };
+        Self {
+            kernel,
+            rejection_chi2,
+            odometry_gate_chi2,
+            ..Self::least_squares()
+        }
+    }
 }
 
 /// How loop edges are made robust against false loops, as `loopd graph optimize --robust` names
@@ -137,26 +155,6 @@ pub enum Robustness {
 /// (Sim(3), D = 7).
 pub fn chi2_999(dim: usize) -> f64 {
     if dim == 6 { 22.458 } else { 24.322 }
-}
-
-impl PoseGraphParams {
-    /// [`PoseGraphParams::least_squares`] with the loop treatment `r` for D-dimensional residuals.
-    pub fn with_robustness(r: Robustness, dim: usize) -> Self {
-        let gate = chi2_999(dim);
-        let tls = Some(RobustKernel::TruncatedLeastSquares { scale: gate.sqrt() });
-        let (kernel, rejection_chi2, odometry_gate_chi2) = match r {
-            Robustness::None => (None, None, None),
-            Robustness::Cauchy => (Self::default().kernel, Some(gate), Some(gate)),
-            Robustness::Gnc => (tls, None, None),
-            Robustness::GatedGnc => (tls, None, Some(gate)),
-        };
-        Self {
-            kernel,
-            rejection_chi2,
-            odometry_gate_chi2,
-            ..Self::least_squares()
-        }
-    }
 }
 
 /// Outcome of one loop edge.
@@ -202,8 +200,7 @@ pub fn optimize<G: LieGroup<D>, const D: usize>(
     edges: &[RelativeEdge<G, D>],
     params: &PoseGraphParams,
 ) -> Result<PoseGraphResult<G>, GeometryError> {
-    validate(poses, edges)?;
-    robust::optimize_robust(poses, edges, params)
+    optimize_from(poses, edges, params, &[])
 }
 
 /// [`optimize`] warm-started at a previous solution: `poses` are that solution (with any new

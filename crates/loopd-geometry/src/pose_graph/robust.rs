@@ -280,23 +280,9 @@ impl<G: LieGroup<D>, const D: usize> Run<'_, G, D> {
     }
 }
 
-pub(super) fn optimize_robust<G: LieGroup<D>, const D: usize>(
-    poses: &[G],
-    edges: &[RelativeEdge<G, D>],
-    params: &PoseGraphParams,
-) -> Result<PoseGraphResult<G>, GeometryError> {
-    optimize_robust_with(
-        poses,
-        edges,
-        params,
-        G::right_jacobian_inverse,
-        &SCHEDULE,
-        &[],
-    )
-}
-
-/// [`optimize_robust`] with a given evaluation of `J_r⁻¹` and annealing schedule (tests compare
-/// the closed form with the quadrature reference, and schedules with each other).
+/// The robust solve with a given evaluation of `J_r⁻¹`, annealing schedule and settled outliers
+/// (`super::optimize_from`; tests compare the closed form with the quadrature reference, and
+/// schedules with each other).
 pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
     poses: &[G],
     edges: &[RelativeEdge<G, D>],
@@ -358,8 +344,9 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
 
 impl<G: LieGroup<D>, const D: usize> Run<'_, G, D> {
     /// The Cauchy (or Huber) path: anneal the kernel scale from `√(max χ²)` of the loops in
-    /// `chi2_0` (their χ² at the initial poses, 0 for those that may not set it) down to its own, re-weight at it, then deactivate the loops
-    /// above the χ² gate and re-weight once more without them.
+    /// `chi2_0` (their χ² at the initial poses, 0 for those that may not set it) down to its own,
+    /// re-weight at it, then deactivate the loops above the χ² gate and re-weight once more
+    /// without them.
     fn anneal_and_gate(
         &mut self,
         mut x: Vec<G>,

@@ -435,8 +435,9 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
             }
             if new_cost.is_finite() && new_cost - cost <= lm.relative_tolerance * cost {
                 // Up by no more than the tolerance: the cost is at its minimum to rounding, and
-                // more damping would only spend factorisations proving it (measured: 1.2 s of a
-                // warm-started 10k-node update, `benches/pgo.rs`).
+                // more damping would only spend factorisations proving it. (The 1.2 s of a
+                // warm-started 10k-node update first blamed on this case was the zero-cost case
+                // handled by `floor` above; this one was not seen to matter in the benches.)
                 return Ok((x, it));
             }
             lambda *= 4.0;
