@@ -1,7 +1,8 @@
 //! `loopd features …` subcommands (the lead wires [`FeaturesArgs`] into the `loopd` binary).
 //!
-//! `loopd features match IMG_A IMG_B [--json] [--draw out.png]` runs DISK on both images and
-//! LightGlue on the pair, and prints the keypoint counts, the matches and their scores.
+//! `loopd features match IMG_A IMG_B [--features disk|xfeat] [--json] [--draw out.png]` runs
+//! DISK (or XFeat) on both images and LightGlue (or LighterGlue) on the pair, and prints the
+//! keypoint counts, the matches and their scores.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -11,7 +12,7 @@ use clap::{Args, Subcommand};
 use serde::Serialize;
 
 use crate::draw::draw_matches;
-use crate::{Device, Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir, RgbF32};
+use crate::{DetectorConfig, Device, Extractor, FeatureKind, LightGlueConfig, ModelsDir, RgbF32};
 
 /// `loopd features`.
 #[derive(Debug, Args)]
@@ -24,7 +25,7 @@ pub struct FeaturesArgs {
 /// Subcommands of `loopd features`.
 #[derive(Debug, Subcommand)]
 pub enum FeaturesCommand {
-    /// Detect DISK keypoints in two images and match them with LightGlue.
+    /// Detect keypoints in two images (DISK or XFeat) and match them (LightGlue or LighterGlue).
     Match(MatchArgs),
 }
 
@@ -53,15 +54,19 @@ pub struct MatchArgs {
     /// Folder with the weights (default: $LOOPD_MODELS_DIR or ~/.cache/loopd/models).
     #[arg(long, env = "LOOPD_MODELS_DIR")]
     pub models_dir: Option<PathBuf>,
+    /// Local features: DISK + LightGlue, or XFeat + LighterGlue.
+    #[arg(long, value_enum, default_value_t = FeatureKind::Disk, env = "LOOPD_FEATURES")]
+    pub features: FeatureKind,
     /// Maximum number of keypoints per image.
     #[arg(long, default_value_t = 2048)]
     pub max_keypoints: usize,
-    /// NMS window (pixels); DPV-SLAM uses 15.
-    #[arg(long, default_value_t = 5)]
-    pub nms_window: usize,
-    /// Keep keypoints whose logit is above this; DPV-SLAM uses 40.
-    #[arg(long, default_value_t = 0.0)]
-    pub score_threshold: f32,
+    /// NMS window (pixels; default 5; DPV-SLAM uses 15 for DISK).
+    #[arg(long)]
+    pub nms_window: Option<usize>,
+    /// Keep keypoints whose detection value is above this (default: DISK 0 (a logit; DPV-SLAM
+    /// uses 40), XFeat 0.05 (a probability)).
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
     /// Minimum match score.
     #[arg(long, default_value_t = 0.1)]
     pub filter_threshold: f32,
@@ -113,26 +118,28 @@ pub fn run(args: FeaturesArgs) -> anyhow::Result<()> {
 fn run_match(args: &MatchArgs) -> anyhow::Result<()> {
     let device = device(args.device)?;
     let dir = ModelsDir::resolve(args.models_dir.as_deref());
-    let disk = Disk::from_models_dir(&dir, &device)?;
-    let glue = LightGlue::from_models_dir(&dir, &device)?;
-    let config = DiskConfig {
+    let kind = args.features;
+    let extractor = Extractor::from_models_dir(kind, &dir, &device)?;
+    let glue = kind.matcher(&dir, &device)?;
+    let defaults = kind.detector_defaults();
+    let config = DetectorConfig {
         max_keypoints: Some(args.max_keypoints),
-        nms_window: args.nms_window,
-        score_threshold: args.score_threshold,
+        nms_window: args.nms_window.unwrap_or(defaults.nms_window),
+        score_threshold: args.score_threshold.unwrap_or(defaults.score_threshold),
     };
     let glue_config = LightGlueConfig {
         filter_threshold: args.filter_threshold,
-        ..Default::default()
+        ..kind.matcher_defaults()
     };
     let img_a = crate::image_input::open_rgb8(&args.image_a)?;
     let img_b = crate::image_input::open_rgb8(&args.image_b)?;
     let start = Instant::now();
-    let fa = disk
+    let fa = extractor
         .extract(&RgbF32::from_rgb8(&img_a), &config)
-        .with_context(|| format!("DISK on {}", args.image_a.display()))?;
-    let fb = disk
+        .with_context(|| format!("{kind} on {}", args.image_a.display()))?;
+    let fb = extractor
         .extract(&RgbF32::from_rgb8(&img_b), &config)
-        .with_context(|| format!("DISK on {}", args.image_b.display()))?;
+        .with_context(|| format!("{kind} on {}", args.image_b.display()))?;
     let matches = glue.match_features((&fa).into(), (&fb).into(), &glue_config)?;
     let seconds = start.elapsed().as_secs_f64();
     tracing::info!(
@@ -169,7 +176,7 @@ fn run_match(args: &MatchArgs) -> anyhow::Result<()> {
         println!("{}: {} keypoints", args.image_a.display(), fa.len());
         println!("{}: {} keypoints", args.image_b.display(), fb.len());
         println!(
-            "{} matches after {} LightGlue layers ({seconds:.2} s)",
+            "{} matches after {} matcher layers ({seconds:.2} s)",
             matches.pairs.len(),
             matches.layers_run
         );

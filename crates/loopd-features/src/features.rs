@@ -1,29 +1,94 @@
-//! DISK features of one image as a value that can be cached (e.g. per keyframe in the server's
-//! store) and turned into bytes and back.
+//! Local features of one image (DISK or XFeat) as a value that can be cached (e.g. per keyframe
+//! in the server's store) and turned into bytes and back.
 //!
 //! Byte layout (little-endian): magic `b"LDFS"`, format version `u16` (= 1), descriptor
 //! encoding `u8` (0 = f32, 1 = f16), reserved `u8`, header length `u32`, the JSON header
-//! ([`ModelId`], image size, keypoint count), then `n` keypoints as `f32` (x, y), `n` scores as
-//! `f32`, and `n × 128` descriptor values in the chosen encoding.
+//! ([`ModelId`], image size, keypoint count, descriptor dimension `d`), then `n` keypoints as
+//! `f32` (x, y), `n` scores as `f32`, and `n × d` descriptor values in the chosen encoding
+//! (`d` = 128 for DISK, 64 for XFeat).
 
 use serde::{Deserialize, Serialize};
 
-use crate::disk::{DESCRIPTOR_DIM, DiskConfig};
 use crate::error::{FeaturesError, Result};
+
+/// Detector settings shared by DISK and XFeat: the `n` strongest maxima of the detection map
+/// in an NMS window, above a threshold. Defaults are kornia's and LightGlue's for DISK (window
+/// 5, threshold 0, 2048 keypoints); [`DetectorConfig::dpv_slam`] gives DPV-SLAM's DISK settings
+/// and [`DetectorConfig::xfeat`] XFeat's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DetectorConfig {
+    /// Keep at most this many keypoints (the strongest); `None` keeps all maxima.
+    pub max_keypoints: Option<usize>,
+    /// NMS window side in pixels.
+    pub nms_window: usize,
+    /// Keep maxima whose detection value is strictly above this (DISK: a logit; XFeat: a
+    /// keypoint probability).
+    pub score_threshold: f32,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            max_keypoints: Some(2048),
+            nms_window: 5,
+            score_threshold: 0.0,
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// DPV-SLAM's DISK settings for loop closure: 2048 keypoints, window 15, threshold 40.
+    pub fn dpv_slam() -> Self {
+        Self {
+            max_keypoints: Some(2048),
+            nms_window: 15,
+            score_threshold: 40.0,
+        }
+    }
+
+    /// XFeat's (`XFeat.detectAndCompute`): window 5, probability threshold 0.05, and 2048
+    /// keypoints (the reference's default `top_k` is 4096; 2048 matches DISK's budget).
+    pub fn xfeat() -> Self {
+        Self {
+            max_keypoints: Some(2048),
+            nms_window: 5,
+            score_threshold: 0.05,
+        }
+    }
+}
 
 /// Which network, which weights and which settings produced a feature set. Two feature sets
 /// are comparable only if their model ids are equal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelId {
-    /// Network name, `disk-depth`.
+    /// Network name: `disk-depth` ([`crate::disk::MODEL_NAME`]) or `xfeat`
+    /// ([`crate::xfeat::MODEL_NAME`]).
     pub name: String,
     /// SHA-256 of the weights file.
     pub weights_sha256: String,
     /// Detector settings.
-    pub config: DiskConfig,
+    pub config: DetectorConfig,
 }
 
 impl ModelId {
+    /// The descriptor dimension of the network named `name`, or an error naming the known ones.
+    pub fn descriptor_dim_of(name: &str) -> Result<usize> {
+        match name {
+            crate::disk::MODEL_NAME => Ok(crate::disk::DESCRIPTOR_DIM),
+            crate::xfeat::MODEL_NAME => Ok(crate::xfeat::DESCRIPTOR_DIM),
+            other => Err(FeaturesError::InvalidInput(format!(
+                "unknown feature model `{other}` (known: {}, {})",
+                crate::disk::MODEL_NAME,
+                crate::xfeat::MODEL_NAME
+            ))),
+        }
+    }
+
+    /// The descriptor dimension of this model's features.
+    pub fn descriptor_dim(&self) -> Result<usize> {
+        Self::descriptor_dim_of(&self.name)
+    }
+
     /// A compact string form, `disk-depth@<first 12 hex of sha>/n2048-w5-t0`.
     pub fn short(&self) -> String {
         let n = self
@@ -54,7 +119,7 @@ pub struct FeatureSet {
     pub keypoints: Vec<[f32; 2]>,
     /// Detection logit per keypoint.
     pub scores: Vec<f32>,
-    /// `n × 128` row-major descriptors, each of unit L2 norm.
+    /// `n × d` row-major descriptors (`d` = [`ModelId::descriptor_dim`]), each of unit L2 norm.
     pub descriptors: Vec<f32>,
 }
 
@@ -91,20 +156,29 @@ impl FeatureSet {
         self.keypoints.is_empty()
     }
 
-    /// Descriptor of keypoint `i`.
-    pub fn descriptor(&self, i: usize) -> &[f32] {
-        &self.descriptors[i * DESCRIPTOR_DIM..(i + 1) * DESCRIPTOR_DIM]
+    /// Descriptor dimension `d` (from the model; 0 for an unknown model, which
+    /// [`FeatureSet::validate`] rejects).
+    pub fn descriptor_dim(&self) -> usize {
+        self.model.descriptor_dim().unwrap_or(0)
     }
 
-    /// Check that the lengths agree and every value is finite.
+    /// Descriptor of keypoint `i`.
+    pub fn descriptor(&self, i: usize) -> &[f32] {
+        let d = self.descriptor_dim();
+        &self.descriptors[i * d..(i + 1) * d]
+    }
+
+    /// Check that the model is known, the lengths agree and every value is finite.
     pub fn validate(&self) -> Result<()> {
         let n = self.keypoints.len();
-        if self.scores.len() != n || self.descriptors.len() != n * DESCRIPTOR_DIM {
+        let d = self.model.descriptor_dim()?;
+        if self.scores.len() != n || self.descriptors.len() != n * d {
             return Err(FeaturesError::InvalidInput(format!(
-                "{n} keypoints but {} scores and {} descriptor values (expected {})",
+                "{n} keypoints but {} scores and {} descriptor values (expected {} for {})",
                 self.scores.len(),
                 self.descriptors.len(),
-                n * DESCRIPTOR_DIM
+                n * d,
+                self.model.name
             )));
         }
         let finite = self
@@ -125,12 +199,13 @@ impl FeatureSet {
     /// Serialise.
     pub fn to_bytes(&self, encoding: DescriptorEncoding) -> Result<Vec<u8>> {
         self.validate()?;
+        let d = self.descriptor_dim();
         let header = serde_json::to_vec(&Header {
             model: self.model.clone(),
             image_width: self.image_width,
             image_height: self.image_height,
             num_keypoints: self.len(),
-            descriptor_dim: DESCRIPTOR_DIM,
+            descriptor_dim: d,
         })
         .map_err(|e| FeaturesError::Decode(e.to_string()))?;
         let n = self.len();
@@ -138,8 +213,7 @@ impl FeatureSet {
             DescriptorEncoding::F32 => 4,
             DescriptorEncoding::F16 => 2,
         };
-        let mut out =
-            Vec::with_capacity(12 + header.len() + n * (12 + DESCRIPTOR_DIM * desc_bytes));
+        let mut out = Vec::with_capacity(12 + header.len() + n * (12 + d * desc_bytes));
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.push(match encoding {
@@ -191,10 +265,11 @@ impl FeatureSet {
                 .ok_or_else(|| bad("truncated header".into()))?,
         )
         .map_err(|e| bad(format!("header: {e}")))?;
-        if header.descriptor_dim != DESCRIPTOR_DIM {
+        let d = header.model.descriptor_dim()?;
+        if header.descriptor_dim != d {
             return Err(bad(format!(
-                "descriptor dim {}, expected {DESCRIPTOR_DIM}",
-                header.descriptor_dim
+                "descriptor dim {}, expected {d} for {}",
+                header.descriptor_dim, header.model.name
             )));
         }
         let n = header.num_keypoints;
@@ -204,7 +279,7 @@ impl FeatureSet {
             2
         };
         let expected = n
-            .checked_mul(12 + DESCRIPTOR_DIM * dsize)
+            .checked_mul(12 + d * dsize)
             .ok_or_else(|| bad(format!("keypoint count {n} overflows")))?;
         let data = &body[hlen..];
         if data.len() != expected {
@@ -218,7 +293,7 @@ impl FeatureSet {
         let keypoints = (0..n).map(|i| [f32_at(8 * i), f32_at(8 * i + 4)]).collect();
         let scores = (0..n).map(|i| f32_at(8 * n + 4 * i)).collect();
         let d0 = 12 * n;
-        let descriptors = (0..n * DESCRIPTOR_DIM)
+        let descriptors = (0..n * d)
             .map(|i| match encoding {
                 DescriptorEncoding::F32 => f32_at(d0 + 4 * i),
                 DescriptorEncoding::F16 => {
@@ -242,6 +317,7 @@ impl FeatureSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::disk::DESCRIPTOR_DIM;
 
     fn sample(n: usize) -> FeatureSet {
         let mut descriptors = Vec::with_capacity(n * DESCRIPTOR_DIM);
@@ -256,7 +332,7 @@ mod tests {
             model: ModelId {
                 name: "disk-depth".into(),
                 weights_sha256: "ab".repeat(32),
-                config: DiskConfig::dpv_slam(),
+                config: DetectorConfig::dpv_slam(),
             },
             image_width: 640,
             image_height: 480,
@@ -325,6 +401,35 @@ mod tests {
                 .to_string()
                 .contains("version")
         );
+    }
+
+    /// XFeat's 64-D features round-trip; a header whose model and descriptor size disagree, or
+    /// an unknown model, is an error naming the problem (stored features never mix models).
+    #[test]
+    fn features_record_their_model_and_its_descriptor_size() {
+        let mut f = sample(0);
+        f.model.name = crate::xfeat::MODEL_NAME.into();
+        f.keypoints = vec![[1.0, 2.0], [3.0, 4.0]];
+        f.scores = vec![0.5, 0.25];
+        f.descriptors = (0..2 * 64).map(|i| (i % 7) as f32 / 8.0).collect();
+        let back = FeatureSet::from_bytes(&f.to_bytes(DescriptorEncoding::F32).expect("encode"));
+        assert_eq!(back.expect("decode"), f);
+        assert_eq!(f.descriptor_dim(), 64);
+        // The same 64-D values under DISK's name: rejected when written.
+        let mut disk = f.clone();
+        disk.model.name = crate::disk::MODEL_NAME.into();
+        let err = disk
+            .to_bytes(DescriptorEncoding::F32)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("disk-depth") && err.contains("256"), "{err}");
+        let mut unknown = f;
+        unknown.model.name = "sift".into();
+        let err = unknown
+            .to_bytes(DescriptorEncoding::F32)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unknown feature model `sift`"), "{err}");
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Local features for geometric verification: DISK keypoints and descriptors, LightGlue matching.
+//! Local features for geometric verification: DISK keypoints and descriptors with LightGlue, or
+//! XFeat's with LighterGlue (the lighter pair, for CPU hosts).
 //!
 //! Both networks run on burn (`=0.22.1`) with the real pretrained weights (see [`weights`] and
 //! `tools/fetch-models.sh`). A model is defined once and runs on any burn device: the CPU
@@ -27,14 +28,18 @@ pub mod features;
 pub mod host_kernels;
 pub mod image_input;
 pub mod lightglue;
+pub mod local;
 mod nn;
 pub mod weights;
+pub mod xfeat;
 
 pub use burn;
 pub use burn::tensor::Device;
 pub use disk::{Disk, DiskConfig};
 pub use error::{FeaturesError, Result};
-pub use features::{DescriptorEncoding, FeatureSet, ModelId};
+pub use features::{DescriptorEncoding, DetectorConfig, FeatureSet, ModelId};
 pub use image_input::RgbF32;
-pub use lightglue::{LightGlue, LightGlueConfig, MatchInput, Matches};
+pub use lightglue::{Arch, LightGlue, LightGlueConfig, MatchInput, Matches};
+pub use local::{Extractor, FeatureKind};
 pub use weights::ModelsDir;
+pub use xfeat::XFeat;

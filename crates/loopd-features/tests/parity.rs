@@ -11,7 +11,7 @@ mod common;
 use std::collections::HashMap;
 
 use common::{Fixture, fixture, models, pair_names, unavailable};
-use loopd_features::{DiskConfig, LightGlueConfig, MatchInput, RgbF32};
+use loopd_features::{DiskConfig, LightGlueConfig, RgbF32};
 use sha2::{Digest, Sha256};
 
 const KEYPOINT_RECALL: f64 = 0.99;
@@ -196,39 +196,14 @@ fn check_disk(name: &str) {
 fn check_lightglue(name: &str) {
     let Some(m) = models() else { return };
     let fx = fixture(name);
-    let kp0 = fx.keypoints("keypoints0");
-    let kp1 = fx.keypoints("keypoints1");
-    let (d0, _) = fx.array("descriptors0");
-    let (d1, _) = fx.array("descriptors1");
-    let a = MatchInput {
-        keypoints: &kp0,
-        descriptors: &d0,
-        image_size: fx.image_size(0),
-    };
-    let b = MatchInput {
-        keypoints: &kp1,
-        descriptors: &d1,
-        image_size: fx.image_size(1),
-    };
+    let pair = fx.match_pair();
+    let (a, b) = pair.inputs();
     let ours = m
         .glue
         .match_features(a, b, &LightGlueConfig::default())
         .expect("LightGlue runs");
-    let (ref_pairs, _) = fx.array("matches");
-    let (ref_scores, _) = fx.array("match_scores");
-    let reference: HashMap<(u32, u32), f32> = ref_pairs
-        .chunks_exact(2)
-        .map(|c| (c[0] as u32, c[1] as u32))
-        .zip(ref_scores.iter().copied())
-        .collect();
-    let mut common = 0usize;
-    let mut max_err = 0.0f32;
-    for (p, s) in ours.pairs.iter().zip(&ours.scores) {
-        if let Some(rs) = reference.get(&(p[0], p[1])) {
-            common += 1;
-            max_err = max_err.max((s - rs).abs());
-        }
-    }
+    let reference = fx.reference_matches();
+    let (common, max_err) = fx.common_matches(&ours.pairs, &ours.scores);
     let agreement = common as f64 / reference.len().max(ours.pairs.len()).max(1) as f64;
     let stop = fx.meta["stop_layer"].as_u64().expect("stop_layer") as usize;
     let (p0, _) = fx.array("prune0");

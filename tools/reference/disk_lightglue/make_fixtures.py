@@ -91,6 +91,21 @@ def write(folder: Path, name: str, arr: np.ndarray) -> dict:
     return {"file": f"{name}.bin", "dtype": str(arr.dtype), "shape": list(arr.shape)}
 
 
+def write_matches(folder: Path, name: str, meta: dict, out: dict) -> None:
+    """The matcher's matches, scores, layers and pruning counters, then `meta.json`."""
+    matches = out["matches"][0].numpy().astype(np.uint16)
+    mscores = out["scores"][0].numpy().astype(np.float32)
+    meta["stop_layer"] = int(out["stop"])
+    meta["num_matches"] = int(matches.shape[0])
+    meta["arrays"]["matches"] = write(folder, "matches", matches)
+    meta["arrays"]["match_scores"] = write(folder, "match_scores", mscores)
+    meta["arrays"]["prune0"] = write(folder, "prune0", out["prune0"][0].numpy().astype(np.uint8))
+    meta["arrays"]["prune1"] = write(folder, "prune1", out["prune1"][0].numpy().astype(np.uint8))
+    (folder / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    print(f"{name}: {meta['images'][0]['num_keypoints']} / {meta['images'][1]['num_keypoints']} keypoints, "
+          f"{meta['num_matches']} matches, stop layer {meta['stop_layer']}", file=sys.stderr)
+
+
 def rel(p: Path) -> str:
     return str(p.relative_to(DATA.parent.parent)) if DATA.parent.parent in p.parents else str(p)
 
@@ -176,18 +191,8 @@ def main():
                 meta["arrays"]["dpvslam_scores0"] = write(folder, "dpvslam_scores0", d.detection_scores.numpy().astype(np.float32))
         with torch.no_grad():
             out = matcher({"image0": feats[0], "image1": feats[1]})
-        matches = out["matches"][0].numpy().astype(np.uint16)
-        mscores = out["scores"][0].numpy().astype(np.float32)
-        meta["stop_layer"] = int(out["stop"])
-        meta["num_matches"] = int(matches.shape[0])
-        meta["arrays"]["matches"] = write(folder, "matches", matches)
-        meta["arrays"]["match_scores"] = write(folder, "match_scores", mscores)
-        meta["arrays"]["prune0"] = write(folder, "prune0", out["prune0"][0].numpy().astype(np.uint8))
-        meta["arrays"]["prune1"] = write(folder, "prune1", out["prune1"][0].numpy().astype(np.uint8))
-        (folder / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+        write_matches(folder, name, meta, out)
         index.append(name)
-        print(f"{name}: {meta['images'][0]['num_keypoints']} / {meta['images'][1]['num_keypoints']} keypoints, "
-              f"{meta['num_matches']} matches, stop layer {meta['stop_layer']}", file=sys.stderr)
     (OUT / "index.json").write_text(json.dumps({"pairs": index}, indent=1) + "\n")
 
 

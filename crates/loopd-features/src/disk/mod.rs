@@ -19,10 +19,9 @@ mod winograd_cpu;
 use std::path::Path;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
 
 use crate::error::{FeaturesError, Result};
-use crate::features::{FeatureSet, ModelId};
+use crate::features::{DetectorConfig, FeatureSet, ModelId};
 use crate::image_input::RgbF32;
 use crate::nn::{download, upload};
 use crate::weights::{self, Checkpoint, ModelsDir};
@@ -33,38 +32,9 @@ pub use unet::{SIZE_DIVISOR, Unet};
 /// Descriptor dimension.
 pub const DESCRIPTOR_DIM: usize = 128;
 
-/// Detector settings. Defaults are kornia's and LightGlue's (window 5, threshold 0, 2048
-/// keypoints); [`DiskConfig::dpv_slam`] gives DPV-SLAM's loop-closure settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DiskConfig {
-    /// Keep at most this many keypoints (the strongest); `None` keeps all maxima.
-    pub max_keypoints: Option<usize>,
-    /// NMS window side in pixels.
-    pub nms_window: usize,
-    /// Keep maxima whose logit is strictly above this.
-    pub score_threshold: f32,
-}
-
-impl Default for DiskConfig {
-    fn default() -> Self {
-        Self {
-            max_keypoints: Some(2048),
-            nms_window: 5,
-            score_threshold: 0.0,
-        }
-    }
-}
-
-impl DiskConfig {
-    /// DPV-SLAM's settings for loop closure: 2048 keypoints, window 15, threshold 40.
-    pub fn dpv_slam() -> Self {
-        Self {
-            max_keypoints: Some(2048),
-            nms_window: 15,
-            score_threshold: 40.0,
-        }
-    }
-}
+/// DISK's detector settings (the shared [`DetectorConfig`]; defaults kornia's and LightGlue's,
+/// [`DetectorConfig::dpv_slam`] DPV-SLAM's).
+pub type DiskConfig = DetectorConfig;
 
 /// Model name recorded in [`ModelId`].
 pub const MODEL_NAME: &str = "disk-depth";

@@ -9,7 +9,6 @@
 use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
 use burn::tensor::{Device, Tensor};
 
-use super::layers::DIM;
 use crate::error::Result;
 use crate::nn::{Linear, download};
 use crate::weights::Checkpoint;
@@ -17,22 +16,24 @@ use crate::weights::Checkpoint;
 /// `MatchAssignment` of one layer.
 #[derive(Debug, Clone)]
 pub struct Assignment {
+    dim: usize,
     matchability: Linear,
     final_proj: Linear,
 }
 
 impl Assignment {
-    pub(crate) fn load(ck: &Checkpoint, prefix: &str, device: &Device) -> Result<Self> {
+    pub(crate) fn load(ck: &Checkpoint, prefix: &str, dim: usize, device: &Device) -> Result<Self> {
         Ok(Self {
+            dim,
             matchability: Linear::load(
                 ck,
                 &format!("{prefix}.matchability"),
-                DIM,
+                dim,
                 1,
                 true,
                 device,
             )?,
-            final_proj: Linear::load(ck, &format!("{prefix}.final_proj"), DIM, DIM, true, device)?,
+            final_proj: Linear::load(ck, &format!("{prefix}.final_proj"), dim, dim, true, device)?,
         })
     }
 
@@ -50,7 +51,7 @@ impl Assignment {
 
     /// The inner `m × n` log-assignment matrix, row-major on the host.
     pub(crate) fn log_scores(&self, x0: Tensor<2>, x1: Tensor<2>) -> Result<Vec<f32>> {
-        let s = (DIM as f64).powf(-0.25);
+        let s = (self.dim as f64).powf(-0.25);
         let md0 = self.final_proj.forward(x0.clone()) * s;
         let md1 = self.final_proj.forward(x1.clone()) * s;
         let sim = md0.matmul(md1.transpose()); // [m, n]
@@ -71,7 +72,8 @@ impl Assignment {
 
         use super::softmax_cpu::{exp_sums, row_and_column_max};
 
-        let (m, n) = (x0.len() / DIM, x1.len() / DIM);
+        let dim = self.dim;
+        let (m, n) = (x0.len() / dim, x1.len() / dim);
         let project = |x: &[f32]| {
             self.final_proj
                 .forward_host(x)
@@ -79,13 +81,13 @@ impl Assignment {
         };
         let (md0, md1) = (project(x0), project(x1));
         // Both sides scaled by 256^-¼ in the reference: the product by 256^-½, as the GEMM's α.
-        let s = (DIM as f32).powf(-0.25);
+        let s = (dim as f32).powf(-0.25);
         let mut sim = crate::nn::zeros(m * n);
         faer::linalg::matmul::matmul(
             faer::MatMut::from_row_major_slice_mut(&mut sim, m, n),
             faer::Accum::Replace,
-            faer::MatRef::from_row_major_slice(&md0, m, DIM),
-            faer::MatRef::from_row_major_slice(&md1, n, DIM).transpose(),
+            faer::MatRef::from_row_major_slice(&md0, m, dim),
+            faer::MatRef::from_row_major_slice(&md1, n, dim).transpose(),
             s * s,
             faer::Par::rayon(0),
         );

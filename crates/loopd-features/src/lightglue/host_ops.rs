@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use pulp::Simd;
 
-use super::layers::{DIM, HEAD_DIM};
+use super::layers::Arch;
 use super::softmax_cpu::{LaneFn, exp2, map_lanes};
 
 /// In place, the rotary encoding of the queries and keys of a row-major `[n, 3·256]` matrix
@@ -19,15 +19,16 @@ use super::softmax_cpu::{LaneFn, exp2, map_lanes};
 /// encoding equal at `2p` and `2p + 1`) is `lo' = lo·c − hi·s`, `hi' = hi·c + lo·s`: whole
 /// registers, no lane shuffles. Rows in parallel; the values stay where the attention reads
 /// them.
-pub(crate) fn rotate_qk(qkv: &mut [f32], (cos, sin): (&[f32], &[f32])) {
-    const HALF: usize = HEAD_DIM / 2;
-    qkv.par_chunks_mut(16 * 3 * DIM)
-        .zip(cos.par_chunks(16 * HALF).zip(sin.par_chunks(16 * HALF)))
+pub(crate) fn rotate_qk(qkv: &mut [f32], (cos, sin): (&[f32], &[f32]), arch: Arch) {
+    let half = arch.head_dim() / 2;
+    qkv.par_chunks_mut(16 * 3 * arch.dim)
+        .zip(cos.par_chunks(16 * half).zip(sin.par_chunks(16 * half)))
         .for_each(|(rows, (c, s))| {
             pulp::Arch::new().dispatch(RotateRows {
                 rows,
                 cos: c,
                 sin: s,
+                arch,
             });
         });
 }
@@ -36,18 +37,20 @@ struct RotateRows<'a> {
     rows: &'a mut [f32],
     cos: &'a [f32],
     sin: &'a [f32],
+    arch: Arch,
 }
 
 impl pulp::WithSimd for RotateRows<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) {
-        const HALF: usize = HEAD_DIM / 2;
-        let rows = self.rows.chunks_exact_mut(3 * DIM);
-        for (row, (c, s)) in rows.zip(self.cos.chunks_exact(HALF).zip(self.sin.chunks_exact(HALF)))
+        let (dim, hd) = (self.arch.dim, self.arch.head_dim());
+        let half = hd / 2;
+        let rows = self.rows.chunks_exact_mut(3 * dim);
+        for (row, (c, s)) in rows.zip(self.cos.chunks_exact(half).zip(self.sin.chunks_exact(half)))
         {
-            for t in row[..2 * DIM].chunks_exact_mut(HEAD_DIM) {
-                let (lo, hi) = t.split_at_mut(HALF);
+            for t in row[..2 * dim].chunks_exact_mut(hd) {
+                let (lo, hi) = t.split_at_mut(half);
                 let (lo_v, lo_t) = S::as_mut_simd_f32s(lo);
                 let (hi_v, hi_t) = S::as_mut_simd_f32s(hi);
                 let (c_v, c_t) = S::as_simd_f32s(c);
@@ -234,8 +237,11 @@ pub(crate) fn erf_simd<S: Simd>(simd: S, x: S::f32s) -> S::f32s {
 
 #[cfg(test)]
 mod tests {
-    use super::super::layers::HEADS;
     use super::*;
+
+    const DIM: usize = Arch::DISK.dim;
+    const HEADS: usize = Arch::DISK.heads;
+    const HEAD_DIM: usize = Arch::DISK.head_dim();
 
     struct ErfFn;
 
@@ -360,13 +366,13 @@ mod tests {
             let mut out = v.to_vec();
             for i in 0..n {
                 for col in 0..2 * DIM {
-                    out[i * 3 * DIM + split_rotary_column(col)] = v[i * 3 * DIM + col];
+                    out[i * 3 * DIM + split_rotary_column(col, Arch::DISK)] = v[i * 3 * DIM + col];
                 }
             }
             out
         };
         let mut y = permute(&x);
-        rotate_qk(&mut y, (&cos, &sin));
+        rotate_qk(&mut y, (&cos, &sin), Arch::DISK);
         let want_split = permute(&want);
         for (k, (g, w)) in y.iter().zip(&want_split).enumerate() {
             assert!((g - w).abs() < 1e-5, "{k}: {g} vs {w}");

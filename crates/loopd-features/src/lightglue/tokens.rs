@@ -6,7 +6,7 @@ use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::assign::Assignment;
-use super::layers::{CrossBlock, DIM, Encoding, HEAD_DIM, SelfBlock};
+use super::layers::{Arch, CrossBlock, Encoding, SelfBlock};
 use crate::error::Result;
 use crate::nn::{Linear, download, upload};
 
@@ -104,7 +104,8 @@ impl Tokens {
         let (x, enc) = match self {
             Self::Device { x, enc } => (x, enc),
             host => {
-                let Self::Device { x, enc } = host.into_device(&Device::flex())? else {
+                let Self::Device { x, enc } = host.into_device(block.arch(), &Device::flex())?
+                else {
                     unreachable!("into_device returns device tokens")
                 };
                 (x, enc)
@@ -128,7 +129,8 @@ impl Tokens {
             (Self::Device { x, .. }, _) | (_, Self::Device { x, .. }) => x.device(),
             _ => unreachable!("the both-host case is handled above"),
         };
-        let (a, b) = (a.into_device(&device)?, b.into_device(&device)?);
+        let arch = block.arch();
+        let (a, b) = (a.into_device(arch, &device)?, b.into_device(arch, &device)?);
         let (Self::Device { x: x0, enc: e0 }, Self::Device { x: x1, enc: e1 }) = (a, b) else {
             unreachable!("into_device returns device tokens")
         };
@@ -160,7 +162,7 @@ impl Tokens {
     }
 
     /// Keep the rows `keep` (point pruning).
-    pub(crate) fn select(self, keep: &[usize], device: &Device) -> Self {
+    pub(crate) fn select(self, keep: &[usize], arch: Arch, device: &Device) -> Self {
         match self {
             Self::Device { x, enc } => {
                 let idx: Vec<i64> = keep.iter().map(|&k| k as i64).collect();
@@ -186,9 +188,9 @@ impl Tokens {
                     out
                 };
                 Self::Host {
-                    x: rows(&x, DIM),
-                    cos: rows(&cos, HEAD_DIM / 2),
-                    sin: rows(&sin, HEAD_DIM / 2),
+                    x: rows(&x, arch.dim),
+                    cos: rows(&cos, arch.head_dim() / 2),
+                    sin: rows(&sin, arch.head_dim() / 2),
                 }
             }
         }
@@ -203,27 +205,27 @@ impl Tokens {
     }
 
     /// The descriptors as a tensor on `device`.
-    pub(crate) fn into_tensor(self, device: &Device) -> Tensor<2> {
+    pub(crate) fn into_tensor(self, arch: Arch, device: &Device) -> Tensor<2> {
         match self {
             Self::Device { x, .. } => x,
             Self::Host { x, .. } => {
-                let n = x.len() / DIM;
-                upload(x, [n, DIM], device)
+                let n = x.len() / arch.dim;
+                upload(x, [n, arch.dim], device)
             }
         }
     }
 
     /// The tokens as tensors on `device`.
-    fn into_device(self, device: &Device) -> Result<Self> {
+    fn into_device(self, arch: Arch, device: &Device) -> Result<Self> {
         Ok(match self {
             Self::Device { .. } => self,
             Self::Host { x, cos, sin } => {
-                let n = x.len() / DIM;
+                let (n, hd) = (x.len() / arch.dim, arch.head_dim());
                 Self::Device {
-                    x: upload(x, [n, DIM], device),
+                    x: upload(x, [n, arch.dim], device),
                     enc: Encoding {
-                        cos: upload(repeat_frequencies(&cos), [1, n, HEAD_DIM], device),
-                        sin: upload(repeat_frequencies(&sin), [1, n, HEAD_DIM], device),
+                        cos: upload(repeat_frequencies(&cos), [1, n, hd], device),
+                        sin: upload(repeat_frequencies(&sin), [1, n, hd], device),
                     },
                 }
             }

@@ -1,10 +1,11 @@
 //! Shared helpers of the integration tests: fixtures, weights, images.
 #![allow(dead_code)]
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use loopd_features::{Device, Disk, LightGlue, ModelsDir};
+use loopd_features::{Device, Disk, LightGlue, MatchInput, ModelsDir, XFeat};
 use serde_json::Value;
 
 /// Repository root.
@@ -52,6 +53,28 @@ pub fn models() -> Option<&'static Models> {
     }
 }
 
+pub struct XFeatModels {
+    pub xfeat: XFeat,
+    pub glue: LightGlue,
+}
+
+/// XFeat and LighterGlue on the CPU, loaded once per test binary.
+pub fn xfeat_models() -> Option<&'static XFeatModels> {
+    static MODELS: OnceLock<Result<XFeatModels, String>> = OnceLock::new();
+    let m = MODELS.get_or_init(|| {
+        let dir = ModelsDir::resolve(None);
+        let device = Device::flex();
+        let xfeat = XFeat::from_models_dir(&dir, &device).map_err(|e| e.to_string())?;
+        let glue =
+            LightGlue::lighterglue_from_models_dir(&dir, &device).map_err(|e| e.to_string())?;
+        Ok(XFeatModels { xfeat, glue })
+    });
+    match m {
+        Ok(m) => Some(m),
+        Err(e) => unavailable(&format!("weights not available: {e}")),
+    }
+}
+
 /// One fixture pair folder.
 pub struct Fixture {
     pub name: String,
@@ -59,12 +82,29 @@ pub struct Fixture {
     pub meta: Value,
 }
 
+/// The DISK + LightGlue fixtures.
+pub const DISK_LIGHTGLUE: &str = "disk_lightglue";
+/// The XFeat + LighterGlue fixtures.
+pub const XFEAT_LIGHTERGLUE: &str = "xfeat_lighterglue";
+
 pub fn fixture_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/disk_lightglue")
+    fixture_set(DISK_LIGHTGLUE)
+}
+
+/// The folder of one fixture set.
+pub fn fixture_set(set: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(set)
 }
 
 pub fn fixture(name: &str) -> Fixture {
-    let dir = fixture_root().join(name);
+    fixture_in(DISK_LIGHTGLUE, name)
+}
+
+/// Pair `name` of fixture set `set`.
+pub fn fixture_in(set: &str, name: &str) -> Fixture {
+    let dir = fixture_set(set).join(name);
     let meta: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("meta.json")).expect("meta.json"))
             .expect("meta.json parses");
@@ -116,6 +156,44 @@ impl Fixture {
         (v, shape)
     }
 
+    /// The reference's matches `(i, j) → score`.
+    pub fn reference_matches(&self) -> HashMap<(u32, u32), f32> {
+        let (pairs, _) = self.array("matches");
+        let (scores, _) = self.array("match_scores");
+        pairs
+            .chunks_exact(2)
+            .map(|c| (c[0] as u32, c[1] as u32))
+            .zip(scores.iter().copied())
+            .collect()
+    }
+
+    /// Of the pairs `ours` (with their scores), how many the reference has, and the largest
+    /// score difference among those.
+    pub fn common_matches(&self, ours: &[[u32; 2]], scores: &[f32]) -> (usize, f32) {
+        let reference = self.reference_matches();
+        let mut common = 0usize;
+        let mut max_err = 0.0f32;
+        for (p, s) in ours.iter().zip(scores) {
+            if let Some(rs) = reference.get(&(p[0], p[1])) {
+                common += 1;
+                max_err = max_err.max((s - rs).abs());
+            }
+        }
+        (common, max_err)
+    }
+
+    /// The fixture's keypoints, descriptors and image sizes of both images, the matcher's input.
+    pub fn match_pair(&self) -> MatchPair {
+        let side = |k: usize| {
+            (
+                self.keypoints(&format!("keypoints{k}")),
+                self.array(&format!("descriptors{k}")).0,
+                self.image_size(k),
+            )
+        };
+        MatchPair([side(0), side(1)])
+    }
+
     pub fn keypoints(&self, key: &str) -> Vec<[f32; 2]> {
         let (v, _) = self.array(key);
         v.chunks_exact(2).map(|c| [c[0], c[1]]).collect()
@@ -136,10 +214,35 @@ impl Fixture {
     }
 }
 
+/// Both images' keypoints, descriptors and sizes (see [`Fixture::match_pair`]).
+pub struct MatchPair([Side; 2]);
+
+/// One image's keypoints, descriptors and `(width, height)`.
+type Side = (Vec<[f32; 2]>, Vec<f32>, (u32, u32));
+
+impl MatchPair {
+    /// The matcher's two inputs.
+    pub fn inputs(&self) -> (MatchInput<'_>, MatchInput<'_>) {
+        fn input(side: &Side) -> MatchInput<'_> {
+            MatchInput {
+                keypoints: &side.0,
+                descriptors: &side.1,
+                image_size: side.2,
+            }
+        }
+        (input(&self.0[0]), input(&self.0[1]))
+    }
+}
+
 /// All fixture pair names.
 pub fn pair_names() -> Vec<String> {
+    pair_names_in(DISK_LIGHTGLUE)
+}
+
+/// All pair names of fixture set `set`.
+pub fn pair_names_in(set: &str) -> Vec<String> {
     let index: Value = serde_json::from_str(
-        &std::fs::read_to_string(fixture_root().join("index.json")).expect("index.json"),
+        &std::fs::read_to_string(fixture_set(set).join("index.json")).expect("index.json"),
     )
     .expect("json");
     index["pairs"]
