@@ -9,7 +9,9 @@
 //!
 //! `cargo run --release --example verify_recall -- [PAIRS]` (default 8 pairs, spread along the
 //! list). Environment: `STEP`, `MIN_GAP`, `DEPTH`, `SIDE` (DISK long side, 0 = full res),
-//! `MATCH_ALL=1` (`match_all_keypoints`), `GATE` (px), `LOOPD_SHARED`.
+//! `MATCH_ALL=1` (`match_all_keypoints`), `GATE` (px), `FEATURES` (`disk`, the default, with
+//! DPV-SLAM's detector settings and LightGlue, or `xfeat` with XFeat's and LighterGlue),
+//! `LOOPD_SHARED`.
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -17,18 +19,19 @@ use loopd::loops::verify::{
     HostDepth, LiftedView, PairMatcher, Triplet, VerifyParams, lift, verify_lifted,
 };
 use loopd_features::{
-    Device, Disk, DiskConfig, FeatureSet, LightGlue, LightGlueConfig, MatchInput, ModelsDir, RgbF32,
+    DetectorConfig, Device, Extractor, FeatureKind, FeatureSet, LightGlue, LightGlueConfig,
+    MatchInput, ModelsDir, RgbF32,
 };
 use loopd_geometry::SE3;
 use loopd_geometry::triangulate::Pinhole;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-struct G<'a>(&'a LightGlue);
+struct G<'a>(&'a LightGlue, LightGlueConfig);
 impl PairMatcher for G<'_> {
     fn pairs(&self, a: MatchInput<'_>, b: MatchInput<'_>) -> loopd::Result<Vec<[u32; 2]>> {
         Ok(self
             .0
-            .match_features(a, b, &LightGlueConfig::default())
+            .match_features(a, b, &self.1)
             .map_err(|e| loopd::Error::Internal(e.to_string()))?
             .pairs)
     }
@@ -123,8 +126,18 @@ fn main() {
 
     let dev = Device::flex();
     let dir = ModelsDir::resolve(None);
-    let disk = Disk::from_models_dir(&dir, &dev).expect("DISK weights (tools/fetch-models.sh)");
-    let glue = LightGlue::from_models_dir(&dir, &dev).expect("LightGlue weights");
+    let kind = match std::env::var("FEATURES").as_deref() {
+        Ok("xfeat") => FeatureKind::Xfeat,
+        _ => FeatureKind::Disk,
+    };
+    let (extractor, detector) = (
+        Extractor::from_models_dir(kind, &dir, &dev).expect("weights (tools/fetch-models.sh)"),
+        match kind {
+            FeatureKind::Disk => DetectorConfig::dpv_slam(),
+            FeatureKind::Xfeat => DetectorConfig::xfeat(),
+        },
+    );
+    let glue = kind.matcher(&dir, &dev).expect("matcher weights");
     let cam = Pinhole {
         fx: FX,
         fy: FY,
@@ -158,8 +171,8 @@ fn main() {
                     img
                 };
                 let s = w as f32 / small.width() as f32;
-                let mut f = disk
-                    .extract(&RgbF32::from_rgb8(&small), &DiskConfig::dpv_slam())
+                let mut f = extractor
+                    .extract(&RgbF32::from_rgb8(&small), &detector)
                     .expect("DISK");
                 for p in &mut f.keypoints {
                     let (u, v) = loopd_geometry::Camera {
@@ -193,7 +206,7 @@ fn main() {
             distortion: loopd_geometry::Distortion::from_coefficients(&DIST),
         }
     };
-    let m = G(&glue);
+    let m = G(&glue, kind.matcher_defaults());
     let p = VerifyParams {
         match_all_keypoints: env("MATCH_ALL", 0) == 1,
         neighbours: env("NEIGH", 1),

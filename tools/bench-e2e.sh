@@ -41,7 +41,7 @@
 # `loopd eval plot`. Everything lands in OUT/<mode>/<backend>/; the summary is OUT/report.md
 # (default OUT = target/e2e).
 #
-# Backends: `none bovw disk-vlad` by default; `anyloc` is added when $LOOPD_DINOV2_WEIGHTS names a
+# Backends: `none bovw disk-vlad` by default (`xfeat-vlad` on request: XFeat + LighterGlue); `anyloc` is added when $LOOPD_DINOV2_WEIGHTS names a
 # file and VOCAB_DIR/anyloc.safetensors exists. Vocabularies are read from VOCAB_DIR (default
 # ~/.cache/loopd/vocab: disk-vlad.safetensors, bovw.bin); missing ones are built from
 # /work/shared/data/gardens_point_walking/day_right (another dataset: nothing is trained on the
@@ -136,6 +136,7 @@ vocab_file() {
     none) echo "" ;;
     bovw) echo "$VOCAB_DIR/bovw.bin" ;;
     disk-vlad) echo "$VOCAB_DIR/disk-vlad.safetensors" ;;
+    xfeat-vlad) echo "$VOCAB_DIR/xfeat-vlad.safetensors" ;;
     anyloc) echo "$VOCAB_DIR/anyloc.safetensors" ;;
     *) die "unknown backend $1" ;;
   esac
@@ -151,16 +152,16 @@ ensure_vocab() {
     bovw)
       log "building bovw vocabulary from $VOCAB_IMAGES (every 2nd image) -> $f"
       "$LOOPD" vocab build --kind bovw --images "$VOCAB_IMAGES" --every 2 --out "$f" ;;
-    disk-vlad)
-      local side_args=() side=""
+    disk-vlad|xfeat-vlad)
+      local side_args=() side="" section="${backend%-vlad}"
       if [[ -n "$CONFIG" ]]; then
-        # `max_side` of [pipeline.disk].
-        side="$(sed -n '/^\[pipeline\.disk\]/,/^\[/s/^[[:space:]]*max_side[[:space:]]*=[[:space:]]*\([0-9]\+\).*/\1/p' \
+        # `max_side` of [pipeline.disk] (or [pipeline.xfeat]).
+        side="$(sed -n "/^\\[pipeline\\.$section\\]/,/^\\[/s/^[[:space:]]*max_side[[:space:]]*=[[:space:]]*\\([0-9]\\+\\).*/\\1/p" \
           "$CONFIG" | head -n1)"
       fi
       [[ -n "$side" ]] && side_args=(--disk-max-side "$side")
-      log "building disk-vlad vocabulary from $VOCAB_IMAGES (every 4th image${side:+, disk_max_side $side}) -> $f"
-      "$LOOPD" vocab build --backend disk-vlad --images "$VOCAB_IMAGES" --every 4 \
+      log "building $backend vocabulary from $VOCAB_IMAGES (every 4th image${side:+, max_side $side}) -> $f"
+      "$LOOPD" vocab build --backend "$backend" --images "$VOCAB_IMAGES" --every 4 \
         "${side_args[@]}" --out "$f" ;;
     anyloc) die "anyloc needs $f (not built by this script)" ;;
   esac

@@ -11,10 +11,11 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 pub use pipeline::{
-    Backend, Device, IndexPrecision, IndexScan, OptimisationConfig, PipelineConfig, ThresholdConfig,
+    Backend, Device, Features, IndexPrecision, IndexScan, OptimisationConfig, PipelineConfig,
+    ThresholdConfig,
 };
 pub use server::{LogConfig, LogFormat, ServerConfig};
-pub use verification::{DiskParams, SparseDepthUse, VerifyParams};
+pub use verification::{DetectorParams, DiskParams, SparseDepthUse, VerifyParams, XfeatParams};
 
 /// The commented default configuration, as shipped in `deploy/loopd.toml`.
 pub const DEFAULT_TOML: &str = include_str!("../../deploy/loopd.toml");
@@ -76,9 +77,12 @@ pub struct Overrides {
     /// Log filter directive.
     #[arg(long, env = "LOOPD_LOG")]
     pub log: Option<String>,
-    /// Loop-detection backend: anyloc, disk-vlad, bovw, none, auto.
+    /// Loop-detection backend: anyloc, disk-vlad, xfeat-vlad, bovw, none, auto.
     #[arg(long, env = "LOOPD_PIPELINE_BACKEND")]
     pub backend: Option<Backend>,
+    /// Local features: auto, disk, xfeat.
+    #[arg(long, env = "LOOPD_FEATURES")]
+    pub features: Option<Features>,
     /// Vocabulary file of the backend.
     #[arg(long, env = "LOOPD_VOCABULARY")]
     pub vocabulary: Option<String>,
@@ -142,6 +146,7 @@ impl Config {
         if let Err(e) = loopd_place::cli::parse_resize(&self.pipeline.anyloc_resize) {
             return Err(format!("pipeline.anyloc_resize: {e}"));
         }
+        self.pipeline.check_features(self.pipeline.backend)?;
         let v = &self.pipeline.verification;
         if v.two_view_min_inliers > 0 && !(v.two_view_px.is_finite() && v.two_view_px > 0.0) {
             return Err(format!(
@@ -210,6 +215,9 @@ impl Config {
         }
         if let Some(v) = o.backend {
             c.pipeline.backend = v;
+        }
+        if let Some(v) = o.features {
+            c.pipeline.features = v;
         }
         if let Some(v) = &o.vocabulary {
             c.pipeline.vocabulary = v.clone();
@@ -427,11 +435,55 @@ mod tests {
     fn every_key_of_the_shipped_file_is_the_structs_default() {
         assert_section_matches::<VerifyParams>(&["pipeline", "verification"]);
         assert_section_matches::<DiskParams>(&["pipeline", "disk"]);
+        assert_section_matches::<XfeatParams>(&["pipeline", "xfeat"]);
         let c = Config::defaults().unwrap();
         assert_eq!(c.pipeline.verification, VerifyParams::default());
         assert_eq!(c.pipeline.disk, DiskParams::default());
         assert_eq!(c.pipeline.backend, Backend::Auto);
         assert_eq!(c.pipeline.device, Device::Cpu);
+    }
+
+    /// `features = "auto"` follows the backend; a VLAD backend over the other network's
+    /// descriptors is refused at load with the fix named; the environment form parses.
+    #[test]
+    fn local_features_follow_the_backend_or_refuse_a_mismatch() {
+        use loopd_features::FeatureKind;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        let load = |body: &str| {
+            std::fs::write(&path, format!("[pipeline]\n{body}\n")).unwrap();
+            Config::load(Some(&path))
+        };
+        let c = load("backend = \"xfeat-vlad\"").unwrap().pipeline;
+        assert_eq!(c.local_features(c.backend), FeatureKind::Xfeat);
+        assert_eq!(c.local_features(Backend::Anyloc), FeatureKind::Disk);
+        let c = load("backend = \"anyloc\"\nfeatures = \"xfeat\"")
+            .unwrap()
+            .pipeline;
+        assert_eq!(c.local_features(c.backend), FeatureKind::Xfeat);
+        assert_eq!(c.detector_params(FeatureKind::Xfeat).score_threshold, 0.05);
+        assert_eq!(c.detector_params(FeatureKind::Disk).score_threshold, 40.0);
+        for (body, fix) in [
+            (
+                "backend = \"disk-vlad\"\nfeatures = \"xfeat\"",
+                "backend = \"xfeat-vlad\"",
+            ),
+            (
+                "backend = \"xfeat-vlad\"\nfeatures = \"disk\"",
+                "features = \"xfeat\"",
+            ),
+        ] {
+            let err = load(body).unwrap_err().to_string();
+            assert!(err.contains(fix) && err.contains("c.toml"), "{err}");
+        }
+        assert_eq!("xfeat".parse::<Features>(), Ok(Features::Xfeat));
+        assert!(
+            "sift"
+                .parse::<Features>()
+                .unwrap_err()
+                .to_string()
+                .contains("xfeat")
+        );
     }
 
     #[test]

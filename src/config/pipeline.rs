@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::verification::{DiskParams, VerifyParams};
+use super::verification::{DetectorParams, DiskParams, VerifyParams, XfeatParams};
 use crate::loops::ThresholdMode;
 
 /// `[pipeline]`: loop detection, verification and optimisation (see deploy/loopd.toml).
@@ -20,8 +20,10 @@ pub struct PipelineConfig {
     pub anyloc_resize: String,
     /// PCA-whitening file applied to dense descriptors (empty: raw descriptors).
     pub whitening: String,
-    /// DISK/LightGlue weights folder (empty: default).
+    /// DISK/LightGlue and XFeat/LighterGlue weights folder (empty: default).
     pub models_dir: String,
+    /// Local features of verification (and of disk-vlad / xfeat-vlad retrieval).
+    pub features: Features,
     /// Where the networks run.
     pub device: Device,
     /// Candidates per query.
@@ -54,11 +56,74 @@ pub struct PipelineConfig {
     pub threshold: ThresholdConfig,
     /// `[pipeline.disk]`.
     pub disk: DiskParams,
+    /// `[pipeline.xfeat]`.
+    pub xfeat: XfeatParams,
     /// `[pipeline.verification]`.
     pub verification: VerifyParams,
     /// `[pipeline.optimisation]`.
     pub optimisation: OptimisationConfig,
 }
+
+impl PipelineConfig {
+    /// The local features for `backend`: as configured, or with `auto` XFeat for xfeat-vlad
+    /// and DISK otherwise.
+    pub fn local_features(&self, backend: Backend) -> loopd_features::FeatureKind {
+        use loopd_features::FeatureKind;
+        match (self.features, backend) {
+            (Features::Disk, _) => FeatureKind::Disk,
+            (Features::Xfeat, _) => FeatureKind::Xfeat,
+            (Features::Auto, Backend::XfeatVlad) => FeatureKind::Xfeat,
+            (Features::Auto, _) => FeatureKind::Disk,
+        }
+    }
+
+    /// The detector settings of `kind` (`[pipeline.disk]` or `[pipeline.xfeat]`).
+    pub fn detector_params(&self, kind: loopd_features::FeatureKind) -> &DetectorParams {
+        match kind {
+            loopd_features::FeatureKind::Disk => &self.disk.0,
+            loopd_features::FeatureKind::Xfeat => &self.xfeat.0,
+        }
+    }
+
+    /// The error of a backend whose VLAD needs other local features than configured.
+    pub fn check_features(&self, backend: Backend) -> Result<(), String> {
+        let kind = self.local_features(backend);
+        let needs = match backend {
+            Backend::DiskVlad => loopd_features::FeatureKind::Disk,
+            Backend::XfeatVlad => loopd_features::FeatureKind::Xfeat,
+            _ => return Ok(()),
+        };
+        if kind == needs {
+            return Ok(());
+        }
+        Err(format!(
+            "pipeline.backend = \"{backend}\" aggregates {needs} descriptors but pipeline.features = \
+             \"{kind}\": set features = \"{needs}\" (or \"auto\"), or backend = \"{}\"",
+            match kind {
+                loopd_features::FeatureKind::Disk => "disk-vlad",
+                loopd_features::FeatureKind::Xfeat => "xfeat-vlad",
+            }
+        ))
+    }
+}
+
+/// `pipeline.features`: the local features keyframes are described and verified with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Features {
+    /// XFeat with the xfeat-vlad backend, DISK otherwise.
+    Auto,
+    /// DISK + LightGlue (the paper's; best on a GPU host).
+    Disk,
+    /// XFeat + LighterGlue (~60× cheaper than DISK on a CPU host).
+    Xfeat,
+}
+
+crate::domain::named_set!(Features, "features", {
+    Auto => "auto",
+    Disk => "disk",
+    Xfeat => "xfeat",
+});
 
 /// `pipeline.index_scan`: which [`loopd_index::Scan`] the place indices use.
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
@@ -146,17 +211,21 @@ pub enum Backend {
     Anyloc,
     /// VLAD over the DISK descriptors (needs a vocabulary).
     DiskVlad,
+    /// VLAD over the XFeat descriptors (needs a 64-D vocabulary).
+    XfeatVlad,
     /// ORB bag of words (DBoW2's score; needs a vocabulary).
     Bovw,
     /// No loop detection: keyframes are only stored.
     None,
-    /// The first of anyloc, disk-vlad, bovw whose files exist, else none.
+    /// The first of anyloc, disk-vlad (xfeat-vlad with `features = "xfeat"`), bovw whose
+    /// files exist, else none.
     Auto,
 }
 
 crate::domain::named_set!(Backend, "backend", {
     Anyloc => "anyloc",
     DiskVlad => "disk-vlad",
+    XfeatVlad => "xfeat-vlad",
     Bovw => "bovw",
     None => "none",
     Auto => "auto",

@@ -1,33 +1,67 @@
-//! The settings of loop verification (`[pipeline.verification]`) and of the DISK features it
-//! matches (`[pipeline.disk]`). Their defaults are `deploy/loopd.toml`'s; a config test checks
-//! that the two agree key by key.
+//! The settings of loop verification (`[pipeline.verification]`) and of the local features it
+//! matches (`[pipeline.disk]`, `[pipeline.xfeat]`). Their defaults are `deploy/loopd.toml`'s; a
+//! config test checks that the two agree key by key.
 
 use serde::{Deserialize, Serialize};
 
-/// DISK settings (`[pipeline.disk]`): the local features every keyframe is described with.
+/// Detector settings of one local-feature network: the local features every keyframe is
+/// described with.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DiskParams {
+pub struct DetectorParams {
     /// Keypoints per keyframe (DPV-SLAM: 2048).
     pub keypoints: usize,
-    /// NMS window, pixels (DPV-SLAM: 15).
+    /// NMS window, pixels (DPV-SLAM's DISK: 15).
     pub nms_window: usize,
-    /// Score threshold (DPV-SLAM: 40).
+    /// Score threshold (DPV-SLAM's DISK: a logit of 40; XFeat: a probability, 0.05).
     pub score_threshold: f32,
-    /// Downscale images so the long side is at most this before DISK (0: full resolution, as
-    /// DPV-SLAM). Keypoints are scaled back to full-resolution pixels, so intrinsics stay valid.
-    /// On a CPU host 320–480 cuts DISK's cost 2–4×.
+    /// Downscale images so the long side is at most this before the detector (0: full
+    /// resolution, as DPV-SLAM). Keypoints are scaled back to full-resolution pixels, so
+    /// intrinsics stay valid. On a CPU host 320–480 cuts DISK's cost 2–4×.
     pub max_side: u32,
 }
 
+impl DetectorParams {
+    /// The detector's settings.
+    pub fn detector(&self) -> loopd_features::DetectorConfig {
+        loopd_features::DetectorConfig {
+            max_keypoints: Some(self.keypoints),
+            nms_window: self.nms_window,
+            score_threshold: self.score_threshold,
+        }
+    }
+}
+
+/// `[pipeline.disk]`: DISK's settings (DPV-SLAM's by default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct DiskParams(pub DetectorParams);
+
 impl Default for DiskParams {
     fn default() -> Self {
-        Self {
+        Self(DetectorParams {
             keypoints: 2048,
             nms_window: 15,
             score_threshold: 40.0,
             max_side: 0,
-        }
+        })
+    }
+}
+
+/// `[pipeline.xfeat]`: XFeat's settings (the reference's: window 5, threshold 0.05).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct XfeatParams(pub DetectorParams);
+
+impl Default for XfeatParams {
+    fn default() -> Self {
+        let d = loopd_features::DetectorConfig::xfeat();
+        Self(DetectorParams {
+            keypoints: d.max_keypoints.unwrap_or(2048),
+            nms_window: d.nms_window,
+            score_threshold: d.score_threshold,
+            max_side: 0,
+        })
     }
 }
 

@@ -73,7 +73,7 @@ impl Context {
     pub fn model_id(&self) -> String {
         self.models
             .as_ref()
-            .map(|m| m.place.model_id())
+            .map(Models::described_id)
             .unwrap_or_default()
     }
 

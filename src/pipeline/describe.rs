@@ -49,7 +49,7 @@ pub(crate) fn describe(
         None => {
             let t = Instant::now();
             let f = extract(ctx, m, &img, &info.intrinsics)?;
-            ctx.observe("disk", t.elapsed().as_secs_f64());
+            ctx.observe(m.features.as_str(), t.elapsed().as_secs_f64());
             f.to_bytes(DescriptorEncoding::F16)?
         }
     };
@@ -108,11 +108,14 @@ pub(crate) fn extract(
 ) -> Result<FeatureSet> {
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
-    let small = disk_size(w, h, ctx.config.disk.max_side).map(|(nw, nh)| {
+    let max_side = ctx.config.detector_params(m.features).max_side;
+    let small = disk_size(w, h, max_side).map(|(nw, nh)| {
         image::imageops::resize(&rgb, nw, nh, image::imageops::FilterType::Triangle)
     });
     let input = small.as_ref().unwrap_or(&rgb);
-    let mut f = m.disk.extract(&RgbF32::from_rgb8(input), &m.disk_config)?;
+    let mut f = m
+        .extractor
+        .extract(&RgbF32::from_rgb8(input), &m.detector)?;
     if small.is_some() {
         let (sx, sy) = (
             w as f32 / input.width() as f32,

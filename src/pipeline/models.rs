@@ -2,7 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use loopd_features::{Disk, DiskConfig, LightGlue, LightGlueConfig, ModelsDir};
+use loopd_features::{
+    DetectorConfig, Extractor, FeatureKind, LightGlue, LightGlueConfig, ModelsDir,
+};
 use loopd_place::cli::{BackendArgs, BackendKind};
 
 use super::place::{PlaceModel, bovw_model};
@@ -13,16 +15,37 @@ use crate::error::{Error, Result};
 pub struct Models {
     /// Global descriptor for retrieval.
     pub place: PlaceModel,
-    /// DISK for verification.
-    pub disk: Disk,
-    /// Its settings (DPV-SLAM: 2048 keypoints, window 15, threshold 40).
-    pub disk_config: DiskConfig,
-    /// LightGlue.
+    /// Which local features verification uses.
+    pub features: FeatureKind,
+    /// DISK or XFeat.
+    pub extractor: Extractor,
+    /// Its settings (DISK, DPV-SLAM's: 2048 keypoints, window 15, threshold 40).
+    pub detector: DetectorConfig,
+    /// LightGlue or LighterGlue.
     pub glue: LightGlue,
     /// Its settings.
     pub glue_config: LightGlueConfig,
-    /// Id of the cached local features (DISK weights and settings).
+    /// Id of the cached local features (network, weights and settings).
     pub local_model_id: String,
+}
+
+impl Models {
+    /// Id of what describing a keyframe makes: the place model's, and with XFeat features
+    /// under a backend that does not aggregate them (anyloc, bovw) the local features' too, so
+    /// switching `[pipeline] features` re-describes stored keyframes (DISK ids are as before).
+    pub fn described_id(&self) -> String {
+        let place = self.place.model_id();
+        match (self.features, &self.place) {
+            (FeatureKind::Disk, _) => place,
+            (_, PlaceModel::DiskVlad { .. }) => place,
+            (_, PlaceModel::Whitened { inner, .. })
+                if matches!(**inner, PlaceModel::DiskVlad { .. }) =>
+            {
+                place
+            }
+            _ => format!("{place}+{}", self.local_model_id),
+        }
+    }
 }
 
 fn home_cache(file: &str) -> PathBuf {
@@ -43,6 +66,7 @@ pub fn vocabulary_path(config: &PipelineConfig, backend: Backend) -> PathBuf {
         home_cache(match backend {
             Backend::Anyloc => "anyloc.safetensors",
             Backend::DiskVlad => "disk-vlad.safetensors",
+            Backend::XfeatVlad => "xfeat-vlad.safetensors",
             Backend::Bovw | Backend::None | Backend::Auto => "bovw.bin",
         })
     })
@@ -54,18 +78,22 @@ pub fn resolve_backend(config: &PipelineConfig) -> Backend {
         return config.backend;
     }
     let models = ModelsDir::resolve(opt_path(&config.models_dir).as_deref());
-    let disk_ok = models
-        .path()
-        .join(loopd_features::weights::DISK_DEPTH.file_name)
-        .is_file();
+    let has = |f: loopd_features::weights::WeightsFile| models.path().join(f.file_name).is_file();
+    let disk_ok = has(loopd_features::weights::DISK_DEPTH);
+    let xfeat_ok = has(loopd_features::weights::XFEAT);
     let dinov2 = opt_path(&config.dinov2_weights);
     if dinov2.as_ref().is_some_and(|p| p.is_file())
         && vocabulary_path(config, Backend::Anyloc).is_file()
     {
         return Backend::Anyloc;
     }
-    if disk_ok && vocabulary_path(config, Backend::DiskVlad).is_file() {
-        return Backend::DiskVlad;
+    // VLAD over the configured local features (DISK unless features = "xfeat").
+    let (vlad_ok, vlad) = match config.features {
+        crate::config::Features::Xfeat => (xfeat_ok, Backend::XfeatVlad),
+        _ => (disk_ok, Backend::DiskVlad),
+    };
+    if vlad_ok && vocabulary_path(config, vlad).is_file() {
+        return vlad;
     }
     if disk_ok && vocabulary_path(config, Backend::Bovw).is_file() {
         return Backend::Bovw;
@@ -101,29 +129,38 @@ fn place_model(
             )?;
             bovw_model(&vocab, config.bovw_features)?
         }
-        Backend::DiskVlad => {
+        Backend::DiskVlad | Backend::XfeatVlad => {
+            let (name, kind, dim) = match backend {
+                Backend::DiskVlad => ("disk-vlad", "DISK", loopd_features::disk::DESCRIPTOR_DIM),
+                _ => ("xfeat-vlad", "XFeat", loopd_features::xfeat::DESCRIPTOR_DIM),
+            };
             need(
                 &vocab,
-                "disk-vlad vocabulary",
-                "build one with `loopd vocab build --backend disk-vlad --images DIR --out FILE` and set [pipeline] vocabulary",
+                &format!("{name} vocabulary"),
+                &format!(
+                    "build one with `loopd vocab build --backend {name} --images DIR --out FILE` and set [pipeline] vocabulary"
+                ),
             )?;
-            let v = loopd_place::vocab::Vocabulary::load(&vocab, None).map_err(|e| {
-                Error::FailedPrecondition(format!("disk-vlad vocabulary {}: {e}", vocab.display()))
-            })?;
-            let vlad = loopd_place::vlad::Vlad::new(&v.centres).map_err(|e| {
-                Error::FailedPrecondition(format!("disk-vlad vocabulary {}: {e}", vocab.display()))
-            })?;
-            if vlad.dim() != loopd_features::disk::DESCRIPTOR_DIM {
+            let bad = |e: &dyn std::fmt::Display| {
+                Error::FailedPrecondition(format!("{name} vocabulary {}: {e}", vocab.display()))
+            };
+            let v = loopd_place::vocab::Vocabulary::load(&vocab, None).map_err(|e| bad(&e))?;
+            let vlad = loopd_place::vlad::Vlad::new(&v.centres).map_err(|e| bad(&e))?;
+            if vlad.dim() != dim {
                 return Err(Error::FailedPrecondition(format!(
-                    "disk-vlad vocabulary {} has {}-D centres; DISK descriptors are {}-D",
+                    "{name} vocabulary {} has {}-D centres; {kind} descriptors are {dim}-D \
+                     (build it with `loopd vocab build --backend {name}`)",
                     vocab.display(),
                     vlad.dim(),
-                    loopd_features::disk::DESCRIPTOR_DIM
                 )));
             }
             let sha = loopd_place::descriptor::sha256_files(&[vocab.as_path()])
                 .map_err(|e| Error::FailedPrecondition(e.to_string()))?;
             PlaceModel::DiskVlad {
+                features: match backend {
+                    Backend::DiskVlad => FeatureKind::Disk,
+                    _ => FeatureKind::Xfeat,
+                },
                 vlad: Box::new(vlad),
                 // Completed below once DISK is loaded (its weights and settings are part of it).
                 id: sha,
@@ -182,42 +219,51 @@ pub fn load(config: &PipelineConfig, backend: Backend) -> Result<Models> {
     let models_dir = opt_path(&config.models_dir);
     let dir = ModelsDir::resolve(models_dir.as_deref());
     let fetch = "run tools/fetch-models.sh (or set [pipeline] models_dir / LOOPD_MODELS_DIR)";
-    need(
-        &dir.path()
-            .join(loopd_features::weights::DISK_DEPTH.file_name),
-        "DISK weights",
-        fetch,
-    )?;
-    need(
-        &dir.path()
-            .join(loopd_features::weights::LIGHTGLUE_DISK.file_name),
-        "LightGlue weights",
-        fetch,
-    )?;
+    config
+        .check_features(backend)
+        .map_err(Error::FailedPrecondition)?;
+    let features = config.local_features(backend);
+    let (network, matcher) = match features {
+        FeatureKind::Disk => (
+            ("DISK", loopd_features::weights::DISK_DEPTH),
+            ("LightGlue", loopd_features::weights::LIGHTGLUE_DISK),
+        ),
+        FeatureKind::Xfeat => (
+            ("XFeat", loopd_features::weights::XFEAT),
+            ("LighterGlue", loopd_features::weights::LIGHTERGLUE_XFEAT),
+        ),
+    };
+    for (what, file) in [network, matcher] {
+        need(
+            &dir.path().join(file.file_name),
+            &format!("{what} weights"),
+            fetch,
+        )?;
+    }
     let device = loopd_place::device::device_from_name(config.device.as_str())
         .map_err(|e| Error::FailedPrecondition(format!("[pipeline] device: {e}")))?;
     let place = place_model(config, backend, &models_dir)?;
-    let disk = Disk::from_models_dir(&dir, &device)
-        .map_err(|e| Error::FailedPrecondition(format!("DISK: {e}")))?;
-    let glue = LightGlue::from_models_dir(&dir, &device)
-        .map_err(|e| Error::FailedPrecondition(format!("LightGlue: {e}")))?;
-    let v = &config.disk;
-    let disk_config = DiskConfig {
-        max_keypoints: Some(v.keypoints),
-        nms_window: v.nms_window,
-        score_threshold: v.score_threshold,
-    };
+    let extractor = Extractor::from_models_dir(features, &dir, &device)
+        .map_err(|e| Error::FailedPrecondition(format!("{}: {e}", network.0)))?;
+    let glue = features
+        .matcher(&dir, &device)
+        .map_err(|e| Error::FailedPrecondition(format!("{}: {e}", matcher.0)))?;
+    let v = config.detector_params(features);
+    let detector = v.detector();
     // Features are stored in undistorted full-resolution pixels ("-u"), from images scaled to
-    // `[pipeline.disk] max_side` ("-sN") when set.
+    // `max_side` ("-sN") when set.
+    let short = extractor.model_id(&detector).short();
     let local_model_id = if v.max_side > 0 {
-        format!("{}-s{}-u", disk.model_id(&disk_config).short(), v.max_side)
+        format!("{short}-s{}-u", v.max_side)
     } else {
-        format!("{}-u", disk.model_id(&disk_config).short())
+        format!("{short}-u")
     };
     let place = match place {
-        PlaceModel::DiskVlad { vlad, id } => PlaceModel::DiskVlad {
+        PlaceModel::DiskVlad { features, vlad, id } => PlaceModel::DiskVlad {
+            features,
             id: format!(
-                "disk-vlad:{}:k{}:vocab{}",
+                "{}:{}:k{}:vocab{}",
+                backend,
                 local_model_id,
                 vlad.clusters(),
                 &id[..16]
@@ -241,10 +287,11 @@ pub fn load(config: &PipelineConfig, backend: Backend) -> Result<Models> {
     };
     Ok(Models {
         place,
-        disk,
-        disk_config,
+        features,
+        extractor,
+        detector,
         glue,
-        glue_config: LightGlueConfig::default(),
+        glue_config: features.matcher_defaults(),
         local_model_id,
     })
 }

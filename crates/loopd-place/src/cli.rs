@@ -25,6 +25,8 @@ pub enum BackendKind {
     Anyloc,
     /// VLAD over DISK descriptors.
     DiskVlad,
+    /// VLAD over XFeat descriptors.
+    XfeatVlad,
     /// ORB bag of words (loopd-bovw).
     Bovw,
 }
@@ -59,10 +61,10 @@ pub struct BackendArgs {
     /// Folder with the DISK weights (default `$LOOPD_MODELS_DIR` or `~/.cache/loopd/models`).
     #[arg(long)]
     pub models_dir: Option<PathBuf>,
-    /// DISK keypoints per image for disk-vlad.
+    /// Keypoints per image for disk-vlad / xfeat-vlad.
     #[arg(long, default_value_t = 2048)]
     pub disk_keypoints: usize,
-    /// Downscale images so the long side is at most this before DISK (0 = full size).
+    /// Downscale images so the long side is at most this before DISK / XFeat (0 = full size).
     #[arg(long, default_value_t = 640)]
     pub disk_max_side: u32,
     /// Device: `cpu` or `wgpu` (with the `wgpu` feature).
@@ -135,7 +137,10 @@ impl BackendArgs {
     }
 
     fn disk_settings(&self) -> DiskVladSettings {
-        let mut s = DiskVladSettings::default();
+        let mut s = DiskVladSettings::of(match self.backend {
+            BackendKind::XfeatVlad => loopd_features::FeatureKind::Xfeat,
+            _ => loopd_features::FeatureKind::Disk,
+        });
         s.disk.max_keypoints = Some(self.disk_keypoints);
         s.max_side = (self.disk_max_side > 0).then_some(self.disk_max_side);
         s
@@ -173,7 +178,7 @@ impl BackendArgs {
                 ])?;
                 Ok(Box::new(AnyLoc::new(extractor, &v, sha)?))
             }
-            BackendKind::DiskVlad => {
+            BackendKind::DiskVlad | BackendKind::XfeatVlad => {
                 let device = device_from_name(&self.device)?;
                 Ok(Box::new(DiskVlad::load(
                     self.models_dir.as_deref(),
@@ -410,14 +415,18 @@ pub fn run_vocab(cmd: VocabCommand) -> anyhow::Result<()> {
             let tag = ex.vocabulary_tag();
             (Box::new(move |img| ex.describe_patches(img)), tag)
         }
-        BackendKind::DiskVlad => {
+        BackendKind::DiskVlad | BackendKind::XfeatVlad => {
             let device = device_from_name(&args.backend.device)?;
             let local = DiskLocal::load(
                 args.backend.models_dir.as_deref(),
                 args.backend.disk_settings(),
                 &device,
             )?;
-            let tag = format!("disk-depth/{}", serde_json::to_string(local.settings())?);
+            let tag = format!(
+                "{}/{}",
+                local.model_name(),
+                serde_json::to_string(local.settings())?
+            );
             (Box::new(move |img| local.descriptors(img)), tag)
         }
         BackendKind::Bovw => bail!("--backend bovw has no VLAD vocabulary; use --kind bovw"),

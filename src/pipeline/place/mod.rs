@@ -22,9 +22,12 @@ pub use index::{PlaceIndex, PlaceKey, PlaceMatch};
 pub enum PlaceModel {
     /// AnyLoc (a full network of its own).
     Dense(Box<dyn GlobalDescriptor>),
-    /// disk-vlad over the keyframe's verification DISK features (one DISK run per keyframe
-    /// serves both retrieval and verification): hard cosine VLAD, intra-normalised, L2.
+    /// disk-vlad (or xfeat-vlad) over the keyframe's verification features (one DISK or XFeat
+    /// run per keyframe serves both retrieval and verification): hard cosine VLAD,
+    /// intra-normalised, L2.
     DiskVlad {
+        /// Whose descriptors it aggregates.
+        features: loopd_features::FeatureKind,
         /// The VLAD aggregator (vocabulary centres).
         vlad: Box<loopd_place::vlad::Vlad>,
         /// Model id: DISK weights and settings, vocabulary hash.
@@ -52,7 +55,10 @@ impl PlaceModel {
     pub fn backend(&self) -> String {
         match self {
             PlaceModel::Dense(d) => d.model_id().backend.clone(),
-            PlaceModel::DiskVlad { .. } => "disk-vlad".into(),
+            PlaceModel::DiskVlad { features, .. } => match features {
+                loopd_features::FeatureKind::Disk => "disk-vlad".into(),
+                loopd_features::FeatureKind::Xfeat => "xfeat-vlad".into(),
+            },
             PlaceModel::Bovw { .. } => "bovw".into(),
             PlaceModel::Whitened { inner, .. } => inner.backend(),
         }
@@ -128,7 +134,10 @@ impl PlaceModel {
         match self {
             PlaceModel::DiskVlad { vlad, .. } => {
                 if features.is_empty() {
-                    return Err(Error::invalid("image", "DISK found no keypoint in it"));
+                    return Err(Error::invalid(
+                        "image",
+                        format!("{} found no keypoint in it", features.model.name),
+                    ));
                 }
                 Ok(PlaceDescriptor::Dense(
                     vlad.aggregate(&features.descriptors)?,
@@ -220,6 +229,7 @@ mod tests {
             .for_each(loopd_place::vlad::l2_normalize);
         let t = loopd_place::weights::HostTensor::new(vec![4, 128], c).unwrap();
         PlaceModel::DiskVlad {
+            features: loopd_features::FeatureKind::Disk,
             vlad: Box::new(loopd_place::vlad::Vlad::new(&t).unwrap()),
             id: "disk-vlad:test".into(),
         }

@@ -17,3 +17,4 @@ mod optimisation_crash;
 mod support;
 mod threshold;
 mod two_view;
+mod xfeat;

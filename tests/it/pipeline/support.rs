@@ -13,6 +13,34 @@ use tonic::transport::Channel;
 
 use crate::common::*;
 
+/// `loopd vocab build --backend BACKEND --clusters 16 --every 20 ARGS` on Gardens Point
+/// day_right, into `out`.
+fn build_vocabulary(backend: &str, args: &[&str], out: &Path) {
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_loopd"))
+        .args([
+            "vocab",
+            "build",
+            "--backend",
+            backend,
+            "--clusters",
+            "16",
+            "--every",
+            "20",
+        ])
+        .args(args)
+        .arg("--images")
+        .arg(shared_data().join("gardens_point_walking/day_right"))
+        .arg("--out")
+        .arg(out)
+        .env("LOOPD_LOG", "warn")
+        .status()
+        .expect("run loopd vocab build");
+    assert!(
+        status.success(),
+        "loopd vocab build --backend {backend} failed"
+    );
+}
+
 /// A 16-centre disk-vlad vocabulary trained once per test run on every 20th Gardens Point
 /// day_right image.
 pub fn test_vocabulary() -> &'static Path {
@@ -21,23 +49,18 @@ pub fn test_vocabulary() -> &'static Path {
         let dir = std::env::temp_dir().join(format!("loopd-test-vocab-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let out = dir.join("disk-vlad-16.safetensors");
-        let status = std::process::Command::new(env!("CARGO_BIN_EXE_loopd"))
-            .args([
-                "vocab",
-                "build",
-                "--backend",
-                "disk-vlad",
-                "--clusters",
-                "16",
-            ])
-            .args(["--every", "20", "--disk-max-side", "320", "--images"])
-            .arg(shared_data().join("gardens_point_walking/day_right"))
-            .arg("--out")
-            .arg(&out)
-            .env("LOOPD_LOG", "warn")
-            .status()
-            .expect("run loopd vocab build");
-        assert!(status.success(), "loopd vocab build failed");
+        build_vocabulary("disk-vlad", &["--disk-max-side", "320"], &out);
+        out
+    })
+}
+
+/// A 16-centre xfeat-vlad vocabulary (64-D centres) trained once per test run on every 20th
+/// Gardens Point day_right image.
+pub fn test_xfeat_vocabulary() -> &'static Path {
+    static VOCAB: OnceLock<PathBuf> = OnceLock::new();
+    VOCAB.get_or_init(|| {
+        let out = test_vocabulary().with_file_name("xfeat-vlad-16.safetensors");
+        build_vocabulary("xfeat-vlad", &[], &out);
         out
     })
 }

@@ -1,0 +1,71 @@
+//! The CPU-host configuration end to end: XFeat + LighterGlue for description, retrieval
+//! (xfeat-vlad) and verification, on real TUM fr1_rpy keyframes with ground-truth poses.
+
+use std::collections::HashMap;
+
+use super::support::*;
+use crate::common::*;
+
+/// Loops close with `backend = "xfeat-vlad"` (features follow the backend), every accepted loop's
+/// Sim(3) is within 0.10 m and 5° of the ground-truth relative pose, and the stored descriptors
+/// name XFeat's model.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn xfeat_vlad_closes_true_loops_on_fr1_rpy() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = in_process_config(dir.path(), "0.0");
+    cfg.pipeline.backend = loopd::config::Backend::XfeatVlad;
+    cfg.pipeline.vocabulary = test_xfeat_vocabulary().display().to_string();
+    let server = loopd::server::start(&cfg).await.expect("start");
+    let mut client = grpc(server.grpc_addr).await;
+    let session = create_session(&mut client, "xfeat").await.id;
+    // Frames 0..472 every 8: fr1_rpy returns to its start views several times (revisit_pairs.txt
+    // lists e.g. 136 <-> 352).
+    let frames = tum_frames_every(8, 60);
+    let gt: HashMap<u64, nalgebra::Isometry3<f64>> =
+        frames.iter().map(|f| (f.index, iso(&f.pose))).collect();
+    stream(
+        &mut client,
+        frames.iter().map(|f| keyframe(&session, f)).collect(),
+    )
+    .await;
+    let st = wait_for(&mut client, &session, 600, "the pipeline to finish", |s| {
+        s.idle && s.queried + 1 >= s.keyframes
+    })
+    .await;
+    assert_eq!(st.backend, "xfeat-vlad");
+    assert_eq!(st.described, 60);
+    assert!(
+        st.descriptor_model.starts_with("xfeat-vlad:xfeat@"),
+        "{}",
+        st.descriptor_model
+    );
+    let loops = list_loops(&mut client, &session).await;
+    let accepted: Vec<_> = loops
+        .iter()
+        .filter(|l| l.status == "accepted" || l.status == "downweighted")
+        .collect();
+    eprintln!(
+        "{} loops tried, {} accepted ({} verifications)",
+        loops.len(),
+        accepted.len(),
+        st.verifications
+    );
+    assert!(!accepted.is_empty(), "no loop closed: {loops:?}");
+    for l in &accepted {
+        let m = l.match_from_query.as_ref().expect("a loop's Sim(3)");
+        let got = iso(m.pose.as_ref().unwrap());
+        let want = gt[&l.match_keyframe_id].inverse() * gt[&l.query_keyframe_id];
+        let (dt, dr) = iso_error(&got, &want);
+        eprintln!(
+            "loop {} -> {}: {} inliers, {dt:.4} m, {dr:.2} deg, scale {:.4}",
+            l.query_keyframe_id, l.match_keyframe_id, l.inliers, m.scale
+        );
+        assert!(
+            dt < 0.10 && dr < 5.0,
+            "loop {} -> {} is {dt:.3} m / {dr:.2} deg from the ground truth",
+            l.query_keyframe_id,
+            l.match_keyframe_id
+        );
+    }
+    server.shutdown().await;
+}
