@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The wgpu backend against the CPU backend (DISK and LightGlue at 320×240) on lavapipe, Mesa's
-# software Vulkan driver, so it runs without a GPU. Builds burn's wgpu backend (about 14 min on
-# 2 cores with a warm target directory), installs `mesa-vulkan-drivers` when it is missing.
+# The wgpu backend against the CPU backend (DISK and LightGlue at 320×240, XFeat and LighterGlue at
+# 320×256) on lavapipe, Mesa's software Vulkan driver, so it runs without a GPU. Builds burn's wgpu
+# backend (about 14 min on 2 cores with a warm target directory), installs `mesa-vulkan-drivers`
+# when it is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/setup.sh

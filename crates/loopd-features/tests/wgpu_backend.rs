@@ -1,4 +1,5 @@
-//! The wgpu backend gives the CPU backend's outputs (DISK and LightGlue) at 320×240.
+//! The wgpu backend gives the CPU backend's outputs: DISK and LightGlue at 320×240, XFeat and
+//! LighterGlue at 320×256.
 //! Built only with `--features wgpu`; skipped with a message when no wgpu adapter exists
 //! (set `LOOPD_REQUIRE_WGPU=1` to make that an error), e.g. lavapipe from `mesa-vulkan-drivers`.
 #![cfg(feature = "wgpu")]
@@ -109,6 +110,92 @@ fn wgpu_matches_cpu_at_320x240() {
         m_c.pairs.len(),
         m_g.layers_run,
         m_c.layers_run
+    );
+    assert_eq!(m_c.layers_run, m_g.layers_run);
+    let common = m_g.pairs.iter().filter(|p| m_c.pairs.contains(p)).count();
+    assert!(common as f64 >= 0.98 * m_c.pairs.len().max(m_g.pairs.len()) as f64);
+}
+
+/// XFeat and LighterGlue on wgpu give the CPU host kernels' outputs at 320 × 256 (XFeat's sides
+/// are multiples of 32): dense maps within 1e-3, ≥ 99 % of the 256 strongest keypoints shared,
+/// ≥ 98 % of matches.
+#[test]
+fn xfeat_and_lighterglue_on_wgpu_match_the_cpu() {
+    let gpu = Device::wgpu(Default::default());
+    let probe = std::panic::catch_unwind(|| {
+        let t =
+            burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &Device::wgpu(Default::default()));
+        t.sum().into_scalar::<f32>()
+    });
+    if probe.is_err() {
+        if std::env::var_os("LOOPD_REQUIRE_WGPU").is_some() {
+            panic!("no wgpu adapter");
+        }
+        eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+        return;
+    }
+    let Some(cpu) = common::xfeat_models() else {
+        return;
+    };
+    let dir = ModelsDir::resolve(None);
+    let xfeat = loopd_features::XFeat::from_models_dir(&dir, &gpu).expect("XFeat on wgpu");
+    let glue = LightGlue::lighterglue_from_models_dir(&dir, &gpu).expect("LighterGlue on wgpu");
+    let fx = common::fixture_in(common::XFEAT_LIGHTERGLUE, "tum_rpy_012_073");
+    let (a, b) = (
+        crop(&RgbF32::open(&fx.image_path(0)).expect("image"), 320, 256),
+        crop(&RgbF32::open(&fx.image_path(1)).expect("image"), 320, 256),
+    );
+    let (dc, dg) = (
+        cpu.xfeat.dense(&a).expect("cpu"),
+        xfeat.dense(&a).expect("gpu"),
+    );
+    let rel = |x: &[f32], y: &[f32]| {
+        x.iter()
+            .zip(y)
+            .map(|(a, b)| (a - b).abs() / a.abs().max(1.0))
+            .fold(0.0f32, f32::max)
+    };
+    let errs = [
+        rel(&dc.maps.feats, &dg.maps.feats),
+        rel(&dc.maps.keypoint_logits, &dg.maps.keypoint_logits),
+        rel(&dc.maps.reliability, &dg.maps.reliability),
+    ];
+    eprintln!("XFeat dense maps, wgpu vs cpu, max rel err (feats, logits, reliability): {errs:?}");
+    assert!(errs.iter().all(|&e| e < 1e-3), "{errs:?}");
+    // 256 keypoints: LighterGlue on lavapipe (a software rasteriser) takes minutes at 1000+.
+    let cfg = loopd_features::DetectorConfig {
+        max_keypoints: Some(256),
+        ..loopd_features::DetectorConfig::xfeat()
+    };
+    let (fa_c, fb_c) = (
+        cpu.xfeat.extract(&a, &cfg).expect("cpu"),
+        cpu.xfeat.extract(&b, &cfg).expect("cpu"),
+    );
+    let (fa_g, fb_g) = (
+        xfeat.extract(&a, &cfg).expect("gpu"),
+        xfeat.extract(&b, &cfg).expect("gpu"),
+    );
+    for (c, g) in [(&fa_c, &fa_g), (&fb_c, &fb_g)] {
+        let common = c
+            .keypoints
+            .iter()
+            .filter(|k| g.keypoints.contains(k))
+            .count();
+        eprintln!("XFeat keypoints: {common} of {} shared", c.keypoints.len());
+        assert!(common as f64 >= 0.99 * c.keypoints.len() as f64);
+    }
+    let config = LightGlueConfig::lighterglue();
+    let m_c = cpu
+        .glue
+        .match_features((&fa_c).into(), (&fb_c).into(), &config)
+        .expect("cpu");
+    let m_g = glue
+        .match_features((&fa_g).into(), (&fb_g).into(), &config)
+        .expect("gpu");
+    eprintln!(
+        "LighterGlue wgpu: {} matches, cpu: {} matches",
+        m_g.pairs.len(),
+        m_c.pairs.len()
     );
     assert_eq!(m_c.layers_run, m_g.layers_run);
     let common = m_g.pairs.iter().filter(|p| m_c.pairs.contains(p)).count();
