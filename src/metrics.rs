@@ -26,7 +26,8 @@ pub struct RequestLabel {
 /// Label of a pipeline stage.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct StageLabel {
-    /// `describe`, `disk`, `retrieve`, `lift`, `lightglue`, `verify`, `optimise`.
+    /// `describe`, `disk` or `xfeat` (the local features), `retrieve`, `lift`, `lightglue`,
+    /// `verify`, `optimise`.
     pub stage: String,
 }
 

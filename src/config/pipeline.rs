@@ -69,11 +69,10 @@ impl PipelineConfig {
     /// and DISK otherwise.
     pub fn local_features(&self, backend: Backend) -> loopd_features::FeatureKind {
         use loopd_features::FeatureKind;
-        match (self.features, backend) {
-            (Features::Disk, _) => FeatureKind::Disk,
-            (Features::Xfeat, _) => FeatureKind::Xfeat,
-            (Features::Auto, Backend::XfeatVlad) => FeatureKind::Xfeat,
-            (Features::Auto, _) => FeatureKind::Disk,
+        match self.features {
+            Features::Disk => FeatureKind::Disk,
+            Features::Xfeat => FeatureKind::Xfeat,
+            Features::Auto => backend.vlad_features().unwrap_or(FeatureKind::Disk),
         }
     }
 
@@ -88,22 +87,14 @@ impl PipelineConfig {
     /// The error of a backend whose VLAD needs other local features than configured.
     pub fn check_features(&self, backend: Backend) -> Result<(), String> {
         let kind = self.local_features(backend);
-        let needs = match backend {
-            Backend::DiskVlad => loopd_features::FeatureKind::Disk,
-            Backend::XfeatVlad => loopd_features::FeatureKind::Xfeat,
-            _ => return Ok(()),
-        };
-        if kind == needs {
-            return Ok(());
+        match backend.vlad_features() {
+            Some(needs) if needs != kind => Err(format!(
+                "pipeline.backend = \"{backend}\" aggregates {needs} descriptors but pipeline.features = \
+                 \"{kind}\": set features = \"{needs}\" (or \"auto\"), or backend = \"{}\"",
+                loopd_place::disk_vlad::backend_name(kind)
+            )),
+            _ => Ok(()),
         }
-        Err(format!(
-            "pipeline.backend = \"{backend}\" aggregates {needs} descriptors but pipeline.features = \
-             \"{kind}\": set features = \"{needs}\" (or \"auto\"), or backend = \"{}\"",
-            match kind {
-                loopd_features::FeatureKind::Disk => "disk-vlad",
-                loopd_features::FeatureKind::Xfeat => "xfeat-vlad",
-            }
-        ))
     }
 }
 
@@ -220,6 +211,17 @@ pub enum Backend {
     /// The first of anyloc, disk-vlad (xfeat-vlad with `features = "xfeat"`), bovw whose
     /// files exist, else none.
     Auto,
+}
+
+impl Backend {
+    /// The local features whose descriptors the backend aggregates (disk-vlad, xfeat-vlad).
+    pub fn vlad_features(self) -> Option<loopd_features::FeatureKind> {
+        match self {
+            Backend::DiskVlad => Some(loopd_features::FeatureKind::Disk),
+            Backend::XfeatVlad => Some(loopd_features::FeatureKind::Xfeat),
+            Backend::Anyloc | Backend::Bovw | Backend::None | Backend::Auto => None,
+        }
+    }
 }
 
 crate::domain::named_set!(Backend, "backend", {

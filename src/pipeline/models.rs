@@ -35,15 +35,10 @@ impl Models {
     /// switching `[pipeline] features` re-describes stored keyframes (DISK ids are as before).
     pub fn described_id(&self) -> String {
         let place = self.place.model_id();
-        match (self.features, &self.place) {
-            (FeatureKind::Disk, _) => place,
-            (_, PlaceModel::DiskVlad { .. }) => place,
-            (_, PlaceModel::Whitened { inner, .. })
-                if matches!(**inner, PlaceModel::DiskVlad { .. }) =>
-            {
-                place
-            }
-            _ => format!("{place}+{}", self.local_model_id),
+        if self.features == FeatureKind::Disk || self.place.aggregated_features().is_some() {
+            place
+        } else {
+            format!("{place}+{}", self.local_model_id)
         }
     }
 }
@@ -130,10 +125,10 @@ fn place_model(
             bovw_model(&vocab, config.bovw_features)?
         }
         Backend::DiskVlad | Backend::XfeatVlad => {
-            let (name, kind, dim) = match backend {
-                Backend::DiskVlad => ("disk-vlad", "DISK", loopd_features::disk::DESCRIPTOR_DIM),
-                _ => ("xfeat-vlad", "XFeat", loopd_features::xfeat::DESCRIPTOR_DIM),
-            };
+            let features = backend
+                .vlad_features()
+                .expect("disk-vlad and xfeat-vlad aggregate local features");
+            let (name, kind, dim) = (backend, features.weights()[0].0, features.descriptor_dim());
             need(
                 &vocab,
                 &format!("{name} vocabulary"),
@@ -157,10 +152,7 @@ fn place_model(
             let sha = loopd_place::descriptor::sha256_files(&[vocab.as_path()])
                 .map_err(|e| Error::FailedPrecondition(e.to_string()))?;
             PlaceModel::DiskVlad {
-                features: match backend {
-                    Backend::DiskVlad => FeatureKind::Disk,
-                    _ => FeatureKind::Xfeat,
-                },
+                features,
                 vlad: Box::new(vlad),
                 // Completed below once DISK is loaded (its weights and settings are part of it).
                 id: sha,
@@ -223,16 +215,7 @@ pub fn load(config: &PipelineConfig, backend: Backend) -> Result<Models> {
         .check_features(backend)
         .map_err(Error::FailedPrecondition)?;
     let features = config.local_features(backend);
-    let (network, matcher) = match features {
-        FeatureKind::Disk => (
-            ("DISK", loopd_features::weights::DISK_DEPTH),
-            ("LightGlue", loopd_features::weights::LIGHTGLUE_DISK),
-        ),
-        FeatureKind::Xfeat => (
-            ("XFeat", loopd_features::weights::XFEAT),
-            ("LighterGlue", loopd_features::weights::LIGHTERGLUE_XFEAT),
-        ),
-    };
+    let [network, matcher] = features.weights();
     for (what, file) in [network, matcher] {
         need(
             &dir.path().join(file.file_name),

@@ -9,7 +9,6 @@
 //! used). A second, paired ratio holds each timed run against the same FLOPs run as 1024³
 //! matmuls right before and after it ([`paired`]).
 
-use std::path::PathBuf;
 use std::process::Command;
 
 #[path = "support/timing.rs"]
@@ -45,17 +44,13 @@ fn disk_flops(w: usize, h: usize) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
-    // As the `loopd` binary does.
-    loopd_features::allocator::keep_freed_memory();
     let BenchArgs {
         threads,
         reps,
         python,
+        root,
+        data,
     } = BenchArgs::parse(3)?;
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()?;
-    let data = root.parent().context("repo parent")?.join("shared/data");
     let img640 = data.join("tum_fr1_rpy/rgb/1305031229.528748.jpg");
     let img960a = data.join("gardens_point_walking/day_left/Image100.jpg");
     let img960b = data.join("gardens_point_walking/day_right/Image100.jpg");

@@ -6,7 +6,6 @@
 //! Prints one table; ratios are Rust / PyTorch (< 1 = Rust faster) and Rust / roofline (see
 //! `bench.rs` for the roofline and the paired ratio).
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use anyhow::Context;
@@ -61,16 +60,13 @@ fn xfeat_flops(w: usize, h: usize) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
-    loopd_features::allocator::keep_freed_memory();
     let BenchArgs {
         threads,
         reps,
         python,
+        root,
+        data,
     } = BenchArgs::parse(5)?;
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()?;
-    let data = root.parent().context("repo parent")?.join("shared/data");
     let tum_a = data.join("tum_fr1_rpy/rgb/1305031229.926248.jpg");
     let tum_b = data.join("tum_fr1_rpy/rgb/1305031231.965010.jpg");
     let gp = data.join("gardens_point_walking/day_left/Image100.jpg");

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::features::{DetectorConfig, FeatureSet, ModelId};
 use crate::image_input::RgbF32;
+use crate::weights::{self, WeightsFile};
 use crate::{Disk, LightGlue, LightGlueConfig, ModelsDir, XFeat};
 
 /// Which local features describe and match keyframes.
@@ -26,6 +27,28 @@ impl FeatureKind {
         match self {
             Self::Disk => "disk",
             Self::Xfeat => "xfeat",
+        }
+    }
+
+    /// Descriptor dimension (DISK 128, XFeat 64).
+    pub fn descriptor_dim(self) -> usize {
+        match self {
+            Self::Disk => crate::disk::DESCRIPTOR_DIM,
+            Self::Xfeat => crate::xfeat::DESCRIPTOR_DIM,
+        }
+    }
+
+    /// The networks' names and weight files: the extractor's, then the matcher's.
+    pub fn weights(self) -> [(&'static str, WeightsFile); 2] {
+        match self {
+            Self::Disk => [
+                ("DISK", weights::DISK_DEPTH),
+                ("LightGlue", weights::LIGHTGLUE_DISK),
+            ],
+            Self::Xfeat => [
+                ("XFeat", weights::XFEAT),
+                ("LighterGlue", weights::LIGHTERGLUE_XFEAT),
+            ],
         }
     }
 

@@ -10,9 +10,8 @@ mod common;
 
 use std::collections::HashMap;
 
-use common::{Fixture, fixture, models, pair_names, unavailable};
+use common::{Fixture, fixture, models, pair_names};
 use loopd_features::{DiskConfig, LightGlueConfig, RgbF32};
-use sha2::{Digest, Sha256};
 
 const KEYPOINT_RECALL: f64 = 0.99;
 const KEYPOINT_RADIUS_PX: f32 = 0.5;
@@ -86,15 +85,7 @@ fn compare_keypoints(
 }
 
 fn load_image(fx: &Fixture, k: usize) -> Option<RgbF32> {
-    let path = fx.image_path(k);
-    let Ok(img) = loopd_features::image_input::open_rgb8(&path) else {
-        return unavailable(&format!(
-            "image {} not found (the shared data folder)",
-            path.display()
-        ));
-    };
-    let sha = hex::encode(Sha256::digest(img.as_raw()));
-    let same = fx.meta["images"][k]["rgb_sha256"].as_str() == Some(sha.as_str());
+    let (img, same) = fx.decoded_image(k)?;
     eprintln!(
         "{}: image {k} decoded {} the reference's (cv2) pixels",
         fx.name,
@@ -104,7 +95,7 @@ fn load_image(fx: &Fixture, k: usize) -> Option<RgbF32> {
             "DIFFERENT from"
         }
     );
-    Some(RgbF32::from_rgb8(&img))
+    Some(img)
 }
 
 fn check_disk(name: &str) {

@@ -23,9 +23,9 @@ fn crop(img: &RgbF32, w: usize, h: usize) -> RgbF32 {
     }
 }
 
-#[test]
-fn wgpu_matches_cpu_at_320x240() {
-    let gpu = Device::wgpu(Default::default());
+/// The wgpu device if an adapter answers; `None` (skipped with a message) otherwise, a failure
+/// with `LOOPD_REQUIRE_WGPU` set.
+fn wgpu_device() -> Option<Device> {
     let probe = std::panic::catch_unwind(|| {
         let t =
             burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &Device::wgpu(Default::default()));
@@ -36,8 +36,16 @@ fn wgpu_matches_cpu_at_320x240() {
             panic!("no wgpu adapter");
         }
         eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
-        return;
+        return None;
     }
+    Some(Device::wgpu(Default::default()))
+}
+
+#[test]
+fn wgpu_matches_cpu_at_320x240() {
+    let Some(gpu) = wgpu_device() else {
+        return;
+    };
     let Some(cpu_models) = common::models() else {
         return;
     };
@@ -121,19 +129,9 @@ fn wgpu_matches_cpu_at_320x240() {
 /// ≥ 98 % of matches.
 #[test]
 fn xfeat_and_lighterglue_on_wgpu_match_the_cpu() {
-    let gpu = Device::wgpu(Default::default());
-    let probe = std::panic::catch_unwind(|| {
-        let t =
-            burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &Device::wgpu(Default::default()));
-        t.sum().into_scalar::<f32>()
-    });
-    if probe.is_err() {
-        if std::env::var_os("LOOPD_REQUIRE_WGPU").is_some() {
-            panic!("no wgpu adapter");
-        }
-        eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+    let Some(gpu) = wgpu_device() else {
         return;
-    }
+    };
     let Some(cpu) = common::xfeat_models() else {
         return;
     };

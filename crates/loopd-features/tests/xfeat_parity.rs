@@ -10,9 +10,8 @@
 
 mod common;
 
-use common::{Fixture, XFEAT_LIGHTERGLUE, fixture_in, pair_names_in, unavailable, xfeat_models};
+use common::{Fixture, XFEAT_LIGHTERGLUE, fixture_in, pair_names_in, xfeat_models};
 use loopd_features::{DetectorConfig, LightGlueConfig, RgbF32};
-use sha2::{Digest, Sha256};
 
 const RADIUS_PX: f32 = 0.5;
 const MIN_COSINE: f32 = 0.9999;
@@ -20,21 +19,13 @@ const SCORE_REL_TOL: f32 = 1e-4;
 const MATCH_SCORE_TOL: f32 = 1e-3;
 
 fn load_image(fx: &Fixture, k: usize) -> Option<RgbF32> {
-    let path = fx.image_path(k);
-    let Ok(img) = loopd_features::image_input::open_rgb8(&path) else {
-        return unavailable(&format!(
-            "image {} not found (the shared data folder)",
-            path.display()
-        ));
-    };
-    let sha = hex::encode(Sha256::digest(img.as_raw()));
-    assert_eq!(
-        fx.meta["images"][k]["rgb_sha256"].as_str(),
-        Some(sha.as_str()),
+    let (img, same) = fx.decoded_image(k)?;
+    assert!(
+        same,
         "{}: image {k} decodes to other pixels than the fixture's (regenerate the fixtures)",
         fx.name
     );
-    Some(RgbF32::from_rgb8(&img))
+    Some(img)
 }
 
 fn check_xfeat(name: &str) {
@@ -147,22 +138,21 @@ fn check_lighterglue(name: &str) {
     );
 }
 
-#[test]
-fn xfeat_parity_all_pairs() {
+/// The fixture pairs (at least the four the issue asks for).
+fn pairs() -> Vec<String> {
     let names = pair_names_in(XFEAT_LIGHTERGLUE);
     assert!(names.len() >= 4, "at least 4 fixture pairs");
-    for name in &names {
-        check_xfeat(name);
-    }
+    names
+}
+
+#[test]
+fn xfeat_parity_all_pairs() {
+    pairs().iter().for_each(|name| check_xfeat(name));
 }
 
 #[test]
 fn lighterglue_parity_all_pairs() {
-    let names = pair_names_in(XFEAT_LIGHTERGLUE);
-    assert!(names.len() >= 4, "at least 4 fixture pairs");
-    for name in &names {
-        check_lighterglue(name);
-    }
+    pairs().iter().for_each(|name| check_lighterglue(name));
 }
 
 /// The host kernels and burn's tensor operations compute the same dense maps.

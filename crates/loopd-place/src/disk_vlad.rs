@@ -28,6 +28,14 @@ pub struct DiskVladSettings {
     pub max_side: Option<u32>,
 }
 
+/// The name of the VLAD backend over `features`' descriptors: `disk-vlad` or `xfeat-vlad`.
+pub fn backend_name(features: FeatureKind) -> &'static str {
+    match features {
+        FeatureKind::Disk => "disk-vlad",
+        FeatureKind::Xfeat => "xfeat-vlad",
+    }
+}
+
 fn is_disk(kind: &FeatureKind) -> bool {
     *kind == FeatureKind::Disk
 }
@@ -50,10 +58,7 @@ impl DiskVladSettings {
 
     /// The backend's name: `disk-vlad` or `xfeat-vlad`.
     pub fn backend_name(&self) -> &'static str {
-        match self.features {
-            FeatureKind::Disk => "disk-vlad",
-            FeatureKind::Xfeat => "xfeat-vlad",
-        }
+        backend_name(self.features)
     }
 }
 
@@ -140,8 +145,7 @@ impl DiskVlad {
     /// Combines the extractor with a vocabulary (`[K, 128]` for DISK, `[K, 64]` for XFeat).
     pub fn new(local: DiskLocal, vocab: &Vocabulary, vocab_sha256: &str) -> Result<Self> {
         let name = local.settings().backend_name();
-        let dim = loopd_features::ModelId::descriptor_dim_of(&local.model_name())
-            .map_err(|e| PlaceError::Config(e.to_string()))?;
+        let dim = local.settings().features.descriptor_dim();
         if vocab.dim() != dim {
             return Err(PlaceError::Config(format!(
                 "{name} needs a {dim}-D vocabulary, got {}-D (built for other local features? \

@@ -55,12 +55,21 @@ impl PlaceModel {
     pub fn backend(&self) -> String {
         match self {
             PlaceModel::Dense(d) => d.model_id().backend.clone(),
-            PlaceModel::DiskVlad { features, .. } => match features {
-                loopd_features::FeatureKind::Disk => "disk-vlad".into(),
-                loopd_features::FeatureKind::Xfeat => "xfeat-vlad".into(),
-            },
+            PlaceModel::DiskVlad { features, .. } => {
+                loopd_place::disk_vlad::backend_name(*features).into()
+            }
             PlaceModel::Bovw { .. } => "bovw".into(),
             PlaceModel::Whitened { inner, .. } => inner.backend(),
+        }
+    }
+
+    /// The local features whose descriptors the model aggregates (disk-vlad, xfeat-vlad; also
+    /// under whitening); `None` for a model of its own (anyloc, bovw).
+    pub fn aggregated_features(&self) -> Option<loopd_features::FeatureKind> {
+        match self {
+            PlaceModel::DiskVlad { features, .. } => Some(*features),
+            PlaceModel::Whitened { inner, .. } => inner.aggregated_features(),
+            PlaceModel::Dense(_) | PlaceModel::Bovw { .. } => None,
         }
     }
 

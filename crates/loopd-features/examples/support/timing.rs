@@ -147,16 +147,28 @@ pub struct BenchArgs {
     pub reps: usize,
     /// The reference venv's Python.
     pub python: PathBuf,
+    /// The repository root.
+    pub root: PathBuf,
+    /// The shared datasets (`../shared/data` next to the repository).
+    pub data: PathBuf,
 }
 
 impl BenchArgs {
-    /// Parse the process's arguments and size rayon's global pool.
+    /// Parse the process's arguments, keep freed memory as the `loopd` binary does, and size
+    /// rayon's global pool.
     pub fn parse(default_reps: usize) -> anyhow::Result<Self> {
+        loopd_features::allocator::keep_freed_memory();
+        let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .canonicalize()?;
+        let data = root.parent().context("repo parent")?.join("shared/data");
         let mut a = Self {
             threads: 2,
             reps: default_reps,
             python: PathBuf::from(std::env::var("HOME").unwrap_or_default())
                 .join(".venvs/loopd-ref/bin/python"),
+            root,
+            data,
         };
         let mut args = std::env::args().skip(1);
         while let Some(arg) = args.next() {

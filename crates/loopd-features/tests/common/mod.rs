@@ -5,8 +5,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use loopd_features::{Device, Disk, LightGlue, MatchInput, ModelsDir, XFeat};
+use loopd_features::{Device, Disk, LightGlue, MatchInput, ModelsDir, RgbF32, XFeat};
 use serde_json::Value;
+use sha2::{Digest, Sha256};
 
 /// Repository root.
 pub fn repo_root() -> PathBuf {
@@ -205,6 +206,22 @@ impl Fixture {
             im["width"].as_u64().expect("w") as u32,
             im["height"].as_u64().expect("h") as u32,
         )
+    }
+
+    /// Image `k` decoded by loopd, and whether its pixels are the ones the fixture was made from
+    /// (their SHA-256 in `meta.json`); `None` (or a failure, see [`unavailable`]) without the
+    /// shared data.
+    pub fn decoded_image(&self, k: usize) -> Option<(RgbF32, bool)> {
+        let path = self.image_path(k);
+        let Ok(img) = loopd_features::image_input::open_rgb8(&path) else {
+            return unavailable(&format!(
+                "image {} not found (the shared data folder)",
+                path.display()
+            ));
+        };
+        let sha = hex::encode(Sha256::digest(img.as_raw()));
+        let same = self.meta["images"][k]["rgb_sha256"].as_str() == Some(sha.as_str());
+        Some((RgbF32::from_rgb8(&img), same))
     }
 
     /// The image file of side `k` (the shared data folder next to the repository).
