@@ -5,7 +5,6 @@
 //! Run: `cargo bench -p loopd --bench ingest` (LOOPD_SHARED may point at the shared folder; the
 //! number of keyframes per stream is `LOOPD_BENCH_KEYFRAMES`, default 200).
 
-use std::path::PathBuf;
 use std::time::Instant;
 
 use loopd_proto::v1 as pb;
@@ -14,18 +13,8 @@ use pb::stream_keyframes_request::Item;
 use pb::stream_keyframes_response::Event;
 use tokio_stream::StreamExt;
 
-fn shared_data() -> PathBuf {
-    if let Ok(s) = std::env::var("LOOPD_SHARED") {
-        return PathBuf::from(s).join("data");
-    }
-    let mut dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    loop {
-        if dir.join("shared/data").is_dir() {
-            return dir.join("shared/data");
-        }
-        assert!(dir.pop(), "shared data not found; set LOOPD_SHARED");
-    }
-}
+#[path = "support/frames.rs"]
+mod frames;
 
 fn peak_rss_mib() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -93,25 +82,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(200);
-    let root = shared_data().join("tum_fr1_rpy");
-    let mut files: Vec<_> = std::fs::read_dir(root.join("rgb"))
-        .expect("rgb")
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .collect();
-    files.sort();
-    let frames: Vec<(f64, Vec<u8>)> = files
-        .iter()
-        .take(100)
-        .map(|p| {
-            let t = p
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(0.0);
-            (t, std::fs::read(p).expect("frame"))
-        })
-        .collect();
+    let frames = frames::tum_jpegs(100);
     let mean_kib =
         frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / frames.len() as f64 / 1024.0;
     let frames = std::sync::Arc::new(frames);

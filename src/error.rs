@@ -37,6 +37,22 @@ pub enum Error {
     /// A request exceeded a configured limit (message size, queue length).
     #[error("resource exhausted: {0}")]
     ResourceExhausted(String),
+    /// A rate or concurrency limit refused the request for now; it may be retried after
+    /// `retry_after_ms`.
+    #[error("rate limited: {reason}; retry after {retry_after_ms} ms")]
+    RateLimited {
+        /// Which limit (`keyframes per second of this token`).
+        reason: String,
+        /// When a retry may succeed, milliseconds.
+        retry_after_ms: u64,
+    },
+    /// The request carries no usable credentials: no token, a malformed, unknown, revoked or
+    /// expired one. The message says which and what to do.
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
+    /// The credentials are valid but do not allow this operation.
+    #[error("permission denied: {0}")]
+    PermissionDenied(String),
     /// The request needs something the server is not set up for (a backend, weights).
     #[error("failed precondition: {0}")]
     FailedPrecondition(String),
@@ -67,6 +83,9 @@ impl Error {
             Error::NotFound { .. } => "not_found",
             Error::AlreadyExists { .. } => "already_exists",
             Error::ResourceExhausted(_) => "resource_exhausted",
+            Error::RateLimited { .. } => "rate_limited",
+            Error::Unauthenticated(_) => "unauthenticated",
+            Error::PermissionDenied(_) => "permission_denied",
             Error::FailedPrecondition(_) => "failed_precondition",
             Error::Unavailable(_) => "unavailable",
             Error::Storage(_) => "storage",

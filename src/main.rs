@@ -45,6 +45,9 @@ enum Command {
     /// Pose graphs as g2o files: optimise one offline, or export the server's.
     #[command(subcommand)]
     Graph(loopd::cli::graph::GraphCommand),
+    /// Bearer tokens: create, list, revoke (on the data directory, or a server's admin API).
+    #[command(subcommand)]
+    Token(loopd::cli::token::TokenCommand),
 }
 
 /// `loopd eval ...`.
@@ -116,6 +119,10 @@ fn main() -> anyhow::Result<()> {
         Command::Graph(cmd) => {
             init_logging(LogFormat::Text, "warn");
             loopd::cli::graph::run(cmd)
+        }
+        Command::Token(cmd) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd::cli::token::run(cmd)
         }
     }
 }

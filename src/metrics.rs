@@ -63,6 +63,10 @@ pub struct Metrics {
     pub loops: Family<StatusLabel, Counter>,
     /// Pose-graph optimisations committed.
     pub optimisations: Counter,
+    /// Requests refused for missing, malformed, unknown, revoked or expired tokens.
+    pub auth_failures: Counter,
+    /// Requests refused by a rate or concurrency limit, by limit.
+    pub limited: Family<ReasonLabel, Counter>,
 }
 
 /// Registers `metric` under `name` and returns the handle kept to update it.
@@ -156,6 +160,18 @@ impl Metrics {
             "Pose-graph optimisations committed",
             Counter::default(),
         );
+        let auth_failures = register(
+            &mut r,
+            "auth_failures",
+            "Requests refused for a missing, malformed, unknown, revoked or expired token",
+            Counter::default(),
+        );
+        let limited = register(
+            &mut r,
+            "requests_limited",
+            "Requests refused by a rate or concurrency limit, by limit",
+            Family::<ReasonLabel, Counter>::default(),
+        );
         let registry = r;
         Metrics {
             registry,
@@ -170,6 +186,8 @@ impl Metrics {
             keyframes_queried,
             loops,
             optimisations,
+            auth_failures,
+            limited,
         }
     }
 

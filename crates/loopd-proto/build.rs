@@ -14,6 +14,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "loopd/v1/keyframes.proto",
         "loopd/v1/pipeline.proto",
         "loopd/v1/loop_closure.proto",
+        "loopd/v1/admin.proto",
     ];
     for f in &files {
         println!("cargo:rerun-if-changed={}", root.join(f).display());

@@ -2,3 +2,4 @@
 //! graph assembly); the others live with the crates they drive (`loopd_features::cli`, ...).
 
 pub mod graph;
+pub mod token;

@@ -14,7 +14,7 @@ pub use pipeline::{
     Backend, Device, Features, IndexPrecision, IndexScan, OptimisationConfig, PipelineConfig,
     ThresholdConfig,
 };
-pub use server::{LogConfig, LogFormat, ServerConfig};
+pub use server::{AuthConfig, LimitsConfig, LogConfig, LogFormat, ServerConfig, TlsConfig};
 pub use verification::{DetectorParams, DiskParams, SparseDepthUse, VerifyParams, XfeatParams};
 
 /// The commented default configuration, as shipped in `deploy/loopd.toml`.
@@ -68,6 +68,21 @@ pub struct Overrides {
     /// Data directory.
     #[arg(long, env = "LOOPD_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
+    /// Listen beyond loopback without TLS or tokens (loudly logged; only on a trusted network).
+    #[arg(long, env = "LOOPD_INSECURE")]
+    pub insecure: bool,
+    /// TLS certificate chain (PEM).
+    #[arg(long, env = "LOOPD_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long, env = "LOOPD_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
+    /// CA (PEM) of client certificates: turns on mutual TLS.
+    #[arg(long, env = "LOOPD_TLS_CLIENT_CA")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// When requests must carry a token: auto, required, off.
+    #[arg(long, env = "LOOPD_AUTH")]
+    pub auth: Option<crate::auth::AuthMode>,
     /// Largest accepted message, bytes.
     #[arg(long, env = "LOOPD_MAX_MESSAGE_BYTES")]
     pub max_message_bytes: Option<usize>,
@@ -206,6 +221,21 @@ impl Config {
         }
         if let Some(v) = o.max_message_bytes {
             c.server.max_message_bytes = v;
+        }
+        if o.insecure {
+            c.server.insecure = true;
+        }
+        if let Some(v) = &o.tls_cert {
+            c.server.tls.cert = v.clone();
+        }
+        if let Some(v) = &o.tls_key {
+            c.server.tls.key = v.clone();
+        }
+        if let Some(v) = &o.tls_client_ca {
+            c.server.tls.client_ca = v.clone();
+        }
+        if let Some(v) = o.auth {
+            c.server.auth.mode = v;
         }
         if let Some(v) = o.log_format {
             c.log.format = v;

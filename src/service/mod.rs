@@ -5,7 +5,9 @@
 //! acknowledgement survives a killed server. Blocking work (image decoding, SQLite) runs on
 //! tokio's blocking pool, never on the async workers that drive the streams.
 
+mod auth;
 mod hash;
+mod limits;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -14,6 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use tokio::sync::broadcast;
 
+use crate::auth::{Access, Principal};
 use crate::config::PipelineConfig;
 use crate::domain::{
     Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, LoopStatus,
@@ -28,7 +31,9 @@ use crate::pipeline::Pipeline;
 use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
 use crate::validate;
 
+pub use auth::{AuthState, denied, issue_token, revoke_token};
 pub use hash::content_hash;
+pub use limits::{Limits, PlaceSlot, StreamSlot};
 
 /// Default and maximum page size of keyframe listings.
 pub const MAX_PAGE: u32 = 10_000;
@@ -39,9 +44,21 @@ pub struct Service {
     events: Arc<EventHub>,
     metrics: Arc<Metrics>,
     pipeline: Arc<Pipeline>,
-    /// Intrinsics of known sessions, so a keyframe is validated without a query.
-    intrinsics: RwLock<HashMap<String, Intrinsics>>,
+    /// Map and intrinsics of known sessions, so a keyframe is authorised and validated without
+    /// a query.
+    sessions: RwLock<HashMap<String, SessionKey>>,
+    auth: AuthState,
+    limits: Limits,
+    /// Why the store cannot commit, from the last readiness probe; `None`: it can.
+    store_fault: RwLock<Option<String>>,
     shutting_down: AtomicBool,
+}
+
+/// What the service needs of a session on every keyframe.
+#[derive(Debug, Clone)]
+struct SessionKey {
+    map: String,
+    intrinsics: Intrinsics,
 }
 
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
@@ -72,9 +89,47 @@ impl Service {
             events,
             metrics,
             pipeline,
-            intrinsics: RwLock::new(HashMap::new()),
+            sessions: RwLock::new(HashMap::new()),
+            auth: AuthState::default(),
+            limits: Limits::unlimited(),
+            store_fault: RwLock::new(None),
             shutting_down: AtomicBool::new(false),
         })
+    }
+
+    /// The same service with authentication decided by `auth`.
+    pub fn with_auth(mut self, auth: AuthState) -> Self {
+        self.auth = auth;
+        self
+    }
+
+    /// The same service with admission `limits`.
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.limits = limits;
+        self
+    }
+
+    /// Admits a keyframe stream of `who` (held until the stream ends).
+    pub fn open_stream(&self, who: &Principal) -> Result<StreamSlot> {
+        self.counted(self.limits.open_stream(who), "streams")
+    }
+
+    /// The admission limits.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Counts a refusal by a limit in the metrics.
+    fn counted<T>(&self, r: Result<T>, limit: &str) -> Result<T> {
+        if r.is_err() {
+            self.metrics
+                .limited
+                .get_or_create(&crate::metrics::ReasonLabel {
+                    reason: limit.to_string(),
+                })
+                .inc();
+        }
+        r
     }
 
     /// The loop-closure pipeline.
@@ -98,6 +153,33 @@ impl Service {
         &self.store
     }
 
+    /// Probes whether the store can commit (a one-row write) and records the answer.
+    pub async fn probe_store(&self) -> Result<()> {
+        let store = self.store.clone();
+        let r = blocking(move || store.probe_write(unix_now())).await;
+        let fault = r.as_ref().err().map(|e| e.to_string());
+        let mut f = crate::sync::write(&self.store_fault);
+        if *f != fault {
+            match &fault {
+                Some(e) => tracing::error!(error = %e, "the store cannot commit: not ready"),
+                None => tracing::info!("the store commits again: ready"),
+            }
+        }
+        *f = fault;
+        r
+    }
+
+    /// Why the server should not get traffic now (shutting down, a store that cannot commit);
+    /// `None` when it is ready.
+    pub fn not_ready(&self) -> Option<String> {
+        if self.shutting_down.load(Ordering::SeqCst) {
+            return Some("shutting down".into());
+        }
+        crate::sync::read(&self.store_fault)
+            .as_ref()
+            .map(|e| format!("the store cannot commit: {e}"))
+    }
+
     /// Refuses new writes from now on; writes in flight finish and are acknowledged.
     pub fn begin_shutdown(&self) {
         self.shutting_down.store(true, Ordering::SeqCst);
@@ -114,12 +196,24 @@ impl Service {
     }
 
     /// Creates a session (and its map if it is new).
-    pub async fn create_session(&self, req: NewSession) -> Result<Session> {
+    pub async fn create_session(&self, who: &Principal, req: NewSession) -> Result<Session> {
         self.check_open()?;
         validate::new_session(&req)?;
         let id = new_id();
+        let map = req.map.clone().unwrap_or_else(|| id.clone());
+        // Refused the same way whether the map exists or not: nothing about other maps leaks.
+        who.check(&map, Access::Write).map_err(|_| {
+            Error::PermissionDenied(match &who {
+                Principal::Token(t) if !t.maps.is_empty() => format!(
+                    "this {} token may create sessions only in the maps {}; name one in `map`",
+                    t.role,
+                    t.maps.join(", ")
+                ),
+                _ => format!("a {} token may not create sessions", who.role()),
+            })
+        })?;
         let session = Session {
-            map: req.map.clone().unwrap_or_else(|| id.clone()),
+            map,
             id,
             name: req.name,
             intrinsics: req.intrinsics,
@@ -131,17 +225,22 @@ impl Service {
         let store = self.store.clone();
         let s = session.clone();
         blocking(move || store.create_session(&s)).await?;
-        self.cache_intrinsics(&session);
+        self.cache_session(&session);
         tracing::info!(session = %session.id, name = %session.name, map = %session.map, "session created");
         Ok(session)
     }
 
-    fn cache_intrinsics(&self, s: &Session) {
-        crate::sync::write(&self.intrinsics).insert(s.id.clone(), s.intrinsics.clone());
+    fn cache_session(&self, s: &Session) {
+        crate::sync::write(&self.sessions).insert(
+            s.id.clone(),
+            SessionKey {
+                map: s.map.clone(),
+                intrinsics: s.intrinsics.clone(),
+            },
+        );
     }
 
-    /// One session.
-    pub async fn get_session(&self, id: &str) -> Result<Session> {
+    async fn stored_session(&self, id: &str) -> Result<Session> {
         let store = self.store.clone();
         let key = id.to_string();
         blocking(move || store.session(&key))
@@ -152,15 +251,35 @@ impl Service {
             })
     }
 
-    /// All sessions, or those of one map.
-    pub async fn list_sessions(&self, map: Option<String>) -> Result<Vec<Session>> {
+    /// One session.
+    pub async fn get_session(&self, who: &Principal, id: &str) -> Result<Session> {
+        let s = self.stored_session(id).await?;
+        Self::authorize(who, &s.map, Access::Read, "session", id)?;
+        Ok(s)
+    }
+
+    /// All sessions the caller may see, or those of one map.
+    pub async fn list_sessions(
+        &self,
+        who: &Principal,
+        map: Option<String>,
+    ) -> Result<Vec<Session>> {
+        if let Some(m) = &map
+            && !who.sees_map(m)
+        {
+            // As for a map that does not exist.
+            return Ok(Vec::new());
+        }
         let store = self.store.clone();
-        blocking(move || store.sessions(map.as_deref())).await
+        let mut sessions = blocking(move || store.sessions(map.as_deref())).await?;
+        sessions.retain(|s| who.sees_map(&s.map));
+        Ok(sessions)
     }
 
     /// Deletes a session with everything stored for it; returns the number of keyframes deleted.
-    pub async fn delete_session(&self, id: &str) -> Result<u64> {
+    pub async fn delete_session(&self, who: &Principal, id: &str) -> Result<u64> {
         self.check_open()?;
+        self.authorize_session(who, id, Access::Delete).await?;
         let store = self.store.clone();
         let key = id.to_string();
         let n = blocking(move || store.delete_session(&key))
@@ -169,27 +288,42 @@ impl Service {
                 kind: "session",
                 id: id.to_string(),
             })?;
-        crate::sync::write(&self.intrinsics).remove(id);
+        crate::sync::write(&self.sessions).remove(id);
         self.events.remove(id);
         self.pipeline.forget_session(id);
         tracing::info!(session = %id, keyframes = n, "session deleted");
         Ok(n)
     }
 
-    async fn session_intrinsics(&self, id: &str) -> Result<Intrinsics> {
-        if let Some(k) = crate::sync::read(&self.intrinsics).get(id) {
-            return Ok(k.clone());
-        }
-        let s = self.get_session(id).await?;
-        self.cache_intrinsics(&s);
-        Ok(s.intrinsics)
+    /// Checks `access` on session `id` for `who` and returns its intrinsics; a session of a map
+    /// the caller may not see is "not found", exactly as one that does not exist.
+    async fn authorize_session(
+        &self,
+        who: &Principal,
+        id: &str,
+        access: Access,
+    ) -> Result<Intrinsics> {
+        let cached = crate::sync::read(&self.sessions).get(id).cloned();
+        let key = match cached {
+            Some(k) => k,
+            None => {
+                let s = self.stored_session(id).await?;
+                self.cache_session(&s);
+                SessionKey {
+                    map: s.map,
+                    intrinsics: s.intrinsics,
+                }
+            }
+        };
+        Self::authorize(who, &key.map, access, "session", id)?;
+        Ok(key.intrinsics)
     }
 
     /// Validates and stores a keyframe; returns once it is durable. An identical resend is
     /// acknowledged again with `duplicate`; the same id with other content is refused.
-    pub async fn add_keyframe(&self, kf: KeyframeInput) -> Result<Ack> {
+    pub async fn add_keyframe(&self, who: &Principal, kf: KeyframeInput) -> Result<Ack> {
         self.metrics.keyframes_received.inc();
-        let result = self.add_keyframe_inner(kf).await;
+        let result = self.add_keyframe_inner(who, kf).await;
         match &result {
             Ok(ack) if ack.duplicate => {
                 self.metrics.keyframes_duplicate.inc();
@@ -202,9 +336,12 @@ impl Service {
         result
     }
 
-    async fn add_keyframe_inner(&self, kf: KeyframeInput) -> Result<Ack> {
+    async fn add_keyframe_inner(&self, who: &Principal, kf: KeyframeInput) -> Result<Ack> {
         self.check_open()?;
-        let intrinsics = self.session_intrinsics(&kf.session_id).await?;
+        let intrinsics = self
+            .authorize_session(who, &kf.session_id, Access::Write)
+            .await?;
+        self.counted(self.limits.keyframe(who), "keyframes")?;
         self.pipeline.wait_for_room(&kf.session_id).await;
         let store = self.store.clone();
         let pipeline = self.pipeline.clone();
@@ -252,10 +389,18 @@ impl Service {
     }
 
     /// Replaces the client pose of a stored keyframe.
-    pub async fn update_pose(&self, session_id: &str, keyframe_id: u64, pose: Pose) -> Result<Ack> {
+    pub async fn update_pose(
+        &self,
+        who: &Principal,
+        session_id: &str,
+        keyframe_id: u64,
+        pose: Pose,
+    ) -> Result<Ack> {
         self.check_open()?;
+        self.authorize_session(who, session_id, Access::Write)
+            .await?;
+        self.counted(self.limits.keyframe(who), "keyframes")?;
         validate::pose("pose_update.world_from_camera", &pose)?;
-        self.session_intrinsics(session_id).await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
         let found = blocking(move || store.update_client_pose(&sid, keyframe_id, &pose)).await?;
@@ -272,8 +417,9 @@ impl Service {
     }
 
     /// The latest trajectory of a session.
-    pub async fn trajectory(&self, session_id: &str) -> Result<Trajectory> {
-        self.session_intrinsics(session_id).await?;
+    pub async fn trajectory(&self, who: &Principal, session_id: &str) -> Result<Trajectory> {
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
         blocking(move || crate::pipeline::trajectory(&store, &sid)).await
@@ -282,11 +428,13 @@ impl Service {
     /// A page of keyframes in id order, after `after` (from the first with `None`).
     pub async fn keyframes(
         &self,
+        who: &Principal,
         session_id: &str,
         after: Option<u64>,
         limit: u32,
     ) -> Result<Vec<KeyframeInfo>> {
-        self.session_intrinsics(session_id).await?;
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         let limit = if limit == 0 {
             MAX_PAGE
         } else {
@@ -300,10 +448,12 @@ impl Service {
     /// A keyframe's image as sent.
     pub async fn keyframe_image(
         &self,
+        who: &Principal,
         session_id: &str,
         keyframe_id: u64,
     ) -> Result<(ImageFormat, Vec<u8>)> {
-        self.session_intrinsics(session_id).await?;
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
         blocking(move || store.keyframe_image(&sid, keyframe_id))
@@ -315,22 +465,29 @@ impl Service {
     }
 
     /// The loops of a session.
-    pub async fn loops(&self, session_id: &str) -> Result<Vec<LoopRecord>> {
-        self.session_intrinsics(session_id).await?;
+    pub async fn loops(&self, who: &Principal, session_id: &str) -> Result<Vec<LoopRecord>> {
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         let store = self.store.clone();
         let sid = session_id.to_string();
         blocking(move || store.loops(&sid)).await
     }
 
     /// Subscribes to a session's loop and trajectory events.
-    pub async fn subscribe(&self, session_id: &str) -> Result<broadcast::Receiver<Event>> {
-        self.session_intrinsics(session_id).await?;
+    pub async fn subscribe(
+        &self,
+        who: &Principal,
+        session_id: &str,
+    ) -> Result<broadcast::Receiver<Event>> {
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         Ok(self.events.subscribe(session_id))
     }
 
     /// The loop threshold of a session, with the backend whose similarities it holds.
-    pub async fn threshold(&self, session_id: &str) -> Result<ThresholdReport> {
-        self.session_intrinsics(session_id).await?;
+    pub async fn threshold(&self, who: &Principal, session_id: &str) -> Result<ThresholdReport> {
+        self.authorize_session(who, session_id, Access::Read)
+            .await?;
         let p = self.pipeline.clone();
         let sid = session_id.to_string();
         let backend = p.backend().as_str().to_string();
@@ -348,8 +505,12 @@ impl Service {
     }
 
     /// Pipeline progress of a session.
-    pub async fn pipeline_status(&self, session_id: &str) -> Result<PipelineStatus> {
-        let session = self.get_session(session_id).await?;
+    pub async fn pipeline_status(
+        &self,
+        who: &Principal,
+        session_id: &str,
+    ) -> Result<PipelineStatus> {
+        let session = self.get_session(who, session_id).await?;
         let p = self.pipeline.clone();
         let store = self.store.clone();
         let sid = session_id.to_string();
@@ -373,7 +534,8 @@ impl Service {
     }
 
     /// A map: its sessions and their alignment.
-    pub async fn map(&self, map: &str) -> Result<MapInfo> {
+    pub async fn map(&self, who: &Principal, map: &str) -> Result<MapInfo> {
+        Self::authorize(who, map, Access::Read, "map", map)?;
         let store = self.store.clone();
         let name = map.to_string();
         blocking(move || {
@@ -440,7 +602,8 @@ impl Service {
     }
 
     /// Relocalisation: the keyframes of a map most similar to an image.
-    pub async fn query_place(&self, req: PlaceQuery) -> Result<Vec<PlaceHit>> {
+    pub async fn query_place(&self, who: &Principal, req: PlaceQuery) -> Result<Vec<PlaceHit>> {
+        Self::authorize(who, &req.map, Access::Query, "map", &req.map)?;
         if req.image.is_empty() {
             return Err(Error::invalid(
                 "image",
@@ -462,8 +625,13 @@ impl Service {
                 ));
             }
         }
+        let slot = self.counted(self.limits.place_query(who).await, "place_queries")?;
         let p = self.pipeline.clone();
-        blocking(move || p.query_place(&req)).await
+        blocking(move || {
+            let _slot = slot;
+            p.query_place(&req)
+        })
+        .await
     }
 
     /// Sends an event to every stream attached to the session.

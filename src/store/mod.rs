@@ -11,6 +11,7 @@ mod optimisation;
 mod pipeline;
 mod rows;
 mod schema;
+mod tokens;
 
 use rusqlite::{OptionalExtension, params};
 

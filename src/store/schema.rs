@@ -157,6 +157,25 @@ const MIGRATIONS: &[&str] = &[
     ALTER TABLE sessions ADD COLUMN odometry_sigma_r REAL;
     ALTER TABLE sessions ADD COLUMN odometry_sigma_s REAL;
     "#,
+    // 5: bearer tokens (issue 29) and the readiness probe's row: SHA-256 of the secret only; `maps` a JSON array of map names
+    // (empty: every map). Revoked tokens are kept, so that `auto` authentication never reopens.
+    r#"
+    CREATE TABLE tokens (
+        id            TEXT PRIMARY KEY,
+        name          TEXT NOT NULL,
+        role          TEXT NOT NULL,
+        maps          TEXT NOT NULL,
+        secret_sha256 BLOB NOT NULL,
+        created_at    REAL NOT NULL,
+        expires_at    REAL,
+        revoked_at    REAL
+    ) WITHOUT ROWID;
+    -- One row rewritten by the readiness probe: the store can still commit.
+    CREATE TABLE health (
+        id          INTEGER PRIMARY KEY CHECK (id = 1),
+        probed_at   REAL NOT NULL
+    );
+    "#,
 ];
 
 /// Brings the database to the newest schema version.

@@ -128,6 +128,13 @@ pub async fn grpc(addr: std::net::SocketAddr) -> LoopClosureClient<Channel> {
         .max_encoding_message_size(64 << 20)
 }
 
+/// A plaintext gRPC client, or `None` when the connection itself fails.
+pub async fn grpc_try(addr: std::net::SocketAddr) -> Option<LoopClosureClient<Channel>> {
+    LoopClosureClient::connect(format!("http://{addr}"))
+        .await
+        .ok()
+}
+
 /// Every session of the server.
 pub async fn list_sessions(client: &mut LoopClosureClient<Channel>) -> Vec<pb::Session> {
     client

@@ -120,7 +120,7 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     let session = create_session(&mut client, "reconnect").await.id;
     drop(client);
 
-    let endpoint = loopd_client::link::endpoint(&format!("http://127.0.0.1:{port}")).unwrap();
+    let endpoint = loopd_client::link::Target::plain(&format!("http://127.0.0.1:{port}")).unwrap();
     let (kf_tx, kf_rx) = tokio::sync::mpsc::channel(8);
     let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel(1024);
     let config = LinkConfig {

@@ -77,3 +77,36 @@ async fn health_openapi_and_metrics_answer_and_count() {
     assert!(m.contains("loopd_streams_active"));
     server.shutdown().await;
 }
+
+/// `/livez` answers while the process runs; `/readyz` (and `/healthz`) turn 503 with the reason
+/// once the server stops taking work; a server beyond loopback without TLS or tokens refuses to
+/// start and says how to fix it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn readiness_follows_shutdown_and_an_exposed_server_refuses_to_start_insecure() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = crate::common::start(dir.path()).await;
+    let http = crate::http_client::Client::new();
+    let base = format!("http://{}", server.http_addr);
+    for p in ["/livez", "/readyz", "/healthz"] {
+        let r = http.get(format!("{base}{p}")).send().await.unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{p}");
+    }
+    server.service.begin_shutdown();
+    let r = http.get(format!("{base}/readyz")).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 503);
+    assert!(r.text().await.unwrap().contains("shutting down"));
+    let r = http.get(format!("{base}/livez")).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    server.shutdown().await;
+
+    let mut c = crate::common::config(dir.path());
+    c.server.grpc_addr = "0.0.0.0:0".parse().unwrap();
+    let e = match loopd::server::start(&c).await {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("started on 0.0.0.0 without TLS or tokens"),
+    };
+    assert!(
+        e.contains("--insecure") && e.contains("loopd token create"),
+        "{e}"
+    );
+}

@@ -4,15 +4,13 @@ pub mod run;
 pub mod stream;
 
 use loopd_proto::v1 as pb;
-use loopd_proto::v1::loop_closure_client::LoopClosureClient;
-use tonic::transport::Channel;
 
 use crate::dataset::CameraCalibration;
 use crate::link::LinkError;
 
 /// Creates a session for images of `camera` (in map `map`, or a new one) and prints its id.
 pub async fn create_session(
-    client: &mut LoopClosureClient<Channel>,
+    client: &mut crate::link::Client,
     camera: &CameraCalibration,
     name: String,
     map: Option<String>,
@@ -72,7 +70,7 @@ pub fn parse_odometry_noise(s: &str) -> Result<NoiseArg, String> {
 
 /// The session's latest trajectory revision (`GetTrajectory`).
 pub async fn fetch_trajectory(
-    client: &mut LoopClosureClient<Channel>,
+    client: &mut crate::link::Client,
     session_id: &str,
 ) -> Result<pb::Trajectory, LinkError> {
     Ok(client

@@ -10,9 +10,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use loopd_geometry::SE3;
 use loopd_proto::v1 as pb;
-use loopd_proto::v1::loop_closure_client::LoopClosureClient;
 use tokio::sync::mpsc;
-use tonic::transport::Channel;
 
 use crate::dataset;
 use crate::link;
@@ -34,6 +32,9 @@ pub struct RunArgs {
     /// gRPC address of the loopd server.
     #[arg(long, default_value = "http://127.0.0.1:50051", env = "LOOPD_SERVER")]
     pub server: String,
+    /// TLS and token of a secured server.
+    #[command(flatten)]
+    pub connect: link::ConnectArgs,
     /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
     #[arg(long)]
     pub dataset: PathBuf,
@@ -190,7 +191,7 @@ fn corrections(
 /// acknowledgement, so idle then means every queryable keyframe was queried (the newest
 /// `query_delay` never are) and no optimisation is pending.
 async fn settle(
-    client: &mut LoopClosureClient<Channel>,
+    client: &mut link::Client,
     session_id: &str,
     deadline: Duration,
     quiet: bool,
@@ -242,7 +243,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 
 async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     let ds = dataset::open(&args.dataset, args.calib.as_deref())?;
-    let endpoint = link::endpoint(&args.server)?;
+    let endpoint = link::Target::new(&args.server, &args.connect)?;
     let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
     let c = &ds.camera;
     let (width, height) = (c.width, c.height);

@@ -25,6 +25,9 @@ pub struct StreamArgs {
     /// gRPC address of the loopd server.
     #[arg(long, default_value = "http://127.0.0.1:50051", env = "LOOPD_SERVER")]
     pub server: String,
+    /// TLS and token of a secured server.
+    #[command(flatten)]
+    pub connect: link::ConnectArgs,
     /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
     #[arg(long)]
     pub dataset: PathBuf,
@@ -213,7 +216,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
     let ds: Dataset = dataset::open(&args.dataset, args.calib.as_deref())?;
     let mut poses = dataset::read_tum_trajectory(&args.poses)?;
     poses.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let endpoint = link::endpoint(&args.server)?;
+    let endpoint = link::Target::new(&args.server, &args.connect)?;
     let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
 
     let session_id = match &args.session {

@@ -10,14 +10,70 @@ pub mod stream;
 
 use std::time::Duration;
 
+use loopd_proto::connect::{AuthedChannel, Bearer, ClientTls};
 use loopd_proto::v1::loop_closure_client::LoopClosureClient;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Endpoint;
+
+/// A client of the loopd service that sends the bearer token with every call.
+pub type Client = LoopClosureClient<AuthedChannel>;
+
+/// How to reach a secured server: TLS files and the token.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ConnectArgs {
+    /// Bearer token (`loopd token create`), sent as `authorization: Bearer <token>`.
+    #[arg(long, env = "LOOPD_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// CA certificate (PEM) that signed the server's certificate; needed for https:// URLs.
+    #[arg(long, env = "LOOPD_CA_CERT")]
+    pub ca_cert: Option<std::path::PathBuf>,
+    /// Client certificate (PEM) for mutual TLS.
+    #[arg(long, env = "LOOPD_CLIENT_CERT", requires = "client_key")]
+    pub client_cert: Option<std::path::PathBuf>,
+    /// Client private key (PEM) for mutual TLS.
+    #[arg(long, env = "LOOPD_CLIENT_KEY", requires = "client_cert")]
+    pub client_key: Option<std::path::PathBuf>,
+}
+
+/// Where and how to connect.
+#[derive(Debug, Clone)]
+pub struct Target {
+    /// The endpoint, with TLS when the URL is https://.
+    pub endpoint: Endpoint,
+    /// The token interceptor.
+    pub bearer: Bearer,
+}
+
+impl Target {
+    /// The target for `url` with `args`.
+    pub fn new(url: &str, args: &ConnectArgs) -> Result<Self, LinkError> {
+        let bad = |reason: String| LinkError::BadUrl {
+            url: url.to_string(),
+            reason,
+        };
+        let tls = ClientTls {
+            ca_cert: args.ca_cert.clone(),
+            client_cert: args.client_cert.clone(),
+            client_key: args.client_key.clone(),
+        };
+        Ok(Target {
+            endpoint: tls.apply(endpoint(url)?).map_err(bad)?,
+            bearer: Bearer::new(args.token.as_deref()).map_err(bad)?,
+        })
+    }
+
+    /// A plaintext target without a token.
+    pub fn plain(url: &str) -> Result<Self, LinkError> {
+        Self::new(url, &ConnectArgs::default())
+    }
+}
 
 /// Errors of the link.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
     /// The URL is not a valid gRPC endpoint.
-    #[error("invalid server URL `{url}`: {reason} (expected e.g. http://127.0.0.1:50051)")]
+    #[error(
+        "invalid server URL or connection flags for `{url}`: {reason} (expected e.g. http://127.0.0.1:50051, or https://HOST:50051 with --ca-cert)"
+    )]
     BadUrl {
         /// The URL given.
         url: String,
@@ -63,18 +119,18 @@ pub fn endpoint(url: &str) -> Result<Endpoint, LinkError> {
 }
 
 /// Connects, retrying with exponential backoff until `deadline` has passed.
-pub async fn connect(
-    endpoint: &Endpoint,
-    deadline: Duration,
-) -> Result<LoopClosureClient<Channel>, LinkError> {
+pub async fn connect(target: &Target, deadline: Duration) -> Result<Client, LinkError> {
+    let endpoint = &target.endpoint;
     let start = std::time::Instant::now();
     let mut wait = Duration::from_millis(100);
     loop {
         match endpoint.connect().await {
             Ok(ch) => {
-                return Ok(LoopClosureClient::new(ch)
-                    .max_decoding_message_size(usize::MAX)
-                    .max_encoding_message_size(usize::MAX));
+                return Ok(
+                    LoopClosureClient::with_interceptor(ch, target.bearer.clone())
+                        .max_decoding_message_size(usize::MAX)
+                        .max_encoding_message_size(usize::MAX),
+                );
             }
             Err(e) => {
                 if start.elapsed() >= deadline {

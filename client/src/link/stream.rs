@@ -9,7 +9,6 @@ use pb::stream_keyframes_request::Item;
 use pb::stream_keyframes_response::Event;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Endpoint;
 
 use super::{LinkError, connect};
 
@@ -67,12 +66,14 @@ pub struct LinkStats {
     pub rejected: u64,
     /// Reconnections.
     pub reconnects: u64,
+    /// Refusals by the server's rate limit (each keyframe was resent after the hint).
+    pub rate_limited: u64,
 }
 
 /// Sends every keyframe from `input` until it closes and every keyframe is answered, reporting to
 /// `events`. Returns when all are acknowledged or refused.
 pub async fn run(
-    endpoint: Endpoint,
+    endpoint: super::Target,
     config: LinkConfig,
     mut input: mpsc::Receiver<pb::Keyframe>,
     events: mpsc::Sender<LinkEvent>,
@@ -142,6 +143,19 @@ pub async fn run(
                             let _ = events.send(LinkEvent::Acked { keyframe_id: a.keyframe_id, duplicate: a.duplicate }).await;
                         }
                         Some(Event::Ack(_)) => {}
+                        // Over a rate limit: keep it and resend once the server's hint has passed.
+                        Some(Event::Rejected(r)) if r.code == tonic::Code::ResourceExhausted as i32 && pending.contains_key(&r.keyframe_id) => {
+                            stats.rate_limited += 1;
+                            if let (Some(tx), Some(kf)) = (&req_tx, pending.get(&r.keyframe_id)) {
+                                let (tx, kf) = (tx.clone(), kf.clone());
+                                let wait = Duration::from_millis(r.retry_after_ms.clamp(10, 10_000));
+                                tracing::debug!(keyframe = r.keyframe_id, wait_ms = wait.as_millis() as u64, "rate limited; resending later");
+                                tokio::spawn(async move {
+                                    tokio::time::sleep(wait).await;
+                                    let _ = tx.send(pb::StreamKeyframesRequest { item: Some(Item::Keyframe(kf)) }).await;
+                                });
+                            }
+                        }
                         // UNAVAILABLE means the server is going down: keep it and resend later.
                         Some(Event::Rejected(r)) if r.code != tonic::Code::Unavailable as i32 && pending.remove(&r.keyframe_id).is_some() => {
                             stats.rejected += 1;

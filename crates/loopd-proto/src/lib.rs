@@ -13,3 +13,5 @@ pub mod v1 {
 /// Encoded `FileDescriptorSet` of the `loopd.v1` protos, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/loopd_descriptor.bin"));
+
+pub mod connect;

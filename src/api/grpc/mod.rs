@@ -1,5 +1,6 @@
 //! gRPC adapter: `loopd.v1.LoopClosure` over the service layer.
 
+pub mod admin;
 pub mod convert;
 pub mod status;
 mod stream;
@@ -12,6 +13,7 @@ use loopd_proto::v1::loop_closure_server::{LoopClosure, LoopClosureServer};
 use tokio::sync::watch;
 use tonic::{Request, Response, Status, Streaming};
 
+use crate::auth::Principal;
 use crate::service::Service;
 use status::status;
 
@@ -33,6 +35,19 @@ impl GrpcApi {
         LoopClosureServer::new(self)
             .max_decoding_message_size(max_message_bytes)
             .max_encoding_message_size(max_message_bytes.saturating_mul(4))
+    }
+
+    /// The caller of `req`, from its `authorization` metadata.
+    async fn caller<T>(&self, req: &Request<T>) -> Result<Principal, Status> {
+        let value = match req.metadata().get("authorization") {
+            None => None,
+            Some(v) => Some(v.to_str().map_err(|_| {
+                Status::unauthenticated(
+                    "the authorization metadata must be ASCII: `Bearer <token>`",
+                )
+            })?),
+        };
+        self.service.authenticate(value).await.map_err(status)
     }
 
     fn timed<T>(
@@ -59,10 +74,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::CreateSessionRequest>,
     ) -> Result<Response<pb::Session>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = match convert::new_session(req.into_inner()) {
             Ok(n) => self
                 .service
-                .create_session(n)
+                .create_session(&who, n)
                 .await
                 .map(|s| convert::session_out(&s)),
             Err(e) => Err(e),
@@ -75,9 +91,10 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::GetSessionRequest>,
     ) -> Result<Response<pb::Session>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .get_session(&req.into_inner().session_id)
+            .get_session(&who, &req.into_inner().session_id)
             .await
             .map(|s| convert::session_out(&s));
         self.timed("GetSession", t, r)
@@ -88,10 +105,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::ListSessionsRequest>,
     ) -> Result<Response<pb::ListSessionsResponse>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let map = req.into_inner().map;
         let r = self
             .service
-            .list_sessions(if map.is_empty() { None } else { Some(map) })
+            .list_sessions(&who, if map.is_empty() { None } else { Some(map) })
             .await
             .map(|v| pb::ListSessionsResponse {
                 sessions: v.iter().map(convert::session_out).collect(),
@@ -104,9 +122,10 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::DeleteSessionRequest>,
     ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .delete_session(&req.into_inner().session_id)
+            .delete_session(&who, &req.into_inner().session_id)
             .await
             .map(|n| pb::DeleteSessionResponse {
                 deleted_keyframes: n,
@@ -120,8 +139,12 @@ impl LoopClosure for GrpcApi {
         &self,
         req: Request<Streaming<pb::StreamKeyframesRequest>>,
     ) -> Result<Response<Self::StreamKeyframesStream>, Status> {
+        let who = self.caller(&req).await?;
+        let slot = self.service.open_stream(&who).map_err(status)?;
         let out = stream::spawn(
             self.service.clone(),
+            who,
+            slot,
             req.into_inner(),
             self.shutdown.clone(),
         );
@@ -130,11 +153,12 @@ impl LoopClosure for GrpcApi {
 
     async fn add_keyframe(&self, req: Request<pb::Keyframe>) -> Result<Response<pb::Ack>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = match convert::keyframe(req.into_inner()) {
             Ok(kf) => {
                 let sid = kf.session_id.clone();
                 self.service
-                    .add_keyframe(kf)
+                    .add_keyframe(&who, kf)
                     .await
                     .map(|a| convert::ack_out(&sid, &a, false))
             }
@@ -152,9 +176,10 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::GetTrajectoryRequest>,
     ) -> Result<Response<pb::Trajectory>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .trajectory(&req.into_inner().session_id)
+            .trajectory(&who, &req.into_inner().session_id)
             .await
             .map(|t| convert::trajectory_out(&t));
         self.timed("GetTrajectory", t, r)
@@ -165,10 +190,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::ListKeyframesRequest>,
     ) -> Result<Response<pb::ListKeyframesResponse>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let q = req.into_inner();
         let r = self
             .service
-            .keyframes(&q.session_id, q.after_keyframe_id, q.limit)
+            .keyframes(&who, &q.session_id, q.after_keyframe_id, q.limit)
             .await
             .map(|v| pb::ListKeyframesResponse {
                 keyframes: v.iter().map(convert::keyframe_info_out).collect(),
@@ -181,10 +207,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::GetKeyframeImageRequest>,
     ) -> Result<Response<pb::KeyframeImage>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let q = req.into_inner();
         let r = self
             .service
-            .keyframe_image(&q.session_id, q.keyframe_id)
+            .keyframe_image(&who, &q.session_id, q.keyframe_id)
             .await
             .map(|(f, data)| pb::KeyframeImage {
                 format: f.as_str().to_string(),
@@ -198,9 +225,10 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::ListLoopsRequest>,
     ) -> Result<Response<pb::ListLoopsResponse>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .loops(&req.into_inner().session_id)
+            .loops(&who, &req.into_inner().session_id)
             .await
             .map(|v| pb::ListLoopsResponse {
                 loops: v.iter().map(convert::loop_out).collect(),
@@ -213,10 +241,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::GetThresholdRequest>,
     ) -> Result<Response<pb::ThresholdState>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let sid = req.into_inner().session_id;
         let r = self
             .service
-            .threshold(&sid)
+            .threshold(&who, &sid)
             .await
             .map(|t| convert::threshold_out(&sid, &t));
         self.timed("GetThreshold", t, r)
@@ -227,9 +256,10 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::GetPipelineStatusRequest>,
     ) -> Result<Response<pb::PipelineStatus>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .pipeline_status(&req.into_inner().session_id)
+            .pipeline_status(&who, &req.into_inner().session_id)
             .await
             .map(|s| convert::pipeline_status_out(&s));
         self.timed("GetPipelineStatus", t, r)
@@ -237,9 +267,10 @@ impl LoopClosure for GrpcApi {
 
     async fn get_map(&self, req: Request<pb::GetMapRequest>) -> Result<Response<pb::Map>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = self
             .service
-            .map(&req.into_inner().map)
+            .map(&who, &req.into_inner().map)
             .await
             .map(|m| convert::map_out(&m));
         self.timed("GetMap", t, r)
@@ -250,10 +281,11 @@ impl LoopClosure for GrpcApi {
         req: Request<pb::QueryPlaceRequest>,
     ) -> Result<Response<pb::QueryPlaceResponse>, Status> {
         let t = Instant::now();
+        let who = self.caller(&req).await?;
         let r = match convert::place_query(req.into_inner()) {
             Ok(q) => self
                 .service
-                .query_place(q)
+                .query_place(&who, q)
                 .await
                 .map(|h| convert::place_hits_out(&h)),
             Err(e) => Err(e),

@@ -11,6 +11,9 @@ pub fn code(e: &Error) -> Code {
         Error::NotFound { .. } => Code::NotFound,
         Error::AlreadyExists { .. } => Code::AlreadyExists,
         Error::ResourceExhausted(_) => Code::ResourceExhausted,
+        Error::RateLimited { .. } => Code::ResourceExhausted,
+        Error::Unauthenticated(_) => Code::Unauthenticated,
+        Error::PermissionDenied(_) => Code::PermissionDenied,
         Error::FailedPrecondition(_) => Code::FailedPrecondition,
         Error::Unavailable(_) => Code::Unavailable,
         Error::Storage(_) => Code::Internal,
@@ -18,7 +21,16 @@ pub fn code(e: &Error) -> Code {
     }
 }
 
-/// The status returned for a domain error.
+/// Metadata key of a rate-limited answer: milliseconds until a retry may succeed.
+pub const RETRY_AFTER_MS: &str = "retry-after-ms";
+
+/// The status returned for a domain error (a rate limit carries `retry-after-ms`).
 pub fn status(e: Error) -> Status {
-    Status::new(code(&e), e.to_string())
+    let mut s = Status::new(code(&e), e.to_string());
+    if let Error::RateLimited { retry_after_ms, .. } = &e
+        && let Ok(v) = retry_after_ms.to_string().parse()
+    {
+        s.metadata_mut().insert(RETRY_AFTER_MS, v);
+    }
+    s
 }

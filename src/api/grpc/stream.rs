@@ -14,9 +14,10 @@ use tonic::{Status, Streaming};
 
 use super::convert;
 use super::status::code;
+use crate::auth::Principal;
 use crate::domain::Event;
 use crate::error::Error;
-use crate::service::Service;
+use crate::service::{Service, StreamSlot};
 
 use pb::stream_keyframes_request::Item;
 use pb::stream_keyframes_response::Event as Out;
@@ -26,11 +27,16 @@ type Reply = Result<pb::StreamKeyframesResponse, Status>;
 /// Starts the stream's task and returns the outgoing half.
 pub fn spawn(
     service: Arc<Service>,
+    who: Principal,
+    slot: StreamSlot,
     inbound: Streaming<pb::StreamKeyframesRequest>,
     shutdown: watch::Receiver<bool>,
 ) -> ReceiverStream<Reply> {
     let (tx, rx) = mpsc::channel(64);
-    tokio::spawn(run(service, inbound, shutdown, tx));
+    tokio::spawn(async move {
+        run(service, who, inbound, shutdown, tx).await;
+        drop(slot);
+    });
     ReceiverStream::new(rx)
 }
 
@@ -44,6 +50,10 @@ fn rejected(session_id: &str, keyframe_id: u64, e: &Error) -> Reply {
         keyframe_id,
         code: code(e) as i32,
         message: e.to_string(),
+        retry_after_ms: match e {
+            Error::RateLimited { retry_after_ms, .. } => *retry_after_ms,
+            _ => 0,
+        },
     }))
 }
 
@@ -58,6 +68,7 @@ fn event_out(e: Event) -> Out {
 
 async fn run(
     service: Arc<Service>,
+    who: Principal,
     mut inbound: Streaming<pb::StreamKeyframesRequest>,
     mut shutdown: watch::Receiver<bool>,
     tx: mpsc::Sender<Reply>,
@@ -89,15 +100,15 @@ async fn run(
                     if tx.send(rejected("", 0, &e)).await.is_err() { break; }
                     continue;
                 };
-                let (session_id, answer) = handle(&service, item).await;
+                let (session_id, answer) = handle(&service, &who, item).await;
                 if !session_id.is_empty()
                     && !attached.contains(&session_id)
-                    && let Ok(rx) = service.subscribe(&session_id).await
+                    && let Ok(rx) = service.subscribe(&who, &session_id).await
                 {
                     attached.insert(session_id.clone());
                     events.insert(session_id.clone(), BroadcastStream::new(rx));
                     // A (re)connecting client gets the latest revision once it attaches.
-                    if let Ok(t) = service.trajectory(&session_id).await
+                    if let Ok(t) = service.trajectory(&who, &session_id).await
                         && t.revision > 0
                         && tx.send(reply(event_out(Event::TrajectoryUpdated(t)))).await.is_err()
                     {
@@ -115,7 +126,7 @@ async fn run(
                     Ok(ev) => event_out(ev),
                     Err(BroadcastStreamRecvError::Lagged(n)) => {
                         tracing::warn!(session = %session_id, missed = n, "stream lagged behind its events; sending the trajectory");
-                        match service.trajectory(&session_id).await {
+                        match service.trajectory(&who, &session_id).await {
                             Ok(t) => event_out(Event::TrajectoryUpdated(t)),
                             Err(_) => continue,
                         }
@@ -129,13 +140,13 @@ async fn run(
 }
 
 /// Handles one message; returns the session it names and the answer to send (none for `Attach`).
-async fn handle(service: &Service, item: Item) -> (String, Option<Reply>) {
+async fn handle(service: &Service, who: &Principal, item: Item) -> (String, Option<Reply>) {
     match item {
         Item::Keyframe(k) => {
             let sid = k.session_id.clone();
             let kid = k.keyframe_id;
             let result = match convert::keyframe(k) {
-                Ok(kf) => service.add_keyframe(kf).await,
+                Ok(kf) => service.add_keyframe(who, kf).await,
                 Err(e) => {
                     service.metrics().keyframes_received.inc();
                     service.metrics().reject(e.kind_label());
@@ -168,7 +179,7 @@ async fn handle(service: &Service, item: Item) -> (String, Option<Reply>) {
             let sid = u.session_id.clone();
             let kid = u.keyframe_id;
             let result = match convert::pose(u.world_from_camera, "pose_update.world_from_camera") {
-                Ok(p) => service.update_pose(&sid, kid, p).await,
+                Ok(p) => service.update_pose(who, &sid, kid, p).await,
                 Err(e) => Err(e),
             };
             match result {
@@ -179,7 +190,7 @@ async fn handle(service: &Service, item: Item) -> (String, Option<Reply>) {
                 Err(e) => (String::new(), Some(rejected(&sid, kid, &e))),
             }
         }
-        Item::Attach(a) => match service.subscribe(&a.session_id).await {
+        Item::Attach(a) => match service.subscribe(who, &a.session_id).await {
             Ok(_) => (a.session_id, None),
             Err(e) => (String::new(), Some(rejected(&a.session_id, 0, &e))),
         },

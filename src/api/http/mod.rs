@@ -9,8 +9,9 @@ pub mod types;
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Query, Request, State};
-use axum::http::{StatusCode, header};
+use axum::extract::{DefaultBodyLimit, FromRequestParts, MatchedPath, Path, Query, Request, State};
+use axum::http::request::Parts;
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
@@ -19,6 +20,7 @@ use serde::Deserialize;
 
 use base64::Engine;
 
+use crate::auth::{NewToken, Principal};
 use crate::domain::{Depth, KeyframeInput, NewSession, PlaceQuery};
 use crate::error::Error;
 use crate::service::Service;
@@ -30,6 +32,8 @@ pub const OPENAPI_JSON: &str = include_str!("openapi.json");
 /// Every route: (method, path in OpenAPI syntax).
 pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/healthz"),
+    ("get", "/livez"),
+    ("get", "/readyz"),
     ("get", "/metrics"),
     ("get", "/v1/openapi.json"),
     ("get", "/v1/sessions"),
@@ -45,15 +49,76 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/sessions/{id}/pipeline"),
     ("get", "/v1/maps/{id}"),
     ("post", "/v1/query"),
+    ("get", "/v1/tokens"),
+    ("post", "/v1/tokens"),
+    ("delete", "/v1/tokens/{id}"),
 ];
 
-type AppState = Arc<Service>;
+/// Routes that answer without a token (liveness, readiness, the API description).
+pub const OPEN_ROUTES: &[(&str, &str)] = &[
+    ("get", "/healthz"),
+    ("get", "/livez"),
+    ("get", "/readyz"),
+    ("get", "/v1/openapi.json"),
+];
+
+/// Options of the HTTP adapter.
+#[derive(Debug, Clone, Copy)]
+pub struct HttpOptions {
+    /// Largest accepted body, bytes.
+    pub max_body_bytes: usize,
+    /// Whether `/metrics` needs a token (admin or unscoped viewer).
+    pub protect_metrics: bool,
+    /// Deadline of a request (zero: none).
+    pub request_timeout: std::time::Duration,
+}
+
+#[derive(Clone)]
+struct AppState {
+    service: Arc<Service>,
+    options: HttpOptions,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Service;
+
+    fn deref(&self) -> &Service {
+        &self.service
+    }
+}
+
+/// The caller of a request, from its `Authorization` header (checked by the service).
+struct Caller(Principal);
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        Ok(Caller(authenticate(state, &parts.headers).await?))
+    }
+}
+
+async fn authenticate(state: &AppState, headers: &HeaderMap) -> Result<Principal, Error> {
+    let value = match headers.get(header::AUTHORIZATION) {
+        None => None,
+        Some(v) => Some(v.to_str().map_err(|_| {
+            Error::Unauthenticated(
+                "the Authorization header must be ASCII: `Bearer <token>`".into(),
+            )
+        })?),
+    };
+    state.service.authenticate(value).await
+}
+
 type ApiResult<T> = Result<T, ApiError>;
 
 /// The router, with the body limit applied.
-pub fn router(service: Arc<Service>, max_body_bytes: usize) -> Router {
+pub fn router(service: Arc<Service>, options: HttpOptions) -> Router {
+    let state = AppState { service, options };
     Router::new()
-        .route("/healthz", get(healthz))
+        .route("/healthz", get(readyz))
+        .route("/livez", get(livez))
+        .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/v1/openapi.json", get(openapi))
         .route("/v1/sessions", get(list_sessions).post(create_session))
@@ -72,9 +137,11 @@ pub fn router(service: Arc<Service>, max_body_bytes: usize) -> Router {
         .route("/v1/sessions/{id}/pipeline", get(pipeline_status))
         .route("/v1/maps/{id}", get(map))
         .route("/v1/query", axum::routing::post(query_place))
-        .layer(middleware::from_fn_with_state(service.clone(), observe))
-        .layer(DefaultBodyLimit::max(max_body_bytes))
-        .with_state(service)
+        .route("/v1/tokens", get(list_tokens).post(create_token))
+        .route("/v1/tokens/{id}", axum::routing::delete(revoke_token))
+        .layer(middleware::from_fn_with_state(state.clone(), observe))
+        .layer(DefaultBodyLimit::max(options.max_body_bytes))
+        .with_state(state)
 }
 
 async fn observe(State(service): State<AppState>, req: Request, next: Next) -> Response {
@@ -84,7 +151,20 @@ async fn observe(State(service): State<AppState>, req: Request, next: Next) -> R
         .map(|p| p.as_str().to_string());
     let method = req.method().clone();
     let t = Instant::now();
-    let resp = next.run(req).await;
+    let deadline = service.options.request_timeout;
+    let resp = if deadline.is_zero() {
+        next.run(req).await
+    } else {
+        match tokio::time::timeout(deadline, next.run(req)).await {
+            Ok(r) => r,
+            Err(_) => ApiError(Error::Unavailable(format!(
+                "the request took longer than the server's deadline of {} s; retry, or raise \
+                 [server.limits] request_timeout_secs",
+                deadline.as_secs()
+            )))
+            .into_response(),
+        }
+    };
     let name = format!("{method} {}", route.as_deref().unwrap_or("unmatched"));
     service
         .metrics()
@@ -92,19 +172,36 @@ async fn observe(State(service): State<AppState>, req: Request, next: Next) -> R
     resp
 }
 
-async fn healthz() -> &'static str {
+/// The process runs and answers.
+async fn livez() -> &'static str {
     "ok\n"
 }
 
-async fn metrics(State(service): State<AppState>) -> Response {
-    (
+/// Ready for traffic: not shutting down and the store commits (probed every few seconds).
+async fn readyz(State(s): State<AppState>) -> Response {
+    match s.not_ready() {
+        None => "ok\n".into_response(),
+        Some(why) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("not ready: {why}\n"),
+        )
+            .into_response(),
+    }
+}
+
+async fn metrics(State(service): State<AppState>, headers: HeaderMap) -> ApiResult<Response> {
+    if service.options.protect_metrics {
+        let who = authenticate(&service, &headers).await?;
+        service.authorize_server_read(&who, "/metrics")?;
+    }
+    Ok((
         [(
             header::CONTENT_TYPE,
             "application/openmetrics-text; version=1.0.0; charset=utf-8",
         )],
         service.metrics().render(),
     )
-        .into_response()
+        .into_response())
 }
 
 async fn openapi() -> Response {
@@ -118,9 +215,12 @@ struct MapQuery {
 
 async fn list_sessions(
     State(s): State<AppState>,
+    Caller(who): Caller,
     Query(q): Query<MapQuery>,
 ) -> ApiResult<Response> {
-    let sessions = s.list_sessions(q.map.filter(|m| !m.is_empty())).await?;
+    let sessions = s
+        .list_sessions(&who, q.map.filter(|m| !m.is_empty()))
+        .await?;
     Ok(Json(types::SessionList {
         sessions: sessions.iter().map(Into::into).collect(),
     })
@@ -129,26 +229,38 @@ async fn list_sessions(
 
 async fn create_session(
     State(s): State<AppState>,
+    Caller(who): Caller,
     body: Result<Json<types::CreateSession>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
     let session = s
-        .create_session(NewSession {
-            name: b.name,
-            intrinsics: b.intrinsics.into(),
-            map: b.map,
-            odometry_noise: b.odometry_noise.map(Into::into),
-        })
+        .create_session(
+            &who,
+            NewSession {
+                name: b.name,
+                intrinsics: b.intrinsics.into(),
+                map: b.map,
+                odometry_noise: b.odometry_noise.map(Into::into),
+            },
+        )
         .await?;
     Ok((StatusCode::CREATED, Json(types::Session::from(&session))).into_response())
 }
 
-async fn get_session(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(types::Session::from(&s.get_session(&id).await?)).into_response())
+async fn get_session(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    Ok(Json(types::Session::from(&s.get_session(&who, &id).await?)).into_response())
 }
 
-async fn delete_session(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let n = s.delete_session(&id).await?;
+async fn delete_session(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let n = s.delete_session(&who, &id).await?;
     Ok(Json(types::Deleted {
         deleted_keyframes: n,
     })
@@ -163,10 +275,13 @@ struct PageQuery {
 
 async fn list_keyframes(
     State(s): State<AppState>,
+    Caller(who): Caller,
     Path(id): Path<String>,
     Query(q): Query<PageQuery>,
 ) -> ApiResult<Response> {
-    let keyframes = s.keyframes(&id, q.after, q.limit.unwrap_or(0)).await?;
+    let keyframes = s
+        .keyframes(&who, &id, q.after, q.limit.unwrap_or(0))
+        .await?;
     Ok(Json(types::KeyframeList {
         session_id: id,
         keyframes: keyframes.iter().map(Into::into).collect(),
@@ -188,6 +303,7 @@ fn json_error(e: axum::extract::rejection::JsonRejection) -> Error {
 
 async fn add_keyframe(
     State(s): State<AppState>,
+    Caller(who): Caller,
     Path(id): Path<String>,
     body: Result<Json<types::AddKeyframe>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
@@ -207,7 +323,7 @@ async fn add_keyframe(
             .unwrap_or(Depth::None),
         applied_revision: b.applied_revision,
     };
-    let ack = s.add_keyframe(kf).await?;
+    let ack = s.add_keyframe(&who, kf).await?;
     let status = if ack.duplicate {
         StatusCode::OK
     } else {
@@ -232,9 +348,10 @@ fn parse_kf(kf: &str) -> Result<u64, Error> {
 
 async fn keyframe_image(
     State(s): State<AppState>,
+    Caller(who): Caller,
     Path((id, kf)): Path<(String, String)>,
 ) -> ApiResult<Response> {
-    let (format, bytes) = s.keyframe_image(&id, parse_kf(&kf)?).await?;
+    let (format, bytes) = s.keyframe_image(&who, &id, parse_kf(&kf)?).await?;
     Ok(([(header::CONTENT_TYPE, format.mime())], bytes).into_response())
 }
 
@@ -245,6 +362,7 @@ struct FormatQuery {
 
 async fn trajectory(
     State(s): State<AppState>,
+    Caller(who): Caller,
     Path(id): Path<String>,
     Query(q): Query<FormatQuery>,
 ) -> ApiResult<Response> {
@@ -254,7 +372,7 @@ async fn trajectory(
             Error::invalid("format", format!("must be `json` or `tum`, got `{format}`")).into(),
         );
     }
-    let t = s.trajectory(&id).await?;
+    let t = s.trajectory(&who, &id).await?;
     Ok(if format == "tum" {
         (
             [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
@@ -266,8 +384,12 @@ async fn trajectory(
     })
 }
 
-async fn loops(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let loops = s.loops(&id).await?;
+async fn loops(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let loops = s.loops(&who, &id).await?;
     Ok(Json(types::LoopList {
         session_id: id,
         loops: loops.iter().map(Into::into).collect(),
@@ -275,21 +397,37 @@ async fn loops(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<R
     .into_response())
 }
 
-async fn threshold(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let t = s.threshold(&id).await?;
+async fn threshold(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let t = s.threshold(&who, &id).await?;
     Ok(Json(types::ThresholdState::new(&id, &t)).into_response())
 }
 
-async fn pipeline_status(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(types::PipelineStatus::from(&s.pipeline_status(&id).await?)).into_response())
+async fn pipeline_status(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    Ok(Json(types::PipelineStatus::from(
+        &s.pipeline_status(&who, &id).await?,
+    ))
+    .into_response())
 }
 
-async fn map(State(s): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(types::Map::from(&s.map(&id).await?)).into_response())
+async fn map(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    Ok(Json(types::Map::from(&s.map(&who, &id).await?)).into_response())
 }
 
 async fn query_place(
     State(s): State<AppState>,
+    Caller(who): Caller,
     body: Result<Json<types::QueryPlace>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
     let Json(b) = body.map_err(json_error)?;
@@ -297,17 +435,64 @@ async fn query_place(
         .decode(b.image_base64.as_bytes())
         .map_err(|e| Error::invalid("image_base64", format!("is not valid base64: {e}")))?;
     let hits = s
-        .query_place(PlaceQuery {
-            map: b.map,
-            image,
-            intrinsics: b.intrinsics.map(Into::into),
-            top_k: b.top_k,
-            verify: b.verify,
-            depth: b.sparse_depth.into_iter().map(Into::into).collect(),
-        })
+        .query_place(
+            &who,
+            PlaceQuery {
+                map: b.map,
+                image,
+                intrinsics: b.intrinsics.map(Into::into),
+                top_k: b.top_k,
+                verify: b.verify,
+                depth: b.sparse_depth.into_iter().map(Into::into).collect(),
+            },
+        )
         .await?;
     Ok(Json(types::PlaceHits {
         hits: hits.iter().map(Into::into).collect(),
     })
     .into_response())
+}
+
+async fn list_tokens(State(s): State<AppState>, Caller(who): Caller) -> ApiResult<Response> {
+    let tokens = s.list_tokens(&who).await?;
+    Ok(Json(types::TokenList {
+        tokens: tokens.iter().map(Into::into).collect(),
+    })
+    .into_response())
+}
+
+async fn create_token(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    body: Result<Json<types::CreateToken>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let issued = s
+        .create_token(
+            &who,
+            NewToken {
+                name: b.name,
+                role: b.role,
+                maps: b.maps,
+                expires_at: b.expires_at,
+            },
+        )
+        .await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(types::CreatedToken {
+            token: (&issued.record).into(),
+            bearer: issued.token,
+        }),
+    )
+        .into_response())
+}
+
+async fn revoke_token(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let t = s.revoke_token(&who, &id).await?;
+    Ok(Json(types::Token::from(&t)).into_response())
 }

@@ -492,3 +492,54 @@ pub struct QueryPlace {
     #[serde(default)]
     pub sparse_depth: Vec<DepthPoint>,
 }
+
+/// `Token`: a stored token, never with its secret.
+#[derive(Debug, Serialize)]
+pub struct Token {
+    pub id: String,
+    pub name: String,
+    pub role: crate::auth::Role,
+    pub maps: Vec<String>,
+    pub created_at: f64,
+    pub expires_at: Option<f64>,
+    pub revoked_at: Option<f64>,
+}
+
+impl From<&crate::auth::TokenRecord> for Token {
+    fn from(t: &crate::auth::TokenRecord) -> Self {
+        Self {
+            id: t.id.clone(),
+            name: t.name.clone(),
+            role: t.role,
+            maps: t.maps.clone(),
+            created_at: t.created_at,
+            expires_at: t.expires_at,
+            revoked_at: t.revoked_at,
+        }
+    }
+}
+
+/// `TokenList`.
+#[derive(Debug, Serialize)]
+pub struct TokenList {
+    pub tokens: Vec<Token>,
+}
+
+/// `CreatedToken`: the record and the bearer string, shown only here.
+#[derive(Debug, Serialize)]
+pub struct CreatedToken {
+    pub token: Token,
+    pub bearer: String,
+}
+
+/// `CreateToken`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreateToken {
+    pub name: String,
+    pub role: crate::auth::Role,
+    #[serde(default)]
+    pub maps: Vec<String>,
+    #[serde(default)]
+    pub expires_at: Option<f64>,
+}

@@ -68,6 +68,7 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
     // The command line's defaults, as `loopd-client run --quiet` gets them.
     let args = loopd_client::commands::run::RunArgs {
         server: format!("http://{}", server.grpc_addr),
+        connect: Default::default(),
         dataset,
         calib: None,
         seed: 0,

@@ -1,0 +1,259 @@
+//! Authentication (a bearer value to a [`Principal`]) and token management, for both protocols.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::{Service, blocking};
+use crate::auth::{
+    Access, AuthMode, BearerToken, Denial, IssuedToken, NewToken, Principal, Role, TokenRecord,
+};
+use crate::error::{Error, Result};
+use crate::store::{Store, unix_now};
+
+/// Whether requests must carry a token, decided from `[server.auth] mode`.
+#[derive(Debug)]
+pub struct AuthState {
+    mode: AuthMode,
+    /// Latched: once required (`auto` with a token in the store), required until restart.
+    required: AtomicBool,
+}
+
+impl AuthState {
+    /// `mode`, on a server that listens beyond loopback when `exposed`.
+    pub fn new(mode: AuthMode, exposed: bool) -> Self {
+        let required = match mode {
+            AuthMode::Required => true,
+            AuthMode::Off => false,
+            AuthMode::Auto => exposed,
+        };
+        AuthState {
+            mode,
+            required: AtomicBool::new(required),
+        }
+    }
+
+    /// The configured mode.
+    pub fn mode(&self) -> AuthMode {
+        self.mode
+    }
+}
+
+impl Default for AuthState {
+    fn default() -> Self {
+        AuthState::new(AuthMode::Auto, false)
+    }
+}
+
+const HOW_TO_CREATE: &str = "create one with `loopd token create --role robot --map MAP` on the \
+     server's data directory (or ask its administrator)";
+
+/// The answer to an operation `who` may not do; a hidden map reads as `kind` `id` not found.
+pub fn denied(d: Denial, kind: &'static str, id: &str) -> Error {
+    match d {
+        Denial::Hidden => Error::NotFound {
+            kind,
+            id: id.to_string(),
+        },
+        Denial::Forbidden(m) => Error::PermissionDenied(m),
+    }
+}
+
+/// Checks a new token's fields.
+fn validate_new_token(t: &NewToken, now: f64) -> Result<()> {
+    if t.name.trim().is_empty() || t.name.len() > 200 {
+        return Err(Error::invalid("name", "must be 1 to 200 characters"));
+    }
+    match t.role {
+        Role::Admin if !t.maps.is_empty() => {
+            return Err(Error::invalid(
+                "maps",
+                "an admin token applies to every map; leave the maps out",
+            ));
+        }
+        Role::Robot if t.maps.is_empty() => {
+            return Err(Error::invalid(
+                "maps",
+                "a robot token needs at least one map (--map NAME, repeatable)",
+            ));
+        }
+        _ => {}
+    }
+    for (i, m) in t.maps.iter().enumerate() {
+        if m.trim().is_empty() || m.len() > 200 {
+            return Err(Error::invalid(
+                format!("maps[{i}]"),
+                "must be 1 to 200 characters",
+            ));
+        }
+    }
+    if let Some(e) = t.expires_at
+        && !(e.is_finite() && e > now)
+    {
+        return Err(Error::invalid(
+            "expires_at",
+            "must be a time in the future (seconds since the Unix epoch)",
+        ));
+    }
+    Ok(())
+}
+
+/// Creates a token in `store` (the offline `loopd token create` and the admin API).
+pub fn issue_token(store: &Store, t: NewToken) -> Result<IssuedToken> {
+    let now = unix_now();
+    validate_new_token(&t, now)?;
+    let bearer = BearerToken::generate();
+    let mut maps = t.maps;
+    maps.sort();
+    maps.dedup();
+    let record = TokenRecord {
+        id: bearer.id.clone(),
+        name: t.name,
+        role: t.role,
+        maps,
+        created_at: now,
+        expires_at: t.expires_at,
+        revoked_at: None,
+    };
+    store.insert_token(&record, &bearer.secret_digest())?;
+    Ok(IssuedToken {
+        record,
+        token: bearer.expose(),
+    })
+}
+
+/// Revokes token `id` in `store`; an unknown id is `NotFound`, an already revoked one is fine.
+pub fn revoke_token(store: &Store, id: &str) -> Result<TokenRecord> {
+    store
+        .revoke_token(id, unix_now())?
+        .ok_or_else(|| Error::NotFound {
+            kind: "token",
+            id: id.to_string(),
+        })?;
+    store
+        .token(id)?
+        .map(|(t, _)| t)
+        .ok_or_else(|| Error::Internal(format!("token {id} vanished after its revocation")))
+}
+
+/// Checks a bearer value against the store.
+fn verify(store: &Store, value: &str) -> Result<Principal> {
+    let bearer = BearerToken::from_header(value)
+        .map_err(|e| Error::Unauthenticated(format!("{e}; {HOW_TO_CREATE}")))?;
+    let Some((record, digest)) = store.token(&bearer.id)? else {
+        return Err(Error::Unauthenticated(format!(
+            "unknown token; {HOW_TO_CREATE}"
+        )));
+    };
+    if !bearer.matches(&digest) {
+        return Err(Error::Unauthenticated(format!(
+            "unknown token; {HOW_TO_CREATE}"
+        )));
+    }
+    if record.revoked_at.is_some() {
+        return Err(Error::Unauthenticated(format!(
+            "token {} was revoked; {HOW_TO_CREATE}",
+            record.id
+        )));
+    }
+    if let Some(t) = record.expires_at
+        && unix_now() >= t
+    {
+        return Err(Error::Unauthenticated(format!(
+            "token {} expired at {t:.0} (Unix time); {HOW_TO_CREATE}",
+            record.id
+        )));
+    }
+    Ok(Principal::Token(record))
+}
+
+impl Service {
+    /// The caller of a request carrying `authorization` (the raw header or metadata value).
+    ///
+    /// With authentication off every caller is [`Principal::Open`]. Otherwise a presented token
+    /// is always verified (also on an open loopback server, so a mistake shows before it is
+    /// deployed), and a missing one is refused once tokens are required.
+    pub async fn authenticate(&self, authorization: Option<&str>) -> Result<Principal> {
+        let auth = &self.auth;
+        if auth.mode == AuthMode::Off {
+            return Ok(Principal::Open);
+        }
+        match authorization {
+            Some(value) => {
+                let store = self.store.clone();
+                let value = value.to_string();
+                let p = blocking(move || verify(&store, &value)).await;
+                if p.is_err() {
+                    self.metrics.auth_failures.inc();
+                }
+                p
+            }
+            None => {
+                if !auth.required.load(Ordering::Relaxed) {
+                    let store = self.store.clone();
+                    if blocking(move || store.has_tokens()).await? {
+                        auth.required.store(true, Ordering::Relaxed);
+                    }
+                }
+                if auth.required.load(Ordering::Relaxed) {
+                    self.metrics.auth_failures.inc();
+                    Err(Error::Unauthenticated(format!(
+                        "this server requires a bearer token (gRPC metadata or HTTP header \
+                         `authorization: Bearer <token>`); {HOW_TO_CREATE}"
+                    )))
+                } else {
+                    Ok(Principal::Open)
+                }
+            }
+        }
+    }
+
+    /// Creates a token (admins only); the bearer string is in the answer only.
+    pub async fn create_token(&self, who: &Principal, t: NewToken) -> Result<IssuedToken> {
+        who.check_admin("creating tokens")
+            .map_err(|d| denied(d, "token", ""))?;
+        self.check_open()?;
+        let store = self.store.clone();
+        let issued = blocking(move || issue_token(&store, t)).await?;
+        if self.auth.mode == AuthMode::Auto {
+            self.auth.required.store(true, Ordering::Relaxed);
+        }
+        tracing::info!(token = %issued.record.id, role = %issued.record.role, by = who.label(), "token created");
+        Ok(issued)
+    }
+
+    /// Every token record (admins only).
+    pub async fn list_tokens(&self, who: &Principal) -> Result<Vec<TokenRecord>> {
+        who.check_admin("listing tokens")
+            .map_err(|d| denied(d, "token", ""))?;
+        let store = self.store.clone();
+        blocking(move || store.tokens()).await
+    }
+
+    /// Revokes a token (admins only); it is refused from the next request on.
+    pub async fn revoke_token(&self, who: &Principal, id: &str) -> Result<TokenRecord> {
+        who.check_admin("revoking tokens")
+            .map_err(|d| denied(d, "token", id))?;
+        self.check_open()?;
+        let store = self.store.clone();
+        let key = id.to_string();
+        let t = blocking(move || revoke_token(&store, &key)).await?;
+        tracing::info!(token = %id, by = who.label(), "token revoked");
+        Ok(t)
+    }
+
+    /// Checks `access` on `map` for `who`; a hidden map reads as `kind` `id` not found.
+    pub(super) fn authorize(
+        who: &Principal,
+        map: &str,
+        access: Access,
+        kind: &'static str,
+        id: &str,
+    ) -> Result<()> {
+        who.check(map, access).map_err(|d| denied(d, kind, id))
+    }
+
+    /// Server-wide reads such as a protected `/metrics`.
+    pub fn authorize_server_read(&self, who: &Principal, what: &str) -> Result<()> {
+        who.check_server_read(what)
+            .map_err(|d| denied(d, "route", what))
+    }
+}
