@@ -110,15 +110,7 @@ fn main() {
                 .unwrap();
             let mut sessions = Vec::new();
             for s in 0..streams {
-                let k = pb::CameraIntrinsics {
-                    fx: 517.3,
-                    fy: 516.5,
-                    cx: 318.6,
-                    cy: 255.3,
-                    distortion: vec![],
-                    width: 640,
-                    height: 480,
-                };
+                let k = frames::intrinsics();
                 let r = pb::CreateSessionRequest {
                     name: format!("bench-{s}"),
                     intrinsics: Some(k),

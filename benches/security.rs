@@ -19,13 +19,6 @@ use tokio_stream::StreamExt;
 #[path = "support/frames.rs"]
 mod frames;
 
-fn env(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
 /// A CA and a server certificate for 127.0.0.1, written to `dir`: (ca, cert, key).
 fn pki(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let mut p = CertificateParams::new(Vec::<String>::new()).unwrap();
@@ -82,15 +75,7 @@ async fn round(secure: bool, frames: &[(f64, Vec<u8>)], n: usize) -> f64 {
     let session = client
         .create_session(pb::CreateSessionRequest {
             name: "bench".into(),
-            intrinsics: Some(pb::CameraIntrinsics {
-                fx: 517.3,
-                fy: 516.5,
-                cx: 318.6,
-                cy: 255.3,
-                distortion: vec![],
-                width: 640,
-                height: 480,
-            }),
+            intrinsics: Some(frames::intrinsics()),
             map: "bench".into(),
             odometry_noise: None,
         })
@@ -149,8 +134,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let n = env("LOOPD_BENCH_KEYFRAMES", 150);
-    let rounds = env("LOOPD_BENCH_ROUNDS", 3);
+    let n = frames::env("LOOPD_BENCH_KEYFRAMES", 150);
+    let rounds = frames::env("LOOPD_BENCH_ROUNDS", 3);
     let frames = frames::tum_jpegs(50);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

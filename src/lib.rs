@@ -14,6 +14,7 @@ pub mod config;
 pub mod domain;
 pub mod error;
 pub mod events;
+pub mod fuzz;
 pub mod loops;
 pub mod metrics;
 pub mod pipeline;

@@ -39,8 +39,11 @@ pub fn new_session(req: &NewSession) -> Result<()> {
     if req.name.trim().is_empty() {
         return Err(Error::invalid("name", "must not be empty"));
     }
+    if req.name.chars().count() > 200 {
+        return Err(Error::invalid("name", "must be at most 200 characters"));
+    }
     if let Some(map) = &req.map
-        && (map.trim().is_empty() || map.len() > 200)
+        && !is_name(map)
     {
         return Err(Error::invalid(
             "map",
@@ -59,6 +62,12 @@ pub fn new_session(req: &NewSession) -> Result<()> {
         )?;
     }
     intrinsics("intrinsics", &req.intrinsics)
+}
+
+/// A name of people's choosing (session, map, token): 1 to 200 characters (Unicode scalar
+/// values, as JSON Schema's `maxLength` counts), not only white space.
+pub fn is_name(s: &str) -> bool {
+    !s.trim().is_empty() && s.chars().count() <= 200
 }
 
 /// Each `(name, value)` must be finite and > 0; the error names `field.name` and ends with `hint`.
@@ -148,30 +157,46 @@ pub fn image(
             "cannot be decoded as jpeg: truncated (no end-of-image marker)",
         ));
     }
-    let img = image::load_from_memory_with_format(
-        bytes,
-        match format {
-            ImageFormat::Jpeg => image::ImageFormat::Jpeg,
-            ImageFormat::Png => image::ImageFormat::Png,
-        },
-    )
-    .map_err(|e| {
-        Error::invalid(
-            field,
-            format!("cannot be decoded as {}: {e}", format.as_str()),
-        )
-    })?;
-    if img.width() != width || img.height() != height {
+    let container = match format {
+        ImageFormat::Jpeg => image::ImageFormat::Jpeg,
+        ImageFormat::Png => image::ImageFormat::Png,
+    };
+    let img = decode_sized(field, bytes, container, width, height)?;
+    Ok((format, img))
+}
+
+/// Decodes `bytes` as `container` only if its header states `width`×`height`, and with the
+/// decoder's allocations bounded by that size: a header claiming a huge image is refused before
+/// any pixel buffer exists.
+fn decode_sized(
+    field: &str,
+    bytes: &[u8],
+    container: image::ImageFormat,
+    width: u32,
+    height: u32,
+) -> Result<image::DynamicImage> {
+    let name = match container {
+        image::ImageFormat::Png => "png",
+        _ => "jpeg",
+    };
+    let cannot =
+        |e: image::ImageError| Error::invalid(field, format!("cannot be decoded as {name}: {e}"));
+    let reader = || image::ImageReader::with_format(std::io::Cursor::new(bytes), container);
+    let (w, h) = reader().into_dimensions().map_err(cannot)?;
+    if w != width || h != height {
         return Err(Error::invalid(
             field,
-            format!(
-                "is {}x{} pixels, the session's images are {width}x{height}",
-                img.width(),
-                img.height()
-            ),
+            format!("is {w}x{h} pixels, the session's images are {width}x{height}"),
         ));
     }
-    Ok((format, img))
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(width);
+    limits.max_image_height = Some(height);
+    // Four 16-bit channels, and slack for the decoders' own tables.
+    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (8 << 20));
+    let mut r = reader();
+    r.limits(limits);
+    r.decode().map_err(cannot)
 }
 
 /// A keyframe that passed validation: its image's format and the image, decoded once here and
@@ -236,24 +261,11 @@ pub fn keyframe(kf: &KeyframeInput, k: &Intrinsics) -> Result<ValidKeyframe> {
             if image_format(png) != Some(ImageFormat::Png) {
                 return Err(Error::invalid(field, "must be a 16-bit PNG"));
             }
-            let img = image::load_from_memory_with_format(png, image::ImageFormat::Png)
-                .map_err(|e| Error::invalid(field, format!("cannot be decoded: {e}")))?;
+            let img = decode_sized(field, png, image::ImageFormat::Png, k.width, k.height)?;
             if img.color() != image::ColorType::L16 {
                 return Err(Error::invalid(
                     field,
                     format!("must be 16-bit grayscale, got {:?}", img.color()),
-                ));
-            }
-            if img.width() != k.width || img.height() != k.height {
-                return Err(Error::invalid(
-                    field,
-                    format!(
-                        "is {}x{} pixels, the session's images are {}x{}",
-                        img.width(),
-                        img.height(),
-                        k.width,
-                        k.height
-                    ),
                 ));
             }
         }

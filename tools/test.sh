@@ -6,3 +6,8 @@ cd "$(dirname "$0")/.."
 . tools/setup.sh
 export LOOPD_REQUIRE_GRPCURL=1 LOOPD_REQUIRE_WEIGHTS=1
 cargo test --workspace --release "$@"
+# The HTTP API against its OpenAPI document (schemathesis from PyPI, every default check), on the
+# binary the tests just built; skipped when the tests were filtered by arguments.
+if [[ $# -eq 0 ]]; then
+  bash tools/schemathesis.sh
+fi

@@ -1,4 +1,5 @@
-//! The benches' keyframes: TUM fr1_rpy's 640×480 JPEG frames from the shared data folder.
+//! What the benches share: TUM fr1_rpy's 640×480 JPEG frames from the shared data folder, their
+//! intrinsics, and numeric settings from the environment.
 
 use std::path::PathBuf;
 
@@ -36,4 +37,27 @@ pub fn tum_jpegs(n: usize) -> Vec<(f64, Vec<u8>)> {
             (t, std::fs::read(p).expect("frame"))
         })
         .collect()
+}
+
+/// The intrinsics the benches declare for fr1_rpy's 640×480 frames (no distortion).
+#[allow(dead_code)]
+pub fn intrinsics() -> loopd_proto::v1::CameraIntrinsics {
+    loopd_proto::v1::CameraIntrinsics {
+        fx: 517.3,
+        fy: 516.5,
+        cx: 318.6,
+        cy: 255.3,
+        distortion: vec![],
+        width: 640,
+        height: 480,
+    }
+}
+
+/// The number in environment variable `name`, or `default`.
+#[allow(dead_code)]
+pub fn env(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }

@@ -189,6 +189,13 @@ impl Config {
         Ok(())
     }
 
+    /// Defaults, overlaid by the TOML `text` (a file's contents; `origin` names it in errors).
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;
+        merge(&mut table, parse_table(text, origin)?);
+        Self::from_tables(table, origin)
+    }
+
     /// Defaults, overlaid by `file` if given.
     pub fn load(file: Option<&Path>) -> Result<Self, ConfigError> {
         let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;

@@ -59,7 +59,7 @@ pub fn denied(d: Denial, kind: &'static str, id: &str) -> Error {
 
 /// Checks a new token's fields.
 fn validate_new_token(t: &NewToken, now: f64) -> Result<()> {
-    if t.name.trim().is_empty() || t.name.len() > 200 {
+    if !crate::validate::is_name(&t.name) {
         return Err(Error::invalid("name", "must be 1 to 200 characters"));
     }
     match t.role {
@@ -78,7 +78,7 @@ fn validate_new_token(t: &NewToken, now: f64) -> Result<()> {
         _ => {}
     }
     for (i, m) in t.maps.iter().enumerate() {
-        if m.trim().is_empty() || m.len() > 200 {
+        if !crate::validate::is_name(m) {
             return Err(Error::invalid(
                 format!("maps[{i}]"),
                 "must be 1 to 200 characters",

@@ -9,6 +9,7 @@ pub mod types;
 use std::sync::Arc;
 use std::time::Instant;
 
+use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, FromRequestParts, MatchedPath, Path, Query, Request, State};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -213,11 +214,17 @@ struct MapQuery {
     map: Option<String>,
 }
 
+/// Query parameters that do not parse: a 400 naming them, in the API's JSON error form.
+fn query_error(e: QueryRejection) -> Error {
+    Error::invalid("query", e.body_text())
+}
+
 async fn list_sessions(
     State(s): State<AppState>,
     Caller(who): Caller,
-    Query(q): Query<MapQuery>,
+    q: Result<Query<MapQuery>, QueryRejection>,
 ) -> ApiResult<Response> {
+    let Query(q) = q.map_err(query_error)?;
     let sessions = s
         .list_sessions(&who, q.map.filter(|m| !m.is_empty()))
         .await?;
@@ -277,8 +284,12 @@ async fn list_keyframes(
     State(s): State<AppState>,
     Caller(who): Caller,
     Path(id): Path<String>,
-    Query(q): Query<PageQuery>,
+    q: Result<Query<PageQuery>, QueryRejection>,
 ) -> ApiResult<Response> {
+    let Query(q) = q.map_err(query_error)?;
+    if let Some(a) = q.after {
+        json_int("after", a)?;
+    }
     let keyframes = s
         .keyframes(&who, &id, q.after, q.limit.unwrap_or(0))
         .await?;
@@ -311,6 +322,8 @@ async fn add_keyframe(
     let image = base64::engine::general_purpose::STANDARD
         .decode(b.image_base64.as_bytes())
         .map_err(|e| Error::invalid("image_base64", format!("is not valid base64: {e}")))?;
+    json_int("keyframe_id", b.keyframe_id)?;
+    json_int("applied_revision", b.applied_revision)?;
     let kf = KeyframeInput {
         session_id: id.clone(),
         keyframe_id: b.keyframe_id,
@@ -338,12 +351,31 @@ async fn add_keyframe(
 }
 
 fn parse_kf(kf: &str) -> Result<u64, Error> {
-    kf.parse().map_err(|_| {
+    let v = kf.parse().map_err(|_| {
         Error::invalid(
             "kf",
             format!("`{kf}` is not a keyframe id (an unsigned integer)"),
         )
-    })
+    })?;
+    json_int("kf", v)
+}
+
+/// The largest integer a JSON number (an IEEE double) holds exactly: 2^53 − 1.
+const JSON_MAX_INT: u64 = (1 << 53) - 1;
+
+/// Ids and counters of the HTTP API stay within [`JSON_MAX_INT`], as its document says: larger ones
+/// would reach most JSON clients rounded. (gRPC carries the whole u64 range.)
+fn json_int(field: &str, v: u64) -> Result<u64, Error> {
+    if v > JSON_MAX_INT {
+        Err(Error::invalid(
+            field,
+            format!(
+                "{v} is above 2^53 - 1, the largest integer JSON numbers hold exactly; use the gRPC API"
+            ),
+        ))
+    } else {
+        Ok(v)
+    }
 }
 
 async fn keyframe_image(
@@ -364,8 +396,9 @@ async fn trajectory(
     State(s): State<AppState>,
     Caller(who): Caller,
     Path(id): Path<String>,
-    Query(q): Query<FormatQuery>,
+    q: Result<Query<FormatQuery>, QueryRejection>,
 ) -> ApiResult<Response> {
+    let Query(q) = q.map_err(query_error)?;
     let format = q.format.unwrap_or_else(|| "json".into());
     if format != "json" && format != "tum" {
         return Err(
@@ -474,7 +507,9 @@ async fn create_token(
                 name: b.name,
                 role: b.role,
                 maps: b.maps,
-                expires_at: b.expires_at,
+                expires_at: b
+                    .expires_in_secs
+                    .map(|secs| crate::store::unix_now() + secs),
             },
         )
         .await?;

@@ -540,6 +540,7 @@ pub struct CreateToken {
     pub role: crate::auth::Role,
     #[serde(default)]
     pub maps: Vec<String>,
+    /// Lifetime, seconds (absent or null: never expires).
     #[serde(default)]
-    pub expires_at: Option<f64>,
+    pub expires_in_secs: Option<f64>,
 }
