@@ -139,12 +139,21 @@ fn stamp(files: &TlsConfig) -> Vec<Option<SystemTime>> {
         .collect()
 }
 
+/// The gRPC and HTTP configurations from one read of the files.
+fn both(files: &TlsConfig) -> Result<(Arc<ServerConfig>, Arc<ServerConfig>), TlsError> {
+    Ok((
+        Arc::new(server_config(files, Listener::Grpc.alpn())?),
+        Arc::new(server_config(files, Listener::Http.alpn())?),
+    ))
+}
+
 impl TlsState {
     /// Loads the files of `files` (an error names the file and the problem).
     pub fn load(files: &TlsConfig) -> Result<Arc<Self>, TlsError> {
+        let (grpc, http) = both(files)?;
         Ok(Arc::new(TlsState {
-            grpc: RwLock::new(Arc::new(server_config(files, Listener::Grpc.alpn())?)),
-            http: RwLock::new(Arc::new(server_config(files, Listener::Http.alpn())?)),
+            grpc: RwLock::new(grpc),
+            http: RwLock::new(http),
             stamp: RwLock::new(stamp(files)),
             files: files.clone(),
         }))
@@ -152,10 +161,9 @@ impl TlsState {
 
     /// Re-reads the files; on failure the previous certificates stay in use.
     pub fn reload(&self) -> Result<(), TlsError> {
-        let grpc = server_config(&self.files, Listener::Grpc.alpn())?;
-        let http = server_config(&self.files, Listener::Http.alpn())?;
-        *crate::sync::write(&self.grpc) = Arc::new(grpc);
-        *crate::sync::write(&self.http) = Arc::new(http);
+        let (grpc, http) = both(&self.files)?;
+        *crate::sync::write(&self.grpc) = grpc;
+        *crate::sync::write(&self.http) = http;
         *crate::sync::write(&self.stamp) = stamp(&self.files);
         Ok(())
     }

@@ -230,14 +230,14 @@ impl Service {
         Ok(session)
     }
 
-    fn cache_session(&self, s: &Session) {
-        crate::sync::write(&self.sessions).insert(
-            s.id.clone(),
-            SessionKey {
-                map: s.map.clone(),
-                intrinsics: s.intrinsics.clone(),
-            },
-        );
+    /// Remembers the session's map and intrinsics; returns them.
+    fn cache_session(&self, s: &Session) -> SessionKey {
+        let key = SessionKey {
+            map: s.map.clone(),
+            intrinsics: s.intrinsics.clone(),
+        };
+        crate::sync::write(&self.sessions).insert(s.id.clone(), key.clone());
+        key
     }
 
     async fn stored_session(&self, id: &str) -> Result<Session> {
@@ -306,14 +306,7 @@ impl Service {
         let cached = crate::sync::read(&self.sessions).get(id).cloned();
         let key = match cached {
             Some(k) => k,
-            None => {
-                let s = self.stored_session(id).await?;
-                self.cache_session(&s);
-                SessionKey {
-                    map: s.map,
-                    intrinsics: s.intrinsics,
-                }
-            }
+            None => self.cache_session(&self.stored_session(id).await?),
         };
         Self::authorize(who, &key.map, access, "session", id)?;
         Ok(key.intrinsics)
