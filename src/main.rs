@@ -48,6 +48,9 @@ enum Command {
     /// Bearer tokens: create, list, revoke (on the data directory, or a server's admin API).
     #[command(subcommand)]
     Token(loopd::cli::token::TokenCommand),
+    /// Ask the local server's /readyz (or /livez), over TLS when configured: exit 0 when healthy
+    /// (for container HEALTHCHECKs and exec probes).
+    Healthcheck(Box<loopd::cli::healthcheck::HealthcheckArgs>),
 }
 
 /// `loopd eval ...`.
@@ -120,6 +123,7 @@ fn main() -> anyhow::Result<()> {
             init_logging(LogFormat::Text, "warn");
             loopd::cli::graph::run(cmd)
         }
+        Command::Healthcheck(args) => loopd::cli::healthcheck::run(*args),
         Command::Token(cmd) => {
             init_logging(LogFormat::Text, "warn");
             loopd::cli::token::run(cmd)

@@ -31,12 +31,24 @@ pub struct StageLabel {
     pub stage: String,
 }
 
+/// Label of one session's backlog at one stage.
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct SessionStageLabel {
+    /// The session id.
+    pub session: String,
+    /// `describe` or `query`.
+    pub stage: String,
+}
+
 /// Label of a loop outcome.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct StatusLabel {
     /// `accepted` or `rejected`.
     pub status: String,
 }
+
+/// The limits that refuse requests (the `reason` of `loopd_requests_limited`).
+pub const LIMITS: [&str; 3] = ["keyframes", "place_queries", "streams"];
 
 /// Every metric loopd exports.
 pub struct Metrics {
@@ -67,6 +79,10 @@ pub struct Metrics {
     pub auth_failures: Counter,
     /// Requests refused by a rate or concurrency limit, by limit.
     pub limited: Family<ReasonLabel, Counter>,
+    /// Keyframes waiting for a pipeline stage, all sessions (set when `/metrics` is read).
+    pub backlog: Family<StageLabel, Gauge>,
+    /// Keyframes waiting for a pipeline stage, by session (set when `/metrics` is read).
+    pub session_backlog: Family<SessionStageLabel, Gauge>,
 }
 
 /// Registers `metric` under `name` and returns the handle kept to update it.
@@ -172,6 +188,41 @@ impl Metrics {
             "Requests refused by a rate or concurrency limit, by limit",
             Family::<ReasonLabel, Counter>::default(),
         );
+        let backlog = register(
+            &mut r,
+            "pipeline_backlog_keyframes",
+            "Keyframes stored but not yet through a pipeline stage (describe, query), all sessions",
+            Family::<StageLabel, Gauge>::default(),
+        );
+        let session_backlog = register(
+            &mut r,
+            "session_backlog_keyframes",
+            "Keyframes of a session stored but not yet through a pipeline stage (describe, query)",
+            Family::<SessionStageLabel, Gauge>::default(),
+        );
+        // Series of closed label sets start at zero, so that a dashboard's rate() sees the first
+        // event and "none yet" reads 0 instead of no data.
+        for status in crate::domain::LoopStatus::ALL {
+            loops
+                .get_or_create(&StatusLabel {
+                    status: status.as_str().to_string(),
+                })
+                .inc_by(0);
+        }
+        for limit in LIMITS {
+            limited
+                .get_or_create(&ReasonLabel {
+                    reason: limit.to_string(),
+                })
+                .inc_by(0);
+        }
+        for stage in ["describe", "query"] {
+            backlog
+                .get_or_create(&StageLabel {
+                    stage: stage.to_string(),
+                })
+                .set(0);
+        }
         let registry = r;
         Metrics {
             registry,
@@ -188,6 +239,33 @@ impl Metrics {
             optimisations,
             auth_failures,
             limited,
+            backlog,
+            session_backlog,
+        }
+    }
+
+    /// Replaces the backlog gauges with `sessions`' (sessions gone since the last call vanish).
+    pub fn set_backlog(&self, sessions: &[crate::store::SessionBacklog]) {
+        self.session_backlog.clear();
+        let (mut describe, mut query) = (0u64, 0u64);
+        for s in sessions {
+            describe += s.undescribed;
+            query += s.unqueried;
+            for (stage, n) in [("describe", s.undescribed), ("query", s.unqueried)] {
+                self.session_backlog
+                    .get_or_create(&SessionStageLabel {
+                        session: s.session_id.clone(),
+                        stage: stage.to_string(),
+                    })
+                    .set(n as i64);
+            }
+        }
+        for (stage, n) in [("describe", describe), ("query", query)] {
+            self.backlog
+                .get_or_create(&StageLabel {
+                    stage: stage.to_string(),
+                })
+                .set(n as i64);
         }
     }
 

@@ -49,11 +49,14 @@ pub enum TlsError {
 /// 0.23.48 deprecates ring's provider for lacking post-quantum key exchange; the classical
 /// suites (X25519, P-256/384 with AES-GCM and ChaCha20-Poly1305) stay secure today.
 #[allow(deprecated)]
-fn provider() -> Arc<rustls::crypto::CryptoProvider> {
+pub(crate) fn provider() -> Arc<rustls::crypto::CryptoProvider> {
     Arc::new(rustls::crypto::ring::default_provider())
 }
 
-fn read_certs(what: &'static str, path: &Path) -> Result<Vec<CertificateDer<'static>>, TlsError> {
+pub(crate) fn read_certs(
+    what: &'static str,
+    path: &Path,
+) -> Result<Vec<CertificateDer<'static>>, TlsError> {
     let err = |reason: String| TlsError::File {
         what,
         path: path.to_path_buf(),
@@ -69,17 +72,22 @@ fn read_certs(what: &'static str, path: &Path) -> Result<Vec<CertificateDer<'sta
     Ok(certs)
 }
 
+/// The PEM private key at `path`.
+pub(crate) fn read_key(path: &Path) -> Result<PrivateKeyDer<'static>, TlsError> {
+    PrivateKeyDer::from_pem_file(path).map_err(|e| TlsError::File {
+        what: "private key",
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
 /// Builds a server configuration from the files of `cfg`, offering `alpn`.
 pub fn server_config(cfg: &TlsConfig, alpn: &[&[u8]]) -> Result<ServerConfig, TlsError> {
     if cfg.cert.as_os_str().is_empty() || cfg.key.as_os_str().is_empty() {
         return Err(TlsError::Incomplete);
     }
     let chain = read_certs("certificate", &cfg.cert)?;
-    let key = PrivateKeyDer::from_pem_file(&cfg.key).map_err(|e| TlsError::File {
-        what: "private key",
-        path: cfg.key.clone(),
-        reason: e.to_string(),
-    })?;
+    let key = read_key(&cfg.key)?;
     let builder = ServerConfig::builder_with_provider(provider())
         .with_safe_default_protocol_versions()
         .map_err(|e| TlsError::Rustls(e.to_string()))?;

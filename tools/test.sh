@@ -10,4 +10,6 @@ cargo test --workspace --release "$@"
 # binary the tests just built; skipped when the tests were filtered by arguments.
 if [[ $# -eq 0 ]]; then
   bash tools/schemathesis.sh
+  # deploy/: Kubernetes manifests, compose and the systemd unit, validated offline.
+  bash tools/check-deploy.sh
 fi

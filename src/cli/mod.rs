@@ -2,4 +2,5 @@
 //! graph assembly); the others live with the crates they drive (`loopd_features::cli`, ...).
 
 pub mod graph;
+pub mod healthcheck;
 pub mod token;

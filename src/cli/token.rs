@@ -1,4 +1,4 @@
-//! `loopd token create|list|revoke`: bearer tokens, on the data directory (offline, also while
+//! `loopd token create|list|revoke|generate|import`: bearer tokens, on the data directory (offline, also while
 //! the server runs: SQLite's WAL lets both write) or through a running server's admin API
 //! (`--grpc URL` with an admin token).
 
@@ -12,7 +12,7 @@ use loopd_proto::v1 as pb;
 use serde_json::json;
 
 use crate::api::grpc::admin::{role_out, token_in};
-use crate::auth::{IssuedToken, NewToken, Role, TokenRecord};
+use crate::auth::{BearerToken, IssuedToken, NewToken, Role, TokenRecord};
 use crate::config::{Config, Overrides};
 use crate::store::{Store, unix_now};
 
@@ -25,17 +25,29 @@ pub enum TokenCommand {
     List(Where),
     /// Revoke a token by id: refused from the next request on.
     Revoke(RevokeArgs),
+    /// Print a new random token value without storing it (for `import`, e.g. via a Secret).
+    Generate,
+    /// Store a token value made by `generate` (idempotent: importing the same value with the same
+    /// name, role and maps again changes nothing). On the data directory only.
+    Import(ImportArgs),
 }
 
-/// Which store: a data directory, or a running server.
+/// A data directory: given, or the configuration's.
 #[derive(Args, Clone)]
-pub struct Where {
+pub struct DataDir {
     /// Server configuration file (for `data_dir`).
     #[arg(long, env = "LOOPD_CONFIG")]
     pub config: Option<PathBuf>,
     /// Data directory of the store (overrides the configuration's).
     #[arg(long, env = "LOOPD_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
+}
+
+/// Which store: a data directory, or a running server.
+#[derive(Args, Clone)]
+pub struct Where {
+    #[command(flatten)]
+    pub dir: DataDir,
     /// Instead: a running server's gRPC URL (needs an admin --token).
     #[arg(long, conflicts_with_all = ["config", "data_dir"])]
     pub grpc: Option<String>,
@@ -56,9 +68,9 @@ pub struct Where {
     pub json: bool,
 }
 
-/// `loopd token create`.
+/// What a token grants and what it is called.
 #[derive(Args)]
-pub struct CreateArgs {
+pub struct Grant {
     /// admin (everything), robot (stream into and read its maps), viewer (read-only).
     #[arg(long, value_enum)]
     pub role: Role,
@@ -68,11 +80,31 @@ pub struct CreateArgs {
     /// A name for people (`robot-7`).
     #[arg(long)]
     pub name: String,
+}
+
+/// `loopd token create`.
+#[derive(Args)]
+pub struct CreateArgs {
+    #[command(flatten)]
+    pub grant: Grant,
     /// Lifetime, e.g. `30d`, `12h`, `90m` (default: no expiry).
     #[arg(long, value_parser = humantime::parse_duration)]
     pub expires_in: Option<Duration>,
     #[command(flatten)]
     pub at: Where,
+}
+
+/// `loopd token import`.
+#[derive(Args)]
+pub struct ImportArgs {
+    /// File holding the token value (`loopd_<12 hex>_<64 hex>`, surrounding whitespace ignored);
+    /// `-` reads standard input.
+    #[arg(long)]
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub grant: Grant,
+    #[command(flatten)]
+    pub dir: DataDir,
 }
 
 /// `loopd token revoke`.
@@ -89,13 +121,13 @@ pub fn run(cmd: TokenCommand) -> anyhow::Result<()> {
     match cmd {
         TokenCommand::Create(a) => {
             let t = NewToken {
-                name: a.name,
-                role: a.role,
-                maps: a.maps,
+                name: a.grant.name,
+                role: a.grant.role,
+                maps: a.grant.maps,
                 expires_at: a.expires_in.map(|d| unix_now() + d.as_secs_f64()),
             };
             let issued = match &a.at.grpc {
-                None => crate::service::issue_token(&open(&a.at, true)?, t)?,
+                None => crate::service::issue_token(&open(&a.at.dir, true)?, t)?,
                 Some(url) => remote(&a.at, url, |mut c| async move {
                     let r = c
                         .create_token(pb::CreateTokenRequest {
@@ -129,9 +161,39 @@ pub fn run(cmd: TokenCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        TokenCommand::Generate => {
+            println!("{}", BearerToken::generate().expose());
+            Ok(())
+        }
+        TokenCommand::Import(a) => {
+            let text = if a.file.as_os_str() == "-" {
+                std::io::read_to_string(std::io::stdin()).context("reading standard input")?
+            } else {
+                std::fs::read_to_string(&a.file)
+                    .with_context(|| format!("reading {}", a.file.display()))?
+            };
+            let bearer = BearerToken::parse(text.trim())
+                .with_context(|| format!("the token in {}", a.file.display()))?;
+            let t = NewToken {
+                name: a.grant.name,
+                role: a.grant.role,
+                maps: a.grant.maps,
+                expires_at: None,
+            };
+            let (record, new) = crate::service::import_token(&open(&a.dir, true)?, t, &bearer)?;
+            eprintln!(
+                "{} {} token {} ({}){}",
+                if new { "imported" } else { "already stored:" },
+                record.role,
+                record.id,
+                record.name,
+                scope(&record)
+            );
+            Ok(())
+        }
         TokenCommand::List(at) => {
             let tokens = match &at.grpc {
-                None => open(&at, false)?.tokens()?,
+                None => open(&at.dir, false)?.tokens()?,
                 Some(url) => remote(&at, url, |mut c| async move {
                     c.list_tokens(pb::ListTokensRequest {})
                         .await?
@@ -176,7 +238,7 @@ pub fn run(cmd: TokenCommand) -> anyhow::Result<()> {
         }
         TokenCommand::Revoke(a) => {
             let t = match &a.at.grpc {
-                None => crate::service::revoke_token(&open(&a.at, false)?, &a.id)?,
+                None => crate::service::revoke_token(&open(&a.at.dir, false)?, &a.id)?,
                 Some(url) => {
                     let id = a.id.clone();
                     remote(&a.at, url, |mut c| async move {
@@ -213,7 +275,7 @@ fn record_json(t: &TokenRecord) -> serde_json::Value {
     })
 }
 
-fn open(at: &Where, create: bool) -> anyhow::Result<Store> {
+fn open(at: &DataDir, create: bool) -> anyhow::Result<Store> {
     let config = Config::resolve(&Overrides {
         config: at.config.clone(),
         data_dir: at.data_dir.clone(),

@@ -44,7 +44,7 @@ use std::time::Duration;
 use image::DynamicImage;
 
 use crate::config::{Backend, PipelineConfig};
-use crate::domain::{LoopStatus, PlaceHit, PlaceQuery};
+use crate::domain::{PlaceHit, PlaceQuery};
 use crate::error::{Error, Result};
 use crate::events::EventHub;
 use crate::loops::SelectionState;
@@ -126,8 +126,9 @@ impl Pipeline {
         Ok(pipeline)
     }
 
-    /// Resumes whatever a previous run left: undescribed and unqueried keyframes, and an
-    /// optimisation per map with loops (one killed before its commit is redone).
+    /// Resumes whatever a previous run left: undescribed and unqueried keyframes, and the
+    /// optimisation of a map with a loop that no committed revision has seen (one killed before
+    /// its commit is redone; an up-to-date map is left as it is, so a restart adds no revision).
     fn resume(&self) -> Result<()> {
         let ctx = &self.ctx;
         let mut maps = HashSet::new();
@@ -141,7 +142,7 @@ impl Pipeline {
             maps.insert(s.map.clone());
         }
         for m in maps {
-            if !ctx.store.map_loops(&m, &LoopStatus::IN_GRAPH)?.is_empty() {
+            if ctx.store.map_needs_optimisation(&m)? {
                 ctx.request_optimisation(&m);
             }
         }

@@ -43,11 +43,20 @@ impl Models {
     }
 }
 
+/// Environment variable naming the folder of default vocabulary files (`~/.cache/loopd/vocab`
+/// when unset; the container image sets `/usr/share/loopd/vocab`).
+pub const VOCAB_DIR_ENV: &str = "LOOPD_VOCAB_DIR";
+
 fn home_cache(file: &str) -> PathBuf {
-    std::env::var_os("HOME")
+    std::env::var_os(VOCAB_DIR_ENV)
+        .filter(|d| !d.is_empty())
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("."))
-        .join(".cache/loopd/vocab")
+        .unwrap_or_else(|| {
+            std::env::var_os("HOME")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from("."))
+                .join(".cache/loopd/vocab")
+        })
         .join(file)
 }
 

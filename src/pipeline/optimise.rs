@@ -105,6 +105,7 @@ fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
     ctx.store.commit_optimisation(
         &revisions,
         &graph.summary(&result),
+        graph.loop_ids.iter().copied().max().unwrap_or(0),
         &statuses,
         &graph.new_alignments,
     )?;

@@ -98,9 +98,56 @@ fn validate_new_token(t: &NewToken, now: f64) -> Result<()> {
 
 /// Creates a token in `store` (the offline `loopd token create` and the admin API).
 pub fn issue_token(store: &Store, t: NewToken) -> Result<IssuedToken> {
+    let bearer = BearerToken::generate();
+    let record = store_token(store, t, &bearer)?;
+    Ok(IssuedToken {
+        record,
+        token: bearer.expose(),
+    })
+}
+
+/// Stores a token whose value was made elsewhere (`loopd token generate`, kept in a Kubernetes
+/// Secret): idempotent, so that a deployment can import it on every start. The same value with
+/// the same role and maps again is `Ok((record, false))`; the same id with another secret, role
+/// or maps, or a revoked one, is refused.
+pub fn import_token(
+    store: &Store,
+    t: NewToken,
+    bearer: &BearerToken,
+) -> Result<(TokenRecord, bool)> {
+    let Some((existing, digest)) = store.token(&bearer.id)? else {
+        return Ok((store_token(store, t, bearer)?, true));
+    };
+    let refuse = |why: &str| {
+        Err(Error::AlreadyExists {
+            kind: "token",
+            id: bearer.id.clone(),
+            reason: format!("it {why}; generate a new value (loopd token generate)"),
+        })
+    };
+    let mut maps = t.maps;
+    maps.sort();
+    maps.dedup();
+    if !bearer.matches(&digest) {
+        refuse("has another secret")
+    } else if existing.revoked_at.is_some() {
+        refuse("was revoked")
+    } else if existing.role != t.role || existing.maps != maps || existing.name != t.name {
+        refuse(&format!(
+            "has another name, role or maps ({}, {}, [{}])",
+            existing.name,
+            existing.role,
+            existing.maps.join(", ")
+        ))
+    } else {
+        Ok((existing, false))
+    }
+}
+
+/// Validates `t` and stores it under `bearer`'s id and secret digest.
+fn store_token(store: &Store, t: NewToken, bearer: &BearerToken) -> Result<TokenRecord> {
     let now = unix_now();
     validate_new_token(&t, now)?;
-    let bearer = BearerToken::generate();
     let mut maps = t.maps;
     maps.sort();
     maps.dedup();
@@ -114,10 +161,7 @@ pub fn issue_token(store: &Store, t: NewToken) -> Result<IssuedToken> {
         revoked_at: None,
     };
     store.insert_token(&record, &bearer.secret_digest())?;
-    Ok(IssuedToken {
-        record,
-        token: bearer.expose(),
-    })
+    Ok(record)
 }
 
 /// Revokes token `id` in `store`; an unknown id is `NotFound`, an already revoked one is fine.

@@ -31,7 +31,7 @@ use crate::pipeline::Pipeline;
 use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
 use crate::validate;
 
-pub use auth::{AuthState, denied, issue_token, revoke_token};
+pub use auth::{AuthState, denied, import_token, issue_token, revoke_token};
 pub use hash::content_hash;
 pub use limits::{Limits, PlaceSlot, StreamSlot};
 
@@ -146,6 +146,18 @@ impl Service {
     /// The metrics.
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
+    }
+
+    /// The metrics exposition, with the backlog gauges read from the store first (when loop
+    /// closure is on: without a backend nothing is ever described).
+    pub async fn render_metrics(&self) -> Result<String> {
+        if self.pipeline.models().is_some() {
+            let store = self.store.clone();
+            let model = self.pipeline.model_id();
+            let backlog = blocking(move || store.backlog(&model)).await?;
+            self.metrics.set_backlog(&backlog);
+        }
+        Ok(self.metrics.render())
     }
 
     /// The store (for the pipeline and tests).

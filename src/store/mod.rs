@@ -23,7 +23,8 @@ use crate::error::{Error, Result};
 pub use crate::domain::Alignment;
 pub use db::{DATABASE_FILE, Store, unix_now};
 pub use pipeline::{
-    KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe, StoredDescriptor,
+    KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe, SessionBacklog,
+    StoredDescriptor,
 };
 pub use rows::StoredKeyframe;
 
@@ -213,6 +214,7 @@ impl Store {
         let revs = self.commit_optimisation(
             &[(session_id.to_string(), poses.to_vec())],
             reason,
+            0,
             &[],
             &[],
         )?;

@@ -25,6 +25,27 @@ impl Store {
         Ok(out)
     }
 
+    /// Whether `map` has a loop in the graph that no committed optimisation has seen yet: one
+    /// whose id is above the `through_loop_id` of its query session's latest revision (a loop
+    /// accepted just before a crash, or while an optimisation that did not include it ran).
+    pub fn map_needs_optimisation(&self, map: &str) -> Result<bool> {
+        let statuses = LoopStatus::IN_GRAPH
+            .map(|s| format!("'{}'", s.as_str()))
+            .join(", ");
+        self.read(|c| {
+            Ok(c.query_row(
+                &format!(
+                    "SELECT EXISTS (SELECT 1 FROM loops l JOIN sessions s ON s.id = l.session_id \
+                     WHERE s.map = ?1 AND l.status IN ({statuses}) AND l.id > COALESCE( \
+                       (SELECT r.through_loop_id FROM trajectory_revisions r \
+                        WHERE r.session_id = l.session_id ORDER BY r.revision DESC LIMIT 1), 0))"
+                ),
+                [map],
+                |r| r.get::<_, bool>(0),
+            )?)
+        })
+    }
+
     /// Sets the status (and reason) of loops after an optimisation.
     pub fn set_loop_status(&self, updates: &[(u64, LoopStatus, String)]) -> Result<()> {
         self.write(|c| {
@@ -46,6 +67,7 @@ impl Store {
         &self,
         revisions: &[(String, Vec<KeyframePose>)],
         reason: &str,
+        through_loop_id: u64,
         loop_status: &[(u64, LoopStatus, String)],
         alignments: &[Alignment],
     ) -> Result<Vec<u64>> {
@@ -61,8 +83,8 @@ impl Store {
                 )?;
                 let revision = last.unwrap_or(0) + 1;
                 tx.execute(
-                    "INSERT INTO trajectory_revisions(session_id, revision, created_at, reason) VALUES (?1, ?2, ?3, ?4)",
-                    params![session_id, revision, now, reason],
+                    "INSERT INTO trajectory_revisions(session_id, revision, created_at, reason, through_loop_id) VALUES (?1, ?2, ?3, ?4, ?5)",
+                    params![session_id, revision, now, reason, through_loop_id as i64],
                 )?;
                 let mut stmt = tx.prepare(
                     "INSERT INTO optimised_poses(session_id, revision, keyframe_id, tx, ty, tz, qx, qy, qz, qw, scale)

@@ -107,6 +107,17 @@ pub struct PipelineCounts {
     pub revision: u64,
 }
 
+/// One session's pipeline backlog: keyframes stored but not yet through a stage.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SessionBacklog {
+    /// The session.
+    pub session_id: String,
+    /// Without a descriptor of the current model.
+    pub undescribed: u64,
+    /// Not yet queried for loops (the newest `query_delay` keyframes wait by design).
+    pub unqueried: u64,
+}
+
 fn sim3_cols(p: &Option<Sim3Pose>) -> [Option<f64>; 8] {
     match p {
         Some(s) => {
@@ -421,7 +432,28 @@ impl Store {
         })
     }
 
-    /// Progress counters of a session.
+    /// Every session's backlog against descriptor model `model_id` (one grouped scan per table).
+    pub fn backlog(&self, model_id: &str) -> Result<Vec<SessionBacklog>> {
+        self.read(|c| {
+            let mut st = c.prepare(
+                "SELECT k.session_id, COUNT(*), \
+                   (SELECT COUNT(*) FROM descriptors d WHERE d.session_id = k.session_id AND d.model_id = ?1), \
+                   (SELECT COUNT(*) FROM place_queries q WHERE q.session_id = k.session_id) \
+                 FROM keyframes k GROUP BY k.session_id ORDER BY k.session_id",
+            )?;
+            let rows = st.query_map(params![model_id], |r| {
+                let (n, d, q): (i64, i64, i64) = (r.get(1)?, r.get(2)?, r.get(3)?);
+                Ok(SessionBacklog {
+                    session_id: r.get(0)?,
+                    undescribed: (n - d).max(0) as u64,
+                    unqueried: (n - q).max(0) as u64,
+                })
+            })?;
+            Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
+        })
+    }
+
+    /// Progress counters of one session's pipeline.
     pub fn pipeline_counts(&self, session_id: &str, model_id: &str) -> Result<PipelineCounts> {
         self.read(|c| {
             let one = |sql: &str, with_model: bool| -> rusqlite::Result<u64> {

@@ -176,6 +176,11 @@ const MIGRATIONS: &[&str] = &[
         probed_at   REAL NOT NULL
     );
     "#,
+    // 6: the newest loop id an optimisation's graph held, so that a restart redoes only an
+    // optimisation that a newer loop still waits for (revisions from before: 0, redone once).
+    r#"
+    ALTER TABLE trajectory_revisions ADD COLUMN through_loop_id INTEGER NOT NULL DEFAULT 0;
+    "#,
 ];
 
 /// Brings the database to the newest schema version.

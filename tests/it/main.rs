@@ -5,6 +5,7 @@ mod auth;
 mod bad_input;
 mod common;
 mod crash;
+mod deploy;
 mod fuzz_corpus;
 mod http_api;
 mod http_client;

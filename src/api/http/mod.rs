@@ -200,7 +200,7 @@ async fn metrics(State(service): State<AppState>, headers: HeaderMap) -> ApiResu
             header::CONTENT_TYPE,
             "application/openmetrics-text; version=1.0.0; charset=utf-8",
         )],
-        service.metrics().render(),
+        service.render_metrics().await?,
     )
         .into_response())
 }

@@ -8,7 +8,8 @@ use crate::common::*;
 
 /// Loops close with `backend = "xfeat-vlad"` (features follow the backend), every accepted loop's
 /// Sim(3) is within 0.10 m and 5° of the ground-truth relative pose, and the stored descriptors
-/// name XFeat's model.
+/// name XFeat's model. The server that ran every stage then serves the Grafana dashboard's check
+/// ([`crate::deploy`]), and a restart of its up-to-date map adds no revision.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn xfeat_vlad_closes_true_loops_on_fr1_rpy() {
     let dir = tempfile::tempdir().unwrap();
@@ -67,5 +68,39 @@ async fn xfeat_vlad_closes_true_loops_on_fr1_rpy() {
             l.match_keyframe_id
         );
     }
+    // The server has now run every pipeline stage: check the Grafana dashboard against its
+    // /metrics here rather than run the pipeline again for it.
+    crate::deploy::check_dashboard_against(server.http_addr, &mut client).await;
+
+    // A restart of an up-to-date map resumes nothing: no new revision, the same trajectory.
+    let before = status(&mut client, &session).await;
+    assert!(before.revision > 0, "{before:?}");
+    let poses = trajectory_of(&mut client, &session).await;
     server.shutdown().await;
+    let server = loopd::server::start(&cfg).await.expect("restart");
+    let mut client = grpc(server.grpc_addr).await;
+    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+    let after = wait_for(&mut client, &session, 60, "the restarted pipeline", |s| {
+        s.idle
+    })
+    .await;
+    assert_eq!(
+        after.revision, before.revision,
+        "a restart re-optimised an up-to-date map"
+    );
+    assert_eq!(trajectory_of(&mut client, &session).await, poses);
+    server.shutdown().await;
+}
+
+async fn trajectory_of(
+    client: &mut loopd_proto::v1::loop_closure_client::LoopClosureClient<tonic::transport::Channel>,
+    session: &str,
+) -> loopd_proto::v1::Trajectory {
+    client
+        .get_trajectory(loopd_proto::v1::GetTrajectoryRequest {
+            session_id: session.into(),
+        })
+        .await
+        .expect("trajectory")
+        .into_inner()
 }
