@@ -9,6 +9,8 @@
 #     trajectory checked over HTTPS, `podman healthcheck run`;
 #   - the container removed and a new one started on the same volume: the same keyframes, loops
 #     and trajectory;
+#   - Prometheus (Debian's package) scrapes it with deploy/monitoring/prometheus.yml over TLS, and
+#     answers every query of the Grafana dashboard;
 #   - the server runs as uid 10001, not root;
 #   - the image size and the build time printed.
 # Podman from Debian with the runc runtime (crun fails on hybrid cgroups) and a containers.conf with
@@ -138,6 +140,40 @@ poses=$(jq '.poses | length' "$work/trajectory.before.json")
 podman healthcheck run "$NAME" >/dev/null || { echo "test-container: podman healthcheck failed" >&2; exit 1; }
 health=$(podman inspect "$NAME" --format '{{.State.Health.Status}}' 2>/dev/null || podman inspect "$NAME" --format '{{.State.Healthcheck.Status}}')
 
+step "Prometheus scraping the container with deploy/monitoring/prometheus.yml; the dashboard's queries"
+if command -v prometheus >/dev/null || { apt-get install -y -qq prometheus >/dev/null 2>&1 && command -v prometheus >/dev/null; }; then
+  prom_port=$(free_port)
+  # The compose file's scrape job, pointed at the published port (the certificate names localhost).
+  sed -e "s#loopd:8080#127.0.0.1:$http_port#" -e "s#server_name: loopd#server_name: localhost#" \
+    -e "s#/etc/prometheus/loopd-ca.crt#$work/tls/tls.crt#" -e "s#scrape_interval: 15s#scrape_interval: 1s#" \
+    deploy/monitoring/prometheus.yml > "$work/prometheus.yml"
+  promtool check config "$work/prometheus.yml" >/dev/null
+  prometheus --config.file="$work/prometheus.yml" --storage.tsdb.path="$work/prometheus" \
+    --web.listen-address="127.0.0.1:$prom_port" > "$work/prometheus.log" 2>&1 &
+  prom=$!
+  promq() { curl -sf -G "http://127.0.0.1:$prom_port/api/v1/query" --data-urlencode "query=$1"; }
+  up=0
+  for _ in $(seq 60); do
+    up=$(promq 'up{job="loopd"}' 2>/dev/null | jq -r '.data.result[0].value[1] // 0' || echo 0)
+    [[ "$up" == 1 ]] && break
+    sleep 1
+  done
+  [[ "$up" == 1 ]] || { kill $prom; cat "$work/prometheus.log" >&2; echo "test-container: Prometheus never scraped loopd" >&2; exit 1; }
+  sleep 3
+  queries=0; with_series=0
+  while IFS= read -r expr; do
+    queries=$((queries + 1))
+    answer=$(promq "${expr//\$__rate_interval/1m}") \
+      || { kill $prom; echo "test-container: Prometheus refused the dashboard query: $expr" >&2; exit 1; }
+    [[ "$(jq -r .status <<<"$answer")" == success ]] || { kill $prom; echo "test-container: $expr: $answer" >&2; exit 1; }
+    [[ "$(jq '.data.result | length' <<<"$answer")" -gt 0 ]] && with_series=$((with_series + 1))
+  done < <(jq -r '.panels[].targets[].expr' deploy/monitoring/grafana/dashboards/loopd.json)
+  kill $prom; wait $prom 2>/dev/null || true
+  prometheus_line="scrape over TLS up; $queries dashboard queries valid, $with_series with series"
+else
+  prometheus_line="skipped (no prometheus package)"
+fi
+
 step "new container on the same volume"
 podman stop -t 20 "$NAME" >/dev/null 2>>"$work/podman.log"
 podman rm "$NAME" >/dev/null 2>>"$work/podman.log"
@@ -159,4 +195,5 @@ printf '  %-34s %s\n' "server uid" "$uid"
 printf '  %-34s %s\n' "healthcheck" "$health; $integrity"
 printf '  %-34s %s\n' "keyframes / poses / loops accepted" "$keyframes / $poses / $loops"
 printf '  %-34s %s s\n' "stream start to pipeline idle" "$idle_secs"
+printf '  %-34s %s\n' "Prometheus (Debian's)" "$prometheus_line"
 printf '  %-34s %s\n' "after a new container" "loops, trajectory, keyframes identical"
