@@ -125,9 +125,7 @@ pub fn import_token(
             reason: format!("it {why}; generate a new value (loopd token generate)"),
         })
     };
-    let mut maps = t.maps;
-    maps.sort();
-    maps.dedup();
+    let maps = sorted_maps(t.maps);
     if !bearer.matches(&digest) {
         refuse("has another secret")
     } else if existing.revoked_at.is_some() {
@@ -144,13 +142,18 @@ pub fn import_token(
     }
 }
 
+/// A token's maps as stored: sorted, each once.
+fn sorted_maps(mut maps: Vec<String>) -> Vec<String> {
+    maps.sort();
+    maps.dedup();
+    maps
+}
+
 /// Validates `t` and stores it under `bearer`'s id and secret digest.
 fn store_token(store: &Store, t: NewToken, bearer: &BearerToken) -> Result<TokenRecord> {
     let now = unix_now();
     validate_new_token(&t, now)?;
-    let mut maps = t.maps;
-    maps.sort();
-    maps.dedup();
+    let maps = sorted_maps(t.maps);
     let record = TokenRecord {
         id: bearer.id.clone(),
         name: t.name,
