@@ -32,8 +32,13 @@ pub fn stream_message(data: &[u8]) {
                 }
             }
             Some(Item::PoseUpdate(u)) => {
-                if let Ok(p) = crate::api::grpc::convert::pose(u.world_from_camera, "pose_update") {
-                    let _ = crate::validate::pose("pose_update", &p);
+                if let Ok(u) = crate::api::grpc::convert::pose_update(u, "pose_update") {
+                    let _ = crate::validate::pose_updates("pose_update", &[u]);
+                }
+            }
+            Some(Item::PoseBatch(b)) => {
+                if let Ok(poses) = crate::api::grpc::convert::pose_batch(b) {
+                    let _ = crate::validate::pose_updates("pose_batch", &poses);
                 }
             }
             Some(Item::Attach(_)) | None => {}

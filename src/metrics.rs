@@ -59,6 +59,8 @@ pub struct Metrics {
     pub keyframes_stored: Counter,
     /// Identical resends acknowledged again.
     pub keyframes_duplicate: Counter,
+    /// Client poses replaced by pose updates (a batch counts its poses).
+    pub poses_updated: Counter,
     /// Keyframes refused, by reason.
     pub keyframes_rejected: Family<ReasonLabel, Counter>,
     /// Open keyframe streams.
@@ -122,6 +124,12 @@ impl Metrics {
             &mut r,
             "keyframes_duplicate",
             "Identical keyframe resends acknowledged again",
+            Counter::default(),
+        );
+        let poses_updated = register(
+            &mut r,
+            "poses_updated",
+            "Client poses of stored keyframes replaced by pose updates",
             Counter::default(),
         );
         let keyframes_rejected = register(
@@ -229,6 +237,7 @@ impl Metrics {
             keyframes_received,
             keyframes_stored,
             keyframes_duplicate,
+            poses_updated,
             keyframes_rejected,
             streams_active,
             request_seconds,

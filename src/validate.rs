@@ -3,7 +3,9 @@
 //! Nothing here touches the store: a request is validated completely before anything is written,
 //! so a refused request leaves stored data unchanged.
 
-use crate::domain::{Depth, ImageFormat, Intrinsics, KeyframeInput, NewSession, Pose};
+use crate::domain::{
+    ClientPoseUpdate, Depth, ImageFormat, Intrinsics, KeyframeInput, NewSession, Pose,
+};
 use crate::error::{Error, Result};
 
 /// Largest accepted deviation of a quaternion's norm from 1.
@@ -30,6 +32,50 @@ pub fn pose(field: &str, pose: &Pose) -> Result<()> {
                 "quaternion norm is {norm:.6}, must be within {QUATERNION_NORM_TOLERANCE} of 1"
             ),
         ));
+    }
+    Ok(())
+}
+
+/// Most poses in one `PoseBatch`.
+pub const MAX_POSE_BATCH: usize = 100_000;
+
+/// Checks pose updates (`field` names the request): each pose as [`pose`], a finite positive
+/// scale (the caller's 0 already read as 1), each keyframe at most once, at least one and at
+/// most [`MAX_POSE_BATCH`].
+pub fn pose_updates(field: &str, updates: &[ClientPoseUpdate]) -> Result<()> {
+    if updates.is_empty() {
+        return Err(Error::invalid(
+            format!("{field}.poses"),
+            "is empty: send at least one pose",
+        ));
+    }
+    if updates.len() > MAX_POSE_BATCH {
+        return Err(Error::invalid(
+            format!("{field}.poses"),
+            format!(
+                "holds {} poses, at most {MAX_POSE_BATCH}: split the batch",
+                updates.len()
+            ),
+        ));
+    }
+    let mut seen = std::collections::HashSet::with_capacity(updates.len());
+    for u in updates {
+        pose(&format!("{field}.world_from_camera"), &u.world_from_camera)?;
+        if !(u.scale.is_finite() && u.scale > 0.0) {
+            return Err(Error::invalid(
+                format!("{field}.scale"),
+                format!(
+                    "must be finite and positive (0 reads as 1), got {} for keyframe {}",
+                    u.scale, u.keyframe_id
+                ),
+            ));
+        }
+        if !seen.insert(u.keyframe_id) {
+            return Err(Error::invalid(
+                format!("{field}.poses"),
+                format!("names keyframe {} twice", u.keyframe_id),
+            ));
+        }
     }
     Ok(())
 }

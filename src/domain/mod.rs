@@ -218,6 +218,20 @@ pub struct Ack {
     pub duplicate: bool,
 }
 
+/// A new odometry pose for a stored keyframe (`PoseUpdate`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClientPoseUpdate {
+    /// The keyframe.
+    pub keyframe_id: u64,
+    /// The new client pose, `world_from_camera`.
+    pub world_from_camera: Pose,
+    /// The revision the client had applied when it computed the pose (0: none).
+    pub applied_revision: u64,
+    /// The scale the client has applied to the keyframe's depths since it first sent it (1: none);
+    /// see [`crate::loops::graph`].
+    pub scale: f64,
+}
+
 /// The pose of one keyframe in a trajectory revision.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct KeyframePose {

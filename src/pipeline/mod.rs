@@ -181,6 +181,13 @@ impl Pipeline {
         }
     }
 
+    /// Queues an optimisation of `map` (its sessions' odometry changed).
+    pub fn request_optimisation(&self, map: &str) {
+        if self.enabled() {
+            self.ctx.request_optimisation(map);
+        }
+    }
+
     /// Counts a newly stored keyframe of `session_id` into its backlog, hands its decoded image
     /// to the worker (so it is not decoded again) and wakes the worker.
     pub fn keyframe_stored(&self, session_id: &str, keyframe_id: u64, image: DynamicImage) {

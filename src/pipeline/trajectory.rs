@@ -13,7 +13,7 @@ use crate::store::Store;
 /// it chained to their predecessor by odometry (see [`crate::loops::graph`]).
 pub fn trajectory(store: &Store, session_id: &str) -> Result<Trajectory> {
     if store.latest_revision(session_id)? == 0 {
-        // Never optimised: the client's poses exactly as stored.
+        // Never optimised: the client's poses (and scales, 1 unless updated) exactly as stored.
         return Ok(Trajectory {
             session_id: session_id.to_string(),
             revision: 0,
@@ -24,7 +24,7 @@ pub fn trajectory(store: &Store, session_id: &str) -> Result<Trajectory> {
                     keyframe_id: r.keyframe_id,
                     timestamp: r.timestamp,
                     world_from_camera: r.pose,
-                    scale: 1.0,
+                    scale: r.scale,
                 })
                 .collect(),
         });
@@ -66,6 +66,7 @@ pub(crate) fn session_graph_inputs(
             timestamp: r.timestamp,
             client: convert::se3(&r.pose),
             applied_revision: r.applied_revision,
+            scale: r.scale,
         })
         .collect();
     let mut revs: HashMap<u64, HashMap<u64, loopd_geometry::Sim3>> = HashMap::new();

@@ -19,9 +19,9 @@ use tokio::sync::broadcast;
 use crate::auth::{Access, Principal};
 use crate::config::PipelineConfig;
 use crate::domain::{
-    Ack, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord, LoopStatus,
-    MapInfo, MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose, Session,
-    ThresholdReport, Trajectory,
+    Ack, ClientPoseUpdate, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord,
+    LoopStatus, MapInfo, MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose,
+    Session, ThresholdReport, Trajectory,
 };
 use crate::error::{Error, Result};
 use crate::events::EventHub;
@@ -307,21 +307,21 @@ impl Service {
         Ok(n)
     }
 
-    /// Checks `access` on session `id` for `who` and returns its intrinsics; a session of a map
+    /// Checks `access` on session `id` for `who` and returns its map and intrinsics; a session of a map
     /// the caller may not see is "not found", exactly as one that does not exist.
     async fn authorize_session(
         &self,
         who: &Principal,
         id: &str,
         access: Access,
-    ) -> Result<Intrinsics> {
+    ) -> Result<SessionKey> {
         let cached = crate::sync::read(&self.sessions).get(id).cloned();
         let key = match cached {
             Some(k) => k,
             None => self.cache_session(&self.stored_session(id).await?),
         };
         Self::authorize(who, &key.map, access, "session", id)?;
-        Ok(key.intrinsics)
+        Ok(key)
     }
 
     /// Validates and stores a keyframe; returns once it is durable. An identical resend is
@@ -345,7 +345,8 @@ impl Service {
         self.check_open()?;
         let intrinsics = self
             .authorize_session(who, &kf.session_id, Access::Write)
-            .await?;
+            .await?
+            .intrinsics;
         self.counted(self.limits.keyframe(who), "keyframes")?;
         self.pipeline.wait_for_room(&kf.session_id).await;
         let store = self.store.clone();
@@ -393,32 +394,59 @@ impl Service {
         .await
     }
 
-    /// Replaces the client pose of a stored keyframe.
+    /// Replaces the client pose of a stored keyframe (a batch of one: [`Self::update_poses`]).
     pub async fn update_pose(
         &self,
         who: &Principal,
         session_id: &str,
-        keyframe_id: u64,
-        pose: Pose,
+        update: ClientPoseUpdate,
     ) -> Result<Ack> {
-        self.check_open()?;
-        self.authorize_session(who, session_id, Access::Write)
+        self.update_poses(who, session_id, vec![update], "pose_update")
             .await?;
-        self.counted(self.limits.keyframe(who), "keyframes")?;
-        validate::pose("pose_update.world_from_camera", &pose)?;
-        let store = self.store.clone();
-        let sid = session_id.to_string();
-        let found = blocking(move || store.update_client_pose(&sid, keyframe_id, &pose)).await?;
-        if !found {
-            return Err(Error::NotFound {
-                kind: "keyframe",
-                id: format!("{session_id}/{keyframe_id}"),
-            });
-        }
         Ok(Ack {
-            keyframe_id,
+            keyframe_id: update.keyframe_id,
             duplicate: false,
         })
+    }
+
+    /// Replaces the client poses of stored keyframes of one session in one transaction (all or
+    /// none; `field` names the request in errors), then has the session's map re-optimised if it
+    /// was optimised before: its odometry edges changed ([`crate::loops::graph`]). One message
+    /// against the keyframe rate limit.
+    pub async fn update_poses(
+        &self,
+        who: &Principal,
+        session_id: &str,
+        updates: Vec<ClientPoseUpdate>,
+        field: &str,
+    ) -> Result<()> {
+        self.check_open()?;
+        let map = self
+            .authorize_session(who, session_id, Access::Write)
+            .await?
+            .map;
+        self.counted(self.limits.keyframe(who), "keyframes")?;
+        validate::pose_updates(field, &updates)?;
+        let n = updates.len() as u64;
+        let store = self.store.clone();
+        let sid = session_id.to_string();
+        let (stored, optimised) = blocking(move || {
+            let stored = store.update_client_poses(&sid, &updates)?;
+            Ok((stored, store.latest_revision(&sid)? > 0))
+        })
+        .await?;
+        if let Err(missing) = stored {
+            return Err(Error::NotFound {
+                kind: "keyframe",
+                id: format!("{session_id}/{missing}"),
+            });
+        }
+        self.metrics.poses_updated.inc_by(n);
+        tracing::debug!(session = %session_id, poses = n, re_optimise = optimised, "client poses updated");
+        if optimised {
+            self.pipeline.request_optimisation(&map);
+        }
+        Ok(())
     }
 
     /// The latest trajectory of a session.

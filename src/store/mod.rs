@@ -16,7 +16,8 @@ mod tokens;
 use rusqlite::{OptionalExtension, params};
 
 use crate::domain::{
-    Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Pose, Session, Trajectory,
+    ClientPoseUpdate, Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Session,
+    Trajectory,
 };
 use crate::error::{Error, Result};
 
@@ -156,21 +157,46 @@ impl Store {
         })
     }
 
-    /// Replaces the client pose of a stored keyframe; `false` if there is no such keyframe.
-    pub fn update_client_pose(
+    /// Replaces the client poses of stored keyframes of a session, all in one transaction: either
+    /// every update is stored, or (a keyframe not stored: its id is returned) none.
+    pub fn update_client_poses(
         &self,
         session_id: &str,
-        keyframe_id: u64,
-        pose: &Pose,
-    ) -> Result<bool> {
+        updates: &[ClientPoseUpdate],
+    ) -> Result<std::result::Result<(), u64>> {
         self.write(|c| {
-            let [tx_, ty, tz, qx, qy, qz, qw] = pose.to_array();
-            let n = c.execute(
-                "UPDATE client_poses SET tx=?3, ty=?4, tz=?5, qx=?6, qy=?7, qz=?8, qw=?9, updated_at=?10
-                 WHERE session_id = ?1 AND keyframe_id = ?2",
-                params![session_id, keyframe_id as i64, tx_, ty, tz, qx, qy, qz, qw, unix_now()],
-            )?;
-            Ok(n == 1)
+            let tx = c.transaction()?;
+            let now = unix_now();
+            {
+                let mut stmt = tx.prepare(
+                    "UPDATE client_poses SET tx=?3, ty=?4, tz=?5, qx=?6, qy=?7, qz=?8, qw=?9,
+                            updated_at=?10, pose_updated_at=?10, applied_revision=?11, scale=?12
+                     WHERE session_id = ?1 AND keyframe_id = ?2",
+                )?;
+                for u in updates {
+                    let [x, y, z, qx, qy, qz, qw] = u.world_from_camera.to_array();
+                    let n = stmt.execute(params![
+                        session_id,
+                        u.keyframe_id as i64,
+                        x,
+                        y,
+                        z,
+                        qx,
+                        qy,
+                        qz,
+                        qw,
+                        now,
+                        u.applied_revision as i64,
+                        u.scale
+                    ])?;
+                    if n != 1 {
+                        // Dropping the transaction rolls back the updates made so far.
+                        return Ok(Err(u.keyframe_id));
+                    }
+                }
+            }
+            tx.commit()?;
+            Ok(Ok(()))
         })
     }
 

@@ -27,7 +27,8 @@ impl Store {
 
     /// Whether `map` has a loop in the graph that no committed optimisation has seen yet: one
     /// whose id is above the `through_loop_id` of its query session's latest revision (a loop
-    /// accepted just before a crash, or while an optimisation that did not include it ran).
+    /// accepted just before a crash, or while an optimisation that did not include it ran), or
+    /// an optimised session with a client pose updated (`PoseUpdate`) after its latest revision.
     pub fn map_needs_optimisation(&self, map: &str) -> Result<bool> {
         let statuses = LoopStatus::IN_GRAPH
             .map(|s| format!("'{}'", s.as_str()))
@@ -38,7 +39,11 @@ impl Store {
                     "SELECT EXISTS (SELECT 1 FROM loops l JOIN sessions s ON s.id = l.session_id \
                      WHERE s.map = ?1 AND l.status IN ({statuses}) AND l.id > COALESCE( \
                        (SELECT r.through_loop_id FROM trajectory_revisions r \
-                        WHERE r.session_id = l.session_id ORDER BY r.revision DESC LIMIT 1), 0))"
+                        WHERE r.session_id = l.session_id ORDER BY r.revision DESC LIMIT 1), 0)) \
+                     OR EXISTS (SELECT 1 FROM sessions s JOIN client_poses p ON p.session_id = s.id \
+                     WHERE s.map = ?1 AND p.pose_updated_at > \
+                       (SELECT r.created_at FROM trajectory_revisions r \
+                        WHERE r.session_id = s.id ORDER BY r.revision DESC LIMIT 1))"
                 ),
                 [map],
                 |r| r.get::<_, bool>(0),

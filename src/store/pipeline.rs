@@ -28,6 +28,8 @@ pub struct OdometryRow {
     pub pose: Pose,
     /// Revision the client had applied.
     pub applied_revision: u64,
+    /// Scale the client had applied to the keyframe when it computed `pose` (1: none).
+    pub scale: f64,
 }
 
 /// A keyframe still to be queried for loops.
@@ -142,7 +144,7 @@ impl Store {
     pub fn odometry(&self, session_id: &str) -> Result<Vec<OdometryRow>> {
         self.read(|c| {
             let mut stmt = c.prepare(
-                "SELECT k.keyframe_id, k.timestamp, p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw, p.applied_revision
+                "SELECT k.keyframe_id, k.timestamp, p.tx, p.ty, p.tz, p.qx, p.qy, p.qz, p.qw, p.applied_revision, p.scale
                  FROM keyframes k JOIN client_poses p USING (session_id, keyframe_id)
                  WHERE k.session_id = ?1 ORDER BY k.keyframe_id",
             )?;
@@ -153,6 +155,7 @@ impl Store {
                         timestamp: r.get(1)?,
                         pose: pose_at(r, 2)?,
                         applied_revision: r.get::<_, i64>(9)? as u64,
+                        scale: r.get(10)?,
                     })
                 })?
                 .collect::<rusqlite::Result<Vec<_>>>()?;

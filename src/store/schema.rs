@@ -181,6 +181,13 @@ const MIGRATIONS: &[&str] = &[
     r#"
     ALTER TABLE trajectory_revisions ADD COLUMN through_loop_id INTEGER NOT NULL DEFAULT 0;
     "#,
+    // 7: pose updates (a client's bundle adjustment moved keyframes it had sent): the scale the
+    // client had applied to the keyframe when it computed the pose, and when a PoseUpdate last
+    // changed it (NULL: never), so that a restart redoes an optimisation that updates wait for.
+    r#"
+    ALTER TABLE client_poses ADD COLUMN scale REAL NOT NULL DEFAULT 1.0;
+    ALTER TABLE client_poses ADD COLUMN pose_updated_at REAL;
+    "#,
 ];
 
 /// Brings the database to the newest schema version.

@@ -111,7 +111,7 @@ async fn sigkill_at_20_random_moments_loses_no_acknowledged_keyframe() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_client_link_reconnects_and_resends_after_a_crash() {
-    use loopd_client::link::stream::{LinkConfig, LinkEvent, run};
+    use loopd_client::link::stream::{LinkConfig, LinkEvent, Outgoing, run};
     let dir = tempfile::tempdir().unwrap();
     let frames = tum_frames(120);
     let port = free_port();
@@ -131,9 +131,30 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     let link = tokio::spawn(run(endpoint, config, kf_rx, ev_tx));
     let sid = session.clone();
     let to_send = frames.clone();
+    // After every 10th keyframe, a pose batch moves the last 10 by +1 m in x: sent before they
+    // are acknowledged, so the link holds it until they are, and resends it after the crash.
     let producer = tokio::spawn(async move {
-        for f in &to_send {
-            kf_tx.send(keyframe(&sid, f)).await.unwrap();
+        for (i, f) in to_send.iter().enumerate() {
+            kf_tx
+                .send(Outgoing::Keyframe(keyframe(&sid, f)))
+                .await
+                .unwrap();
+            if (i + 1) % 10 == 0 {
+                let poses = to_send[i + 1 - 10..=i]
+                    .iter()
+                    .map(|g| pb::PoseUpdate {
+                        keyframe_id: g.index,
+                        world_from_camera: Some(moved(&g.pose)),
+                        ..Default::default()
+                    })
+                    .collect();
+                let batch = pb::PoseBatch {
+                    session_id: sid.clone(),
+                    batch_id: (i as u64 + 1) / 10,
+                    poses,
+                };
+                kf_tx.send(Outgoing::Poses(batch)).await.unwrap();
+            }
         }
     });
     // Kill once some keyframes are acknowledged, then restart on the same port.
@@ -156,8 +177,18 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     assert!(stats.reconnects >= 1, "{stats:?}");
     assert_eq!(stats.acknowledged, frames.len() as u64, "{stats:?}");
     assert_eq!(stats.rejected, 0);
+    assert_eq!(stats.pose_batches, frames.len() as u64 / 10, "{stats:?}");
+    assert_eq!(stats.pose_batches_rejected, 0, "{stats:?}");
     let mut client = grpc(server.grpc).await;
     let snap = snapshot(&mut client, &session).await;
+    for (k, f) in snap.keyframes.iter().zip(&frames) {
+        assert_eq!(
+            k.2,
+            Some(moved(&f.pose)),
+            "keyframe {}'s pose update",
+            f.index
+        );
+    }
     let ids: Vec<u64> = snap.keyframes.iter().map(|k| k.0).collect();
     assert_eq!(
         ids,
@@ -169,4 +200,12 @@ async fn the_client_link_reconnects_and_resends_after_a_crash() {
     }
     server.child.kill().unwrap();
     server.child.wait().unwrap();
+}
+
+/// `pose` moved by +1 m in x.
+fn moved(pose: &pb::Pose) -> pb::Pose {
+    pb::Pose {
+        tx: pose.tx + 1.0,
+        ..*pose
+    }
 }

@@ -83,7 +83,12 @@ async fn a_robot_over_its_rate_is_slowed_down_and_loses_nothing() {
         "a second stream over max_streams_per_token = 1"
     );
     for f in &frames {
-        kf_tx.send(common::keyframe(&session, f)).await.unwrap();
+        kf_tx
+            .send(loopd_client::link::stream::Outgoing::Keyframe(
+                common::keyframe(&session, f),
+            ))
+            .await
+            .unwrap();
     }
     drop(kf_tx);
     let stats = tokio::time::timeout(Duration::from_secs(60), link)

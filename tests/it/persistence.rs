@@ -148,6 +148,7 @@ async fn pose_updates_change_the_client_pose_and_persist() {
             session_id: session.id.clone(),
             keyframe_id: frames[1].index,
             world_from_camera: Some(new_pose),
+            ..Default::default()
         })),
     };
     let mut r = client
@@ -158,6 +159,64 @@ async fn pose_updates_change_the_client_pose_and_persist() {
     match r.next().await.unwrap().unwrap().event {
         Some(Event::Ack(a)) => assert!(a.pose_update && a.keyframe_id == frames[1].index),
         other => panic!("expected an ack, got {other:?}"),
+    }
+    // A batch is all or none: one unknown keyframe, or one named twice, and nothing of it is
+    // stored; a valid one is acknowledged once, by its id.
+    let moved = |tx: f64| pb::Pose { tx, ..new_pose };
+    let update = |k: u64, tx: f64, scale: f64| pb::PoseUpdate {
+        keyframe_id: k,
+        world_from_camera: Some(moved(tx)),
+        applied_revision: 0,
+        scale,
+        ..Default::default()
+    };
+    let batch = |batch_id: u64, poses: Vec<pb::PoseUpdate>| pb::StreamKeyframesRequest {
+        item: Some(Item::PoseBatch(pb::PoseBatch {
+            session_id: session.id.clone(),
+            batch_id,
+            poses,
+        })),
+    };
+    let (k0, k2) = (frames[0].index, frames[2].index);
+    let requests = vec![
+        batch(1, vec![update(k0, 1.0, 1.0), update(k2 + 1000, 2.0, 1.0)]),
+        batch(2, vec![update(k0, 1.0, 1.0), update(k0, 2.0, 1.0)]),
+        batch(3, vec![update(k0, 1.0, f64::NAN)]),
+        batch(4, vec![update(k0, 3.0, 0.5), update(k2, 4.0, 0.0)]),
+    ];
+    let mut r = client
+        .stream_keyframes(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut answers = Vec::new();
+    for _ in 0..4 {
+        answers.push(r.next().await.unwrap().unwrap().event);
+    }
+    let rejected = |e: &Option<Event>| match e {
+        Some(Event::Rejected(x)) => Some((x.pose_batch_id, x.code, x.message.clone())),
+        _ => None,
+    };
+    let (id, code, message) = rejected(&answers[0]).expect("batch 1 refused");
+    assert_eq!((id, code), (1, tonic::Code::NotFound as i32), "{message}");
+    assert!(message.contains(&format!("{}", k2 + 1000)), "{message}");
+    let (id, code, message) = rejected(&answers[1]).expect("batch 2 refused");
+    assert_eq!(
+        (id, code),
+        (2, tonic::Code::InvalidArgument as i32),
+        "{message}"
+    );
+    assert!(message.contains("twice"), "{message}");
+    let (id, code, message) = rejected(&answers[2]).expect("batch 3 refused");
+    assert_eq!(
+        (id, code),
+        (3, tonic::Code::InvalidArgument as i32),
+        "{message}"
+    );
+    assert!(message.contains("scale"), "{message}");
+    match &answers[3] {
+        Some(Event::Ack(a)) => assert!(a.pose_update && a.pose_batch_id == 4 && a.keyframe_id == 0),
+        other => panic!("expected batch 4's ack, got {other:?}"),
     }
     server.shutdown().await;
     let server = start(dir.path()).await;
@@ -170,7 +229,13 @@ async fn pose_updates_change_the_client_pose_and_persist() {
         .unwrap()
         .into_inner();
     assert_eq!(t.poses[1].world_from_camera, Some(new_pose));
-    assert_eq!(t.poses[0].world_from_camera, Some(frames[0].pose));
+    // Batch 4 only, with its client scales (0 reads as 1); the refused batches left no trace.
+    assert_eq!(t.poses[0].world_from_camera, Some(moved(3.0)));
+    assert_eq!(t.poses[2].world_from_camera, Some(moved(4.0)));
+    assert_eq!(
+        t.poses.iter().map(|p| p.scale).collect::<Vec<_>>(),
+        vec![0.5, 1.0, 1.0]
+    );
     // The original pose is kept for the resend check: an identical resend is still a duplicate.
     let ack = client
         .add_keyframe(keyframe(&session.id, &frames[1]))

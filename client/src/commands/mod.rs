@@ -81,3 +81,18 @@ pub async fn fetch_trajectory(
         .map_err(LinkError::refused("GetTrajectory"))?
         .into_inner())
 }
+
+/// A `world_from_camera` pose as the wire's `Pose` (TUM's quaternion order).
+pub(crate) fn pose_to_wire(p: &nalgebra::Isometry3<f64>) -> loopd_proto::v1::Pose {
+    let q = p.rotation.quaternion();
+    let t = p.translation.vector;
+    loopd_proto::v1::Pose {
+        tx: t.x,
+        ty: t.y,
+        tz: t.z,
+        qx: q.i,
+        qy: q.j,
+        qz: q.k,
+        qw: q.w,
+    }
+}

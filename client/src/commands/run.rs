@@ -14,7 +14,7 @@ use tokio::sync::mpsc;
 
 use crate::dataset;
 use crate::link;
-use crate::link::stream::{LinkConfig, LinkEvent};
+use crate::link::stream::{LinkConfig, LinkEvent, Outgoing};
 use crate::vo::VoConfig;
 use crate::vo::correction::KeyframeCorrection;
 use crate::vo::runner::{KeyframeOut, VoRunner};
@@ -90,8 +90,6 @@ fn keyframe_message(
 ) -> anyhow::Result<pb::Keyframe> {
     let image = std::fs::read(&k.image_path)
         .with_context(|| format!("reading frame {}", k.image_path.display()))?;
-    let q = k.world_from_camera.rotation.quaternion();
-    let t = k.world_from_camera.translation.vector;
     // Only points the server accepts: inside the image, positive finite inverse depth.
     let points = k
         .patches_uvd
@@ -115,18 +113,80 @@ fn keyframe_message(
         keyframe_id: k.frame_index as u64,
         timestamp: k.timestamp_s,
         image,
-        world_from_camera: Some(pb::Pose {
-            tx: t.x,
-            ty: t.y,
-            tz: t.z,
-            qx: q.i,
-            qy: q.j,
-            qz: q.k,
-            qw: q.w,
-        }),
+        world_from_camera: Some(super::pose_to_wire(&k.world_from_camera)),
         depth: Some(pb::keyframe::Depth::SparseDepth(pb::SparseDepth { points })),
         applied_revision,
     })
+}
+
+/// What the server was told of keyframe poses, and the pose batches that keep it up to date.
+///
+/// The proximity loop closure's global bundle adjustment moves keyframes already sent. Unless
+/// the server hears of it, its pose graph keeps the poses from before, and a loop that both the
+/// adjustment and the server close is applied twice: once by the adjustment, once by the
+/// server's correction on top. After every global adjustment the client therefore sends the
+/// current pose of every keyframe it sent whose pose changed, in one `PoseBatch`, with the
+/// revision it had applied and the scale it had applied to each keyframe; the server's
+/// odometry edges then are the adjusted odometry (loopd's `loops::graph`), and its next
+/// correction starts from these poses.
+#[derive(Debug, Default)]
+struct Told {
+    /// Per keyframe id, the `world_from_camera` last sent or updated.
+    poses: std::collections::HashMap<u64, SE3>,
+    /// Global adjustments seen.
+    adjustments: usize,
+    /// Id of the last batch.
+    batch_id: u64,
+}
+
+/// Whether two poses differ by more than rounding.
+fn moved(a: &SE3, b: &SE3) -> bool {
+    (a.translation - b.translation).norm() > 1e-12 || a.rotation.angle_to(&b.rotation) > 1e-12
+}
+
+impl Told {
+    /// The pose batch after a global adjustment the server has not heard of, if any pose moved;
+    /// the poses it holds become the references of the next corrections.
+    fn batch(
+        &mut self,
+        session_id: &str,
+        runner: &VoRunner,
+        applied: &mut Applied,
+    ) -> Option<pb::PoseBatch> {
+        let adjustments = runner.odometry.proximity_stats().global_adjustments;
+        if adjustments == self.adjustments {
+            return None;
+        }
+        self.adjustments = adjustments;
+        let mut poses = Vec::new();
+        for (frame_id, w) in runner.odometry.keyframe_poses() {
+            let id = frame_id as u64;
+            let Some(old) = self.poses.get_mut(&id) else {
+                continue; // not sent yet: it goes out with its current pose
+            };
+            if !moved(old, &w) {
+                continue;
+            }
+            *old = w;
+            applied.reference.insert(id, w);
+            poses.push(pb::PoseUpdate {
+                session_id: String::new(),
+                keyframe_id: id,
+                world_from_camera: Some(super::pose_to_wire(&w.to_isometry())),
+                applied_revision: applied.revision,
+                scale: applied.scales.get(&id).copied().unwrap_or(1.0),
+            });
+        }
+        if poses.is_empty() {
+            return None;
+        }
+        self.batch_id += 1;
+        Some(pb::PoseBatch {
+            session_id: session_id.to_string(),
+            batch_id: self.batch_id,
+            poses,
+        })
+    }
 }
 
 /// What the odometry has applied of the server's trajectory revisions.
@@ -275,7 +335,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
 
-    let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight.max(1));
+    let (kf_tx, kf_rx) = mpsc::channel::<Outgoing>(args.max_in_flight.max(1));
     let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
     let (corr_tx, corr_rx) = std_mpsc::channel::<pb::Trajectory>();
     let config = LinkConfig {
@@ -296,25 +356,33 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     let vo = std::thread::spawn(move || -> anyhow::Result<(VoRunner, Applied)> {
         let mut runner = VoRunner::new(ds, vo_config)?;
         let mut applied = Applied::default();
-        let send = |runner: &mut VoRunner, applied: &mut Applied| -> anyhow::Result<()> {
-            for k in runner.take_stable_keyframes() {
-                let message = keyframe_message(&sid, &k, width, height, applied.revision)?;
-                let w = k.world_from_camera;
-                applied.reference.insert(
-                    k.frame_index as u64,
-                    SE3::from_parts(w.rotation, w.translation.vector),
-                );
-                if kf_tx.blocking_send(message).is_err() {
+        let mut told = Told::default();
+        let send =
+            |runner: &mut VoRunner, applied: &mut Applied, told: &mut Told| -> anyhow::Result<()> {
+                // Poses the last global adjustment moved, then the keyframes that became stable
+                // (already with their adjusted poses).
+                if let Some(batch) = told.batch(&sid, runner, applied)
+                    && kf_tx.blocking_send(Outgoing::Poses(batch)).is_err()
+                {
                     anyhow::bail!("the link to the server closed");
                 }
-            }
-            Ok(())
-        };
+                for k in runner.take_stable_keyframes() {
+                    let message = keyframe_message(&sid, &k, width, height, applied.revision)?;
+                    let w = k.world_from_camera;
+                    let w = SE3::from_parts(w.rotation, w.translation.vector);
+                    applied.reference.insert(k.frame_index as u64, w);
+                    told.poses.insert(k.frame_index as u64, w);
+                    if kf_tx.blocking_send(Outgoing::Keyframe(message)).is_err() {
+                        anyhow::bail!("the link to the server closed");
+                    }
+                }
+                Ok(())
+            };
         while runner.step()?.is_some() {
             while let Ok(t) = corr_rx.try_recv() {
                 applied.apply(&mut runner, &t);
             }
-            send(&mut runner, &mut applied)?;
+            send(&mut runner, &mut applied, &mut told)?;
             vo_bar.inc(1);
         }
         runner.finish();
@@ -322,7 +390,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         while let Ok(t) = corr_rx.try_recv() {
             applied.apply(&mut runner, &t);
         }
-        send(&mut runner, &mut applied)?;
+        send(&mut runner, &mut applied, &mut told)?;
         Ok((runner, applied))
     });
 
@@ -337,6 +405,13 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                 message,
             } => bar.println(format!(
                 "keyframe {keyframe_id} rejected (code {code}): {message}"
+            )),
+            LinkEvent::PosesRejected {
+                batch_id,
+                code,
+                message,
+            } => bar.println(format!(
+                "pose batch {batch_id} rejected (code {code}): {message}"
             )),
             LinkEvent::LoopClosed(l) => bar.println(format!(
                 "loop closed: keyframe {} ↔ {}/{} ({} inliers)",
@@ -391,11 +466,14 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     }
     let trajectory = runner.trajectory();
     eprintln!(
-        "{} frames tracked; {} keyframes acknowledged, {} rejected, {} reconnects",
+        "{} frames tracked; {} keyframes acknowledged, {} rejected, {} reconnects; \
+         {} pose batches after global adjustments acknowledged, {} rejected",
         trajectory.len(),
         stats.acknowledged,
         stats.rejected,
-        stats.reconnects
+        stats.reconnects,
+        stats.pose_batches,
+        stats.pose_batches_rejected
     );
     if let Some(out) = &args.out {
         dataset::write_tum_trajectory(out, &trajectory)

@@ -14,9 +14,10 @@ use loopd_proto::v1 as pb;
 use nalgebra::Isometry3;
 use tokio::sync::mpsc;
 
+use super::pose_to_wire;
 use crate::dataset::{self, Dataset};
 use crate::drift::DriftModel;
-use crate::link::stream::{LinkConfig, LinkEvent, LinkStats};
+use crate::link::stream::{LinkConfig, LinkEvent, LinkStats, Outgoing};
 use crate::link::{self, LinkError};
 
 /// Arguments of `loopd-client stream`.
@@ -123,20 +124,6 @@ fn pose_at(poses: &[(f64, Isometry3<f64>)], t: f64, max_dt: f64) -> Option<Isome
         }
     }
     best.map(|(_, p)| p)
-}
-
-fn pose_to_wire(p: &Isometry3<f64>) -> pb::Pose {
-    let q = p.rotation.quaternion();
-    let t = p.translation.vector;
-    pb::Pose {
-        tx: t.x,
-        ty: t.y,
-        tz: t.z,
-        qx: q.i,
-        qy: q.j,
-        qz: q.k,
-        qw: q.w,
-    }
 }
 
 fn pose_from_wire(p: &pb::Pose) -> Isometry3<f64> {
@@ -294,7 +281,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
 
-    let (kf_tx, kf_rx) = mpsc::channel::<pb::Keyframe>(args.max_in_flight);
+    let (kf_tx, kf_rx) = mpsc::channel::<Outgoing>(args.max_in_flight);
     let (ev_tx, mut ev_rx) = mpsc::channel::<LinkEvent>(256);
     let link_config = LinkConfig {
         session_id: session_id.clone(),
@@ -354,7 +341,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 depth,
                 applied_revision: 0,
             };
-            if kf_tx.send(kf).await.is_err() {
+            if kf_tx.send(Outgoing::Keyframe(kf)).await.is_err() {
                 break;
             }
         }
@@ -374,6 +361,8 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                     "keyframe {keyframe_id} rejected (code {code}): {message}"
                 ));
             }
+            // This command sends no pose batches.
+            LinkEvent::PosesRejected { .. } => {}
             LinkEvent::LoopClosed(l) => bar.println(format!(
                 "loop closed: keyframe {} ↔ {}/{} ({} inliers, similarity {:.3})",
                 l.query_keyframe_id,

@@ -155,6 +155,13 @@ impl Odometry {
         self.edges.len()
     }
 
+    /// `(frame id, world_from_camera)` of every keyframe of the graph, in order.
+    pub fn keyframe_poses(&self) -> impl Iterator<Item = (usize, SE3)> + '_ {
+        self.kfs
+            .iter()
+            .map(|k| (k.frame_id, k.camera_from_world.inverse()))
+    }
+
     /// Keyframes that left the optimisation window since the last call.
     pub fn take_stable_keyframes(&mut self) -> Vec<StableKeyframe> {
         std::mem::take(&mut self.stable)

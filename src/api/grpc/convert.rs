@@ -123,6 +123,35 @@ pub fn keyframe(k: pb::Keyframe) -> Result<KeyframeInput> {
     })
 }
 
+/// A pose update from wire (`field` names it in errors); a scale of 0 (unset) reads as 1.
+pub fn pose_update(u: pb::PoseUpdate, field: &str) -> Result<domain::ClientPoseUpdate> {
+    Ok(domain::ClientPoseUpdate {
+        keyframe_id: u.keyframe_id,
+        world_from_camera: pose(u.world_from_camera, &format!("{field}.world_from_camera"))?,
+        applied_revision: u.applied_revision,
+        scale: if u.scale == 0.0 { 1.0 } else { u.scale },
+    })
+}
+
+/// The poses of a batch from wire; each one's session id must be empty or the batch's.
+pub fn pose_batch(b: pb::PoseBatch) -> Result<Vec<domain::ClientPoseUpdate>> {
+    b.poses
+        .into_iter()
+        .map(|u| {
+            if !u.session_id.is_empty() && u.session_id != b.session_id {
+                return Err(Error::invalid(
+                    "pose_batch.poses.session_id",
+                    format!(
+                        "is `{}` for keyframe {}, the batch's is `{}`: leave it empty",
+                        u.session_id, u.keyframe_id, b.session_id
+                    ),
+                ));
+            }
+            pose_update(u, "pose_batch.poses")
+        })
+        .collect()
+}
+
 /// Ack to wire.
 pub fn ack_out(session_id: &str, a: &domain::Ack, pose_update: bool) -> pb::Ack {
     pb::Ack {
@@ -130,6 +159,7 @@ pub fn ack_out(session_id: &str, a: &domain::Ack, pose_update: bool) -> pb::Ack 
         keyframe_id: a.keyframe_id,
         duplicate: a.duplicate,
         pose_update,
+        pose_batch_id: 0,
     }
 }
 

@@ -45,7 +45,12 @@ fn reply(event: Out) -> Reply {
 }
 
 fn rejected(session_id: &str, keyframe_id: u64, e: &Error) -> Reply {
+    rejected_batch(session_id, keyframe_id, 0, e)
+}
+
+fn rejected_batch(session_id: &str, keyframe_id: u64, pose_batch_id: u64, e: &Error) -> Reply {
     reply(Out::Rejected(pb::Rejected {
+        pose_batch_id,
         session_id: session_id.to_string(),
         keyframe_id,
         code: code(e) as i32,
@@ -96,7 +101,7 @@ async fn run(
                     }
                 };
                 let Some(item) = msg.item else {
-                    let e = Error::invalid("item", "is required: send a keyframe, pose_update or attach");
+                    let e = Error::invalid("item", "is required: send a keyframe, pose_update, pose_batch or attach");
                     if tx.send(rejected("", 0, &e)).await.is_err() { break; }
                     continue;
                 };
@@ -178,8 +183,8 @@ async fn handle(service: &Service, who: &Principal, item: Item) -> (String, Opti
         Item::PoseUpdate(u) => {
             let sid = u.session_id.clone();
             let kid = u.keyframe_id;
-            let result = match convert::pose(u.world_from_camera, "pose_update.world_from_camera") {
-                Ok(p) => service.update_pose(who, &sid, kid, p).await,
+            let result = match convert::pose_update(u, "pose_update") {
+                Ok(u) => service.update_pose(who, &sid, u).await,
                 Err(e) => Err(e),
             };
             match result {
@@ -188,6 +193,26 @@ async fn handle(service: &Service, who: &Principal, item: Item) -> (String, Opti
                     Some(reply(Out::Ack(convert::ack_out(&sid, &ack, true)))),
                 ),
                 Err(e) => (String::new(), Some(rejected(&sid, kid, &e))),
+            }
+        }
+        Item::PoseBatch(b) => {
+            let (sid, batch_id) = (b.session_id.clone(), b.batch_id);
+            let result = match convert::pose_batch(b) {
+                Ok(poses) => service.update_poses(who, &sid, poses, "pose_batch").await,
+                Err(e) => Err(e),
+            };
+            match result {
+                Ok(()) => (
+                    sid.clone(),
+                    Some(reply(Out::Ack(pb::Ack {
+                        session_id: sid,
+                        keyframe_id: 0,
+                        duplicate: false,
+                        pose_update: true,
+                        pose_batch_id: batch_id,
+                    }))),
+                ),
+                Err(e) => (String::new(), Some(rejected_batch(&sid, 0, batch_id, &e))),
             }
         }
         Item::Attach(a) => match service.subscribe(who, &a.session_id).await {

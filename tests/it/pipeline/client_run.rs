@@ -57,7 +57,8 @@ fn read_tum(path: &Path) -> std::collections::HashMap<i64, [f64; 7]> {
 /// `loopd-client run` against a server: the client's odometry streams a there-and-back
 /// sequence, the server closes loops after the stream has ended (DISK takes seconds per
 /// keyframe, the odometry milliseconds per frame), and the trajectory the client writes holds the
-/// server's final revision at every keyframe, not the odometry it streamed.
+/// server's final revision at every keyframe, not the odometry it streamed, although its
+/// proximity loop closure moved keyframes after sending them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stream() {
     let dir = tempfile::tempdir().unwrap();
@@ -82,10 +83,11 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
             loopd_client::commands::run::DEFAULT_ODOMETRY_NOISE,
         )
         .unwrap(),
-        // Without the proximity loop closure the odometry does not move a keyframe after sending
-        // it, so each written pose must be the server's exactly (a keyframe it moved gets the
-        // server's Sim(3) applied to its current pose: client/src/vo/correction.rs).
-        no_proximity: true,
+        // With the proximity loop closure on (the default), its global adjustments move
+        // keyframes after they were sent; the client tells the server in pose batches, so the
+        // final revision starts from the poses the client holds and each written pose must still
+        // be the server's exactly (client/src/vo/correction.rs).
+        no_proximity: false,
         quiet: true,
     };
     tokio::task::spawn_blocking(move || loopd_client::commands::run::run(args))
@@ -149,7 +151,19 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
         checked += 1;
     }
     assert_eq!(checked, kfs.len());
-    eprintln!("{st:?}; largest correction of a keyframe {moved:.4} m");
+    // The adjustments did move sent keyframes, and the server heard of it.
+    let metrics = crate::http_client::Client::new()
+        .get_text(format!("http://{}/metrics", server.http_addr))
+        .await;
+    let updated: f64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("loopd_poses_updated_total "))
+        .expect("loopd_poses_updated_total in /metrics")
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(updated > 0.0, "no pose update reached the server");
+    eprintln!("{st:?}; largest correction of a keyframe {moved:.4} m; {updated} poses updated");
     // The revision is not the streamed odometry, so writing the odometry would have failed above.
     assert!(
         moved > 1e-4,

@@ -89,6 +89,78 @@ async fn xfeat_vlad_closes_true_loops_on_fr1_rpy() {
         "a restart re-optimised an up-to-date map"
     );
     assert_eq!(trajectory_of(&mut client, &session).await, poses);
+
+    // Pose updates re-optimise the map: a batch that restates every keyframe's pose as sent
+    // (revision 0, scale 1) gives a new revision (the restart check follows it) whose poses are
+    // those of the last, since the graph is the same.
+    let batch = loopd_proto::v1::PoseBatch {
+        session_id: session.clone(),
+        batch_id: 1,
+        poses: frames
+            .iter()
+            .map(|f| loopd_proto::v1::PoseUpdate {
+                keyframe_id: f.index,
+                world_from_camera: Some(f.pose),
+                ..Default::default()
+            })
+            .collect(),
+    };
+    let mut r = client
+        .stream_keyframes(tokio_stream::iter(vec![
+            loopd_proto::v1::StreamKeyframesRequest {
+                item: Some(loopd_proto::v1::stream_keyframes_request::Item::PoseBatch(
+                    batch,
+                )),
+            },
+        ]))
+        .await
+        .expect("stream")
+        .into_inner();
+    loop {
+        use loopd_proto::v1::stream_keyframes_response::Event;
+        match futures::StreamExt::next(&mut r).await {
+            Some(Ok(m)) => match m.event {
+                Some(Event::Ack(a)) if a.pose_batch_id == 1 => break,
+                Some(Event::Rejected(x)) => panic!("the pose batch was refused: {x:?}"),
+                _ => {}
+            },
+            other => panic!("the stream ended before the batch's ack: {other:?}"),
+        }
+    }
+    let updated = wait_for(&mut client, &session, 120, "the re-optimisation", |s| {
+        s.idle && s.revision > before.revision
+    })
+    .await;
+    assert_eq!(updated.revision, before.revision + 1);
+    let again = trajectory_of(&mut client, &session).await;
+    assert_eq!(again.poses.len(), poses.poses.len());
+    for (a, b) in again.poses.iter().zip(&poses.poses) {
+        let (pa, pb) = (
+            iso(a.world_from_camera.as_ref().unwrap()),
+            iso(b.world_from_camera.as_ref().unwrap()),
+        );
+        let (dt, dr) = iso_error(&pa, &pb);
+        assert!(
+            dt < 1e-4 && dr < 1e-3 && (a.scale - b.scale).abs() < 1e-4,
+            "keyframe {} moved by {dt} m, {dr} deg, scale {} -> {} with unchanged odometry",
+            a.keyframe_id,
+            b.scale,
+            a.scale
+        );
+    }
+    server.shutdown().await;
+    // Those updates are older than the revision: a restart optimises nothing.
+    let server = loopd::server::start(&cfg).await.expect("second restart");
+    let mut client = grpc(server.grpc_addr).await;
+    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+    let last = wait_for(&mut client, &session, 60, "the restarted pipeline", |s| {
+        s.idle
+    })
+    .await;
+    assert_eq!(
+        last.revision, updated.revision,
+        "a restart redid an optimisation"
+    );
     server.shutdown().await;
 }
 
