@@ -84,6 +84,8 @@ def main():
     write("stream_message", "keyframe", msg(1, base))
     write("stream_message", "pose_update", msg(2, field(1, 2, b"s") + u64(2, 7) + pose(3, t, q)))
     write("stream_message", "attach", msg(3, field(1, 2, b"s")))
+    update = u64(2, 7) + pose(3, t, q) + u64(4, 1) + f64(5, 0.5)
+    write("stream_message", "pose_batch", msg(4, field(1, 2, b"s") + u64(2, 1) + msg(3, update) + msg(3, update)))
 
     import base64
     import json

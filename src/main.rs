@@ -86,10 +86,20 @@ fn serve(overrides: Overrides) -> anyhow::Result<()> {
             "{}",
             serde_json::json!({ "event": "listening", "grpc": server.grpc_addr.to_string(), "http": server.http_addr.to_string() })
         );
-        loopd::server::termination_signal().await;
-        tracing::info!("signal received; finishing in-flight requests");
+        let failure = tokio::select! {
+            _ = loopd::server::termination_signal() => {
+                tracing::info!("signal received; finishing in-flight requests");
+                None
+            }
+            e = server.pipeline_failure() => Some(e),
+        };
         server.shutdown().await;
-        Ok::<_, anyhow::Error>(())
+        match failure {
+            None => Ok::<_, anyhow::Error>(()),
+            Some(e) => Err(anyhow::anyhow!(
+                "cannot start the loop-closure pipeline: {e} (check [pipeline] and the weights, or set [pipeline] backend = \"none\")"
+            )),
+        }
     })
 }
 

@@ -38,7 +38,9 @@ pub enum StartError {
     /// The store could not be opened.
     #[error("cannot open the store: {0}")]
     Store(#[from] crate::error::Error),
-    /// The loop-closure pipeline could not start (missing weights, vocabulary, bad backend).
+    /// The loop-closure pipeline could not start (its threads). Models that fail to load (missing
+    /// or corrupt weights or vocabulary) are reported after the ports open, by readiness and
+    /// [`RunningServer::pipeline_failure`].
     #[error("cannot start the loop-closure pipeline: {0}")]
     Pipeline(String),
     /// TLS is configured but its files cannot be used.
@@ -152,9 +154,8 @@ pub async fn start(config: &Config) -> Result<RunningServer, StartError> {
     let (http_listener, http_addr) = bind("http", config.server.http_addr).await?;
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<loopd_proto::v1::loop_closure_server::LoopClosureServer<GrpcApi>>()
-        .await;
+    // The first answer already says whether the models are still loading.
+    report_health(&health_reporter, &service).await;
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(loopd_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -272,6 +273,20 @@ pub async fn start(config: &Config) -> Result<RunningServer, StartError> {
 }
 
 impl RunningServer {
+    /// Resolves with the reason when the pipeline's models fail to load (never otherwise):
+    /// `loopd serve` then stops with that error.
+    pub async fn pipeline_failure(&self) -> String {
+        let mut state = self.service.pipeline().model_state();
+        loop {
+            if let crate::pipeline::ModelState::Failed(e) = &*state.borrow_and_update() {
+                return e.clone();
+            }
+            if state.changed().await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        }
+    }
+
     /// Stops taking new work, lets in-flight commits finish (up to the grace period), and returns
     /// when both servers have stopped.
     pub async fn shutdown(self) {
@@ -292,6 +307,24 @@ impl RunningServer {
 /// How often the store's ability to commit is probed.
 const PROBE_EVERY: Duration = Duration::from_secs(5);
 
+/// The gRPC health services: the server's (`""`) and `loopd.v1.LoopClosure`.
+const HEALTH_SERVICES: [&str; 2] = [
+    "",
+    <loopd_proto::v1::loop_closure_server::LoopClosureServer<GrpcApi> as tonic::server::NamedService>::NAME,
+];
+
+/// Sets gRPC health from [`Service::not_ready`].
+async fn report_health(health: &tonic_health::server::HealthReporter, service: &Service) {
+    let status = if service.not_ready().is_none() {
+        tonic_health::ServingStatus::Serving
+    } else {
+        tonic_health::ServingStatus::NotServing
+    };
+    for n in HEALTH_SERVICES {
+        health.set_service_status(n, status).await;
+    }
+}
+
 /// Probes the store now and every [`PROBE_EVERY`], and reports the answer in gRPC health
 /// (`""` and `loopd.v1.LoopClosure`) and `/readyz`.
 fn spawn_readiness_probe(
@@ -299,31 +332,30 @@ fn spawn_readiness_probe(
     health: tonic_health::server::HealthReporter,
     mut shutdown: watch::Receiver<bool>,
 ) {
-    use loopd_proto::v1::loop_closure_server::LoopClosureServer;
-    let name = <LoopClosureServer<GrpcApi> as tonic::server::NamedService>::NAME;
+    let mut models = service.pipeline().model_state();
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(PROBE_EVERY);
         loop {
             let stop = async {
                 let _ = shutdown.wait_for(|s| *s).await;
             };
+            // A change of the models' state (loaded, failed) is reported at once.
+            let loaded = async {
+                if models.changed().await.is_err() {
+                    std::future::pending::<()>().await;
+                }
+            };
             tokio::select! {
                 _ = stop => {
-                    for n in ["", name] {
+                    for n in HEALTH_SERVICES {
                         health.set_service_status(n, tonic_health::ServingStatus::NotServing).await;
                     }
                     break;
                 }
+                _ = loaded => report_health(&health, &service).await,
                 _ = tick.tick() => {
                     let _ = service.probe_store().await;
-                    let status = if service.not_ready().is_none() {
-                        tonic_health::ServingStatus::Serving
-                    } else {
-                        tonic_health::ServingStatus::NotServing
-                    };
-                    for n in ["", name] {
-                        health.set_service_status(n, status).await;
-                    }
+                    report_health(&health, &service).await;
                 }
             }
         }

@@ -126,6 +126,22 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The built-in defaults as a TOML table, parsed once: every configuration starts from a copy.
+fn default_table() -> Result<toml::Table, ConfigError> {
+    static TABLE: std::sync::OnceLock<Result<toml::Table, String>> = std::sync::OnceLock::new();
+    TABLE
+        .get_or_init(|| {
+            DEFAULT_TOML
+                .parse::<toml::Table>()
+                .map_err(|e| e.to_string())
+        })
+        .clone()
+        .map_err(|message| ConfigError::Parse {
+            origin: "built-in defaults".into(),
+            message,
+        })
+}
+
 fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
     text.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
         origin: origin.to_string(),
@@ -136,10 +152,7 @@ fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
 impl Config {
     /// The built-in defaults.
     pub fn defaults() -> Result<Self, ConfigError> {
-        Self::from_tables(
-            parse_table(DEFAULT_TOML, "built-in defaults")?,
-            "built-in defaults",
-        )
+        Self::from_tables(default_table()?, "built-in defaults")
     }
 
     fn from_tables(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
@@ -191,14 +204,14 @@ impl Config {
 
     /// Defaults, overlaid by the TOML `text` (a file's contents; `origin` names it in errors).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;
+        let mut table = default_table()?;
         merge(&mut table, parse_table(text, origin)?);
         Self::from_tables(table, origin)
     }
 
     /// Defaults, overlaid by `file` if given.
     pub fn load(file: Option<&Path>) -> Result<Self, ConfigError> {
-        let mut table = parse_table(DEFAULT_TOML, "built-in defaults")?;
+        let mut table = default_table()?;
         let origin = match file {
             Some(path) => {
                 let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {

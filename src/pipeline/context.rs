@@ -26,7 +26,8 @@ pub(crate) struct Context {
     pub config: PipelineConfig,
     /// The resolved backend (never `auto`).
     pub backend: Backend,
-    pub models: Option<Models>,
+    /// The models, once the loader thread has loaded them (never with backend `none`).
+    pub models: std::sync::OnceLock<Models>,
     /// Sessions with keyframes to describe or query.
     pub sessions: WorkQueue<String>,
     /// Maps to optimise.
@@ -50,7 +51,6 @@ impl Context {
         metrics: Arc<Metrics>,
         config: PipelineConfig,
         backend: Backend,
-        models: Option<Models>,
     ) -> Self {
         Self {
             store,
@@ -58,7 +58,7 @@ impl Context {
             metrics,
             config,
             backend,
-            models,
+            models: std::sync::OnceLock::new(),
             sessions: WorkQueue::default(),
             maps: WorkQueue::default(),
             stop: AtomicBool::new(false),
@@ -72,17 +72,25 @@ impl Context {
     /// The descriptor model id (empty when loop detection is off).
     pub fn model_id(&self) -> String {
         self.models
-            .as_ref()
+            .get()
             .map(Models::described_id)
             .unwrap_or_default()
     }
 
-    /// The models, or why there are none.
+    /// The models, or why there are none (off, or still loading).
     pub fn models(&self) -> Result<&Models> {
-        self.models.as_ref().ok_or_else(|| {
+        if let Some(m) = self.models.get() {
+            return Ok(m);
+        }
+        Err(if self.backend == Backend::None {
             Error::FailedPrecondition(
                 "loop detection is off ([pipeline] backend = none): configure a backend".into(),
             )
+        } else {
+            Error::Unavailable(format!(
+                "the {} models are still loading (or failed to: see /readyz); retry in a few seconds",
+                self.backend
+            ))
         })
     }
 

@@ -56,10 +56,24 @@ use context::Context;
 pub use models::Models;
 pub use trajectory::trajectory;
 
+/// Where the pipeline's models stand.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelState {
+    /// Loop detection is off (backend `none`).
+    Off,
+    /// The loader thread is reading the weights; keyframes are stored and wait.
+    Loading,
+    /// Loaded; the worker and optimiser threads run.
+    Ready,
+    /// Loading failed, for this reason; nothing is described.
+    Failed(String),
+}
+
 /// Handle of the running pipeline.
 pub struct Pipeline {
     ctx: Arc<Context>,
     threads: Mutex<Vec<JoinHandle<()>>>,
+    state: tokio::sync::watch::Sender<ModelState>,
 }
 
 fn spawn(name: &str, ctx: &Arc<Context>, f: fn(&Context)) -> Result<JoinHandle<()>> {
@@ -70,37 +84,27 @@ fn spawn(name: &str, ctx: &Arc<Context>, f: fn(&Context)) -> Result<JoinHandle<(
         .map_err(|e| Error::Internal(format!("cannot start the {name} thread: {e}")))
 }
 
-/// Loads the models of `backend` (resolved), logging how long it took; `None` when off.
-fn load_models(config: &PipelineConfig, backend: Backend) -> Result<Option<Models>> {
-    if config.backend == Backend::Auto {
-        if backend == Backend::None {
-            tracing::warn!(
-                "loop detection is off: [pipeline] backend = \"auto\" found no weights and vocabulary \
-                 (run tools/fetch-models.sh and `loopd vocab build`, then set [pipeline] vocabulary)"
-            );
-        } else {
-            tracing::info!(backend = %backend, "loop detection backend chosen by auto");
-        }
+/// Says which backend `auto` chose, or that loop detection is off.
+fn log_backend(config: &PipelineConfig, backend: Backend) {
+    if config.backend != Backend::Auto {
+        return;
     }
     if backend == Backend::None {
-        return Ok(None);
+        tracing::warn!(
+            "loop detection is off: [pipeline] backend = \"auto\" found no weights and vocabulary \
+             (run tools/fetch-models.sh and `loopd vocab build`, then set [pipeline] vocabulary)"
+        );
+    } else {
+        tracing::info!(backend = %backend, "loop detection backend chosen by auto");
     }
-    let t = std::time::Instant::now();
-    let m = models::load(config, backend)?;
-    tracing::info!(
-        backend = %backend,
-        model = %m.place.model_id(),
-        local = %m.local_model_id,
-        seconds = t.elapsed().as_secs_f64(),
-        "pipeline models loaded"
-    );
-    Ok(Some(m))
 }
 
 impl Pipeline {
-    /// Loads the models of the configured backend and starts the worker and optimiser threads;
-    /// sessions with unfinished work are picked up from the store. With backend `none` (or
-    /// `auto` finding no files) nothing runs and keyframes are only stored.
+    /// Starts the pipeline: with a backend, a loader thread loads its models and then starts the
+    /// worker and optimiser threads, which pick up unfinished work from the store; until then
+    /// [`Self::not_ready`] says so and keyframes are stored and wait (the store is the queue).
+    /// With backend `none` (or `auto` finding no files) nothing runs and keyframes are only
+    /// stored.
     pub fn start(
         store: Arc<Store>,
         events: Arc<EventHub>,
@@ -108,22 +112,94 @@ impl Pipeline {
         config: PipelineConfig,
     ) -> Result<Arc<Self>> {
         let backend = models::resolve_backend(&config);
-        let models = load_models(&config, backend)?;
-        let ctx = Arc::new(Context::new(
-            store, events, metrics, config, backend, models,
-        ));
+        log_backend(&config, backend);
+        let ctx = Arc::new(Context::new(store, events, metrics, config, backend));
+        let initial = if backend == Backend::None {
+            ModelState::Off
+        } else {
+            ModelState::Loading
+        };
         let pipeline = Arc::new(Pipeline {
-            ctx: ctx.clone(),
+            ctx,
             threads: Mutex::new(Vec::new()),
+            state: tokio::sync::watch::Sender::new(initial),
         });
-        if ctx.models.is_some() {
-            let mut threads = lock(&pipeline.threads);
-            threads.push(spawn("loopd-pipeline", &ctx, worker::run)?);
-            threads.push(spawn("loopd-optimiser", &ctx, optimise::run)?);
-            drop(threads);
-            pipeline.resume()?;
+        if backend != Backend::None {
+            let p = pipeline.clone();
+            let loader = std::thread::Builder::new()
+                .name("loopd-models".into())
+                .spawn(move || p.load_and_run())
+                .map_err(|e| Error::Internal(format!("cannot start the model loader: {e}")))?;
+            lock(&pipeline.threads).push(loader);
         }
         Ok(pipeline)
+    }
+
+    /// The loader thread: loads the models, then starts the worker and optimiser and resumes.
+    fn load_and_run(&self) {
+        let ctx = &self.ctx;
+        let t = std::time::Instant::now();
+        // Fault injection for the readiness test: a slow load. Unset in production.
+        if let Some(ms) = std::env::var("LOOPD_FAULT_MODEL_LOAD_DELAY_MS")
+            .ok()
+            .and_then(|v| v.parse::<u64>().ok())
+        {
+            std::thread::sleep(Duration::from_millis(ms));
+        }
+        match models::load(&ctx.config, ctx.backend) {
+            Ok(m) => {
+                tracing::info!(
+                    backend = %ctx.backend,
+                    model = %m.place.model_id(),
+                    local = %m.local_model_id,
+                    seconds = t.elapsed().as_secs_f64(),
+                    "pipeline models loaded"
+                );
+                let _ = ctx.models.set(m);
+            }
+            Err(e) => {
+                tracing::error!(backend = %ctx.backend, error = %e, "the pipeline's models failed to load");
+                self.state.send_replace(ModelState::Failed(e.to_string()));
+                return;
+            }
+        }
+        if ctx.stopping() {
+            return;
+        }
+        let started = spawn("loopd-pipeline", &self.ctx, worker::run).and_then(|w| {
+            let o = spawn("loopd-optimiser", &self.ctx, optimise::run)?;
+            Ok([w, o])
+        });
+        match started {
+            Ok(handles) => lock(&self.threads).extend(handles),
+            Err(e) => {
+                tracing::error!(error = %e, "the pipeline threads did not start");
+                self.state.send_replace(ModelState::Failed(e.to_string()));
+                return;
+            }
+        }
+        if let Err(e) = self.resume() {
+            tracing::error!(error = %e, "resuming unfinished pipeline work failed");
+        }
+        self.state.send_replace(ModelState::Ready);
+    }
+
+    /// Where the models stand, and its changes.
+    pub fn model_state(&self) -> tokio::sync::watch::Receiver<ModelState> {
+        self.state.subscribe()
+    }
+
+    /// Why the pipeline cannot take work yet (its models are loading, or failed to load);
+    /// `None` when it can (or loop detection is off).
+    pub fn not_ready(&self) -> Option<String> {
+        match &*self.state.borrow() {
+            ModelState::Off | ModelState::Ready => None,
+            ModelState::Loading => Some(format!("loading the {} models", self.ctx.backend)),
+            ModelState::Failed(e) => Some(format!(
+                "the {} models failed to load: {e}",
+                self.ctx.backend
+            )),
+        }
     }
 
     /// Resumes whatever a previous run left: undescribed and unqueried keyframes, and the
@@ -154,9 +230,9 @@ impl Pipeline {
         self.ctx.backend
     }
 
-    /// Whether loop detection runs.
+    /// Whether loop detection runs (or will, once its models are loaded).
     pub fn enabled(&self) -> bool {
-        self.ctx.models.is_some()
+        self.ctx.backend != Backend::None && !matches!(*self.state.borrow(), ModelState::Failed(_))
     }
 
     /// The descriptor model id (empty when off).
@@ -164,9 +240,9 @@ impl Pipeline {
         self.ctx.model_id()
     }
 
-    /// The models (for place queries).
+    /// The models, once loaded (for place queries).
     pub fn models(&self) -> Option<&Models> {
-        self.ctx.models.as_ref()
+        self.ctx.models.get()
     }
 
     /// The configuration.
@@ -230,9 +306,15 @@ impl Pipeline {
     /// Stops the threads after their current step (each step is one committed transaction).
     pub fn stop(&self) {
         self.ctx.request_stop();
-        let threads: Vec<_> = lock(&self.threads).drain(..).collect();
-        for t in threads {
-            let _ = t.join();
+        // The loader may add the worker threads while it is being joined: drain until empty.
+        loop {
+            let threads: Vec<_> = lock(&self.threads).drain(..).collect();
+            if threads.is_empty() {
+                break;
+            }
+            for t in threads {
+                let _ = t.join();
+            }
         }
     }
 

@@ -15,7 +15,18 @@ pub struct AuthState {
     mode: AuthMode,
     /// Latched: once required (`auto` with a token in the store), required until restart.
     required: AtomicBool,
+    /// When the store was last asked whether it holds a token (Unix seconds): an open server
+    /// asks at most once per [`TOKEN_CHECK_EVERY_SECS`], not on every request.
+    checked_at: std::sync::Mutex<f64>,
+    /// Bumped by every revocation through this server, so open streams re-check their token.
+    revocations: tokio::sync::watch::Sender<u64>,
 }
+
+/// How often an open (`auto`, no token yet) server looks for a token created offline, seconds.
+pub const TOKEN_CHECK_EVERY_SECS: f64 = 1.0;
+
+/// How often an open stream re-checks its token (revoked offline, or expired), seconds.
+pub const STREAM_TOKEN_CHECK_SECS: u64 = 10;
 
 impl AuthState {
     /// `mode`, on a server that listens beyond loopback when `exposed`.
@@ -28,6 +39,25 @@ impl AuthState {
         AuthState {
             mode,
             required: AtomicBool::new(required),
+            checked_at: std::sync::Mutex::new(f64::NEG_INFINITY),
+            revocations: tokio::sync::watch::Sender::new(0),
+        }
+    }
+
+    /// Changes whenever a token is revoked through this server.
+    pub fn revocations(&self) -> tokio::sync::watch::Receiver<u64> {
+        self.revocations.subscribe()
+    }
+
+    /// Whether the store should be asked for tokens now (at most once per
+    /// [`TOKEN_CHECK_EVERY_SECS`]); records the time when it says yes.
+    fn due_for_token_check(&self, now: f64) -> bool {
+        let mut at = crate::sync::lock(&self.checked_at);
+        if now - *at >= TOKEN_CHECK_EVERY_SECS {
+            *at = now;
+            true
+        } else {
+            false
         }
     }
 
@@ -234,7 +264,7 @@ impl Service {
                 p
             }
             None => {
-                if !auth.required.load(Ordering::Relaxed) {
+                if !auth.required.load(Ordering::Relaxed) && auth.due_for_token_check(unix_now()) {
                     let store = self.store.clone();
                     if blocking(move || store.has_tokens()).await? {
                         auth.required.store(true, Ordering::Relaxed);
@@ -284,7 +314,43 @@ impl Service {
         let key = id.to_string();
         let t = blocking(move || revoke_token(&store, &key)).await?;
         tracing::info!(token = %id, by = who.label(), "token revoked");
+        self.auth.revocations.send_modify(|n| *n += 1);
         Ok(t)
+    }
+
+    /// Changes whenever a token is revoked through this server ([`Self::still_valid`] tells
+    /// whose).
+    pub fn revocations(&self) -> tokio::sync::watch::Receiver<u64> {
+        self.auth.revocations()
+    }
+
+    /// Whether the token behind `who` is still active (not revoked, not expired; an open
+    /// principal always is): open streams ask this when a revocation happens and every
+    /// [`STREAM_TOKEN_CHECK_SECS`], and end with the error otherwise.
+    pub async fn still_valid(&self, who: &Principal) -> Result<()> {
+        let Principal::Token(t) = who else {
+            return Ok(());
+        };
+        let store = self.store.clone();
+        let id = t.id.clone();
+        let record = blocking(move || store.token(&id)).await?;
+        match record {
+            Some((r, _)) if r.revoked_at.is_some() => Err(Error::Unauthenticated(format!(
+                "token {} was revoked while this stream was open; {HOW_TO_CREATE}",
+                r.id
+            ))),
+            Some((r, _)) if r.expires_at.is_some_and(|e| unix_now() >= e) => {
+                Err(Error::Unauthenticated(format!(
+                    "token {} expired while this stream was open; {HOW_TO_CREATE}",
+                    r.id
+                )))
+            }
+            Some(_) => Ok(()),
+            None => Err(Error::Unauthenticated(format!(
+                "token {} no longer exists; {HOW_TO_CREATE}",
+                t.id
+            ))),
+        }
     }
 
     /// Checks `access` on `map` for `who`; a hidden map reads as `kind` `id` not found.

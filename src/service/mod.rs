@@ -31,7 +31,10 @@ use crate::pipeline::Pipeline;
 use crate::store::{InsertOutcome, Store, StoredKeyframe, unix_now};
 use crate::validate;
 
-pub use auth::{AuthState, denied, import_token, issue_token, revoke_token};
+pub use auth::{
+    AuthState, STREAM_TOKEN_CHECK_SECS, TOKEN_CHECK_EVERY_SECS, denied, import_token, issue_token,
+    revoke_token,
+};
 pub use hash::content_hash;
 pub use limits::{Limits, PlaceSlot, StreamSlot};
 
@@ -181,8 +184,8 @@ impl Service {
         r
     }
 
-    /// Why the server should not get traffic now (shutting down, a store that cannot commit);
-    /// `None` when it is ready.
+    /// Why the server should not get traffic now (shutting down, a store that cannot commit,
+    /// the pipeline's models loading or failed); `None` when it is ready.
     pub fn not_ready(&self) -> Option<String> {
         if self.shutting_down.load(Ordering::SeqCst) {
             return Some("shutting down".into());
@@ -190,6 +193,7 @@ impl Service {
         crate::sync::read(&self.store_fault)
             .as_ref()
             .map(|e| format!("the store cannot commit: {e}"))
+            .or_else(|| self.pipeline.not_ready())
     }
 
     /// Refuses new writes from now on; writes in flight finish and are acknowledged.

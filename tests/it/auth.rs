@@ -707,3 +707,118 @@ async fn every_route_answers_each_caller_as_its_rule_says() {
     }
     w.server.shutdown().await;
 }
+
+/// An open `StreamKeyframes` of a token that an admin revokes ends at once with UNAUTHENTICATED
+/// (naming the revocation), without the client sending anything; a stream of another token stays
+/// open and still has its keyframes acknowledged.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn revoking_a_token_ends_its_open_streams_and_only_those() {
+    use pb::stream_keyframes_request::Item;
+    use pb::stream_keyframes_response::Event;
+    use tokio_stream::StreamExt;
+    let dir = tempfile::tempdir().unwrap();
+    let (robot, other, admin_token) = {
+        let store = Store::open(dir.path()).unwrap();
+        (
+            token_of(&store, Role::Robot, &["lab"]),
+            token_of(&store, Role::Robot, &["lab"]),
+            token_of(&store, Role::Admin, &[]),
+        )
+    };
+    let server = common::start(dir.path()).await;
+    let mut admin = client(&server, Some(&admin_token)).await;
+    let session = admin
+        .api
+        .create_session(with_token(
+            pb::CreateSessionRequest {
+                name: "revoked-stream".into(),
+                map: "lab".into(),
+                intrinsics: Some(common::tum_intrinsics()),
+                ..Default::default()
+            },
+            Some(&robot),
+        ))
+        .await
+        .unwrap()
+        .into_inner()
+        .id;
+    let frames = common::tum_frames(2);
+    // Each robot opens a stream and sends one keyframe; the requests stay open.
+    let open = |token: String, frame: common::Frame| {
+        let mut api = admin.api.clone();
+        let session = session.clone();
+        async move {
+            let (tx, rx) = tokio::sync::mpsc::channel(4);
+            tx.send(pb::StreamKeyframesRequest {
+                item: Some(Item::Keyframe(common::keyframe(&session, &frame))),
+            })
+            .await
+            .unwrap();
+            let mut r = api
+                .stream_keyframes(with_token(
+                    tokio_stream::wrappers::ReceiverStream::new(rx),
+                    Some(&token),
+                ))
+                .await
+                .unwrap()
+                .into_inner();
+            match r.next().await {
+                Some(Ok(pb::StreamKeyframesResponse {
+                    event: Some(Event::Ack(_)),
+                })) => {}
+                other => panic!("expected an ack, got {other:?}"),
+            }
+            (tx, r)
+        }
+    };
+    let (_keep_robot, mut robot_stream) = open(robot.clone(), frames[0].clone()).await;
+    let (other_tx, mut other_stream) = open(other.clone(), frames[1].clone()).await;
+    let id = BearerToken::parse(&robot).unwrap().id;
+    admin
+        .admin
+        .revoke_token(with_token(
+            pb::RevokeTokenRequest { id: id.clone() },
+            Some(&admin_token),
+        ))
+        .await
+        .unwrap();
+    let ended = tokio::time::timeout(std::time::Duration::from_secs(5), async {
+        loop {
+            match robot_stream.next().await {
+                Some(Ok(_)) => continue,
+                other => break other,
+            }
+        }
+    })
+    .await
+    .expect("the revoked token's stream did not end within 5 s");
+    match ended {
+        Some(Err(s)) => {
+            assert_eq!(s.code(), Code::Unauthenticated, "{s:?}");
+            assert!(
+                s.message().contains("revoked") && s.message().contains(&id),
+                "{s:?}"
+            );
+        }
+        other => panic!("expected UNAUTHENTICATED, got {other:?}"),
+    }
+    // The other robot's stream is untouched: a pose update on it is acknowledged.
+    other_tx
+        .send(pb::StreamKeyframesRequest {
+            item: Some(Item::PoseUpdate(pb::PoseUpdate {
+                session_id: session.clone(),
+                keyframe_id: frames[1].index,
+                world_from_camera: Some(frames[1].pose),
+                ..Default::default()
+            })),
+        })
+        .await
+        .unwrap();
+    match other_stream.next().await {
+        Some(Ok(pb::StreamKeyframesResponse {
+            event: Some(Event::Ack(a)),
+        })) => assert!(a.pose_update),
+        other => panic!("the other token's stream: {other:?}"),
+    }
+    server.shutdown().await;
+}

@@ -81,12 +81,32 @@ async fn run(
     service.metrics().streams_active.inc();
     let mut attached: HashSet<String> = HashSet::new();
     let mut events: StreamMap<String, BroadcastStream<Event>> = StreamMap::new();
+    // The stream's token is re-checked when one is revoked and every few seconds (revoked
+    // offline, or expired): a stream of a token that is no longer valid ends UNAUTHENTICATED.
+    let mut revocations = service.revocations();
+    let mut recheck = tokio::time::interval(std::time::Duration::from_secs(
+        crate::service::STREAM_TOKEN_CHECK_SECS,
+    ));
+    recheck.reset();
     loop {
         tokio::select! {
             biased;
             _ = shutdown.changed() => {
                 let _ = tx.send(Err(Status::unavailable("the server is shutting down; reconnect and resend unacknowledged keyframes"))).await;
                 break;
+            }
+            check = async {
+                tokio::select! {
+                    r = revocations.changed() => if r.is_err() { std::future::pending::<()>().await },
+                    _ = recheck.tick() => {}
+                }
+            } => {
+                let () = check;
+                if let Err(e) = service.still_valid(&who).await {
+                    tracing::info!(token = who.label(), error = %e, "ending a stream whose token is no longer valid");
+                    let _ = tx.send(Err(super::status::status(e))).await;
+                    break;
+                }
             }
             msg = inbound.message() => {
                 let msg = match msg {

@@ -14,6 +14,7 @@ mod aliasing;
 mod client_run;
 mod inter_session;
 mod optimisation_crash;
+mod readiness;
 mod support;
 mod threshold;
 mod two_view;
