@@ -111,10 +111,20 @@ impl Context {
         &self.stop
     }
 
-    /// The selection state of a session: the stored one of the current model, else fresh.
+    /// Whether the models of a configured backend are not loaded (yet).
+    fn loading(&self) -> bool {
+        self.backend != Backend::None && self.models.get().is_none()
+    }
+
+    /// The selection state of a session: the stored one of the current model (of any model
+    /// while the models load), else fresh.
     pub fn selection_state(&self, session_id: &str) -> Result<SelectionState> {
         match self.store.pipeline_state(session_id)? {
-            Some((model, json)) if model == self.model_id() => Ok(serde_json::from_str(&json)?),
+            // While the models load their id is not known yet: the stored state is served as it is
+            // (the worker, which runs only once they are loaded, starts afresh on another model's).
+            Some((model, json)) if self.loading() || model == self.model_id() => {
+                Ok(serde_json::from_str(&json)?)
+            }
             _ => {
                 let t = &self.config.threshold;
                 Ok(SelectionState::fresh(
