@@ -84,6 +84,14 @@ fn spawn(name: &str, ctx: &Arc<Context>, f: fn(&Context)) -> Result<JoinHandle<(
         .map_err(|e| Error::Internal(format!("cannot start the {name} thread: {e}")))
 }
 
+/// Fault injection for the tests: sleeps the milliseconds that environment variable `var`
+/// holds (unset in production: no delay).
+pub(crate) fn fault_delay(var: &str) {
+    if let Some(ms) = std::env::var(var).ok().and_then(|v| v.parse::<u64>().ok()) {
+        std::thread::sleep(Duration::from_millis(ms));
+    }
+}
+
 /// Says which backend `auto` chose, or that loop detection is off.
 fn log_backend(config: &PipelineConfig, backend: Backend) {
     if config.backend != Backend::Auto {
@@ -139,13 +147,8 @@ impl Pipeline {
     fn load_and_run(&self) {
         let ctx = &self.ctx;
         let t = std::time::Instant::now();
-        // Fault injection for the readiness test: a slow load. Unset in production.
-        if let Some(ms) = std::env::var("LOOPD_FAULT_MODEL_LOAD_DELAY_MS")
-            .ok()
-            .and_then(|v| v.parse::<u64>().ok())
-        {
-            std::thread::sleep(Duration::from_millis(ms));
-        }
+        // Fault injection for the readiness test: a slow load.
+        fault_delay("LOOPD_FAULT_MODEL_LOAD_DELAY_MS");
         match models::load(&ctx.config, ctx.backend) {
             Ok(m) => {
                 tracing::info!(

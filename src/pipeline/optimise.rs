@@ -95,13 +95,8 @@ fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
     let statuses = graph.statuses(&result, cfg);
     let revisions = graph.revisions(&result);
     // Fault injection for the crash tests: hold the result this long before committing, so a
-    // kill lands inside an optimisation. Unset in production.
-    if let Some(ms) = std::env::var("LOOPD_FAULT_OPTIMISE_DELAY_MS")
-        .ok()
-        .and_then(|v| v.parse::<u64>().ok())
-    {
-        std::thread::sleep(std::time::Duration::from_millis(ms));
-    }
+    // kill lands inside an optimisation.
+    super::fault_delay("LOOPD_FAULT_OPTIMISE_DELAY_MS");
     ctx.store.commit_optimisation(
         &revisions,
         &graph.summary(&result),
