@@ -9,7 +9,7 @@ use nalgebra::{Matrix4, SMatrix, SVector, Vector3};
 use crate::quadrature::gauss_legendre_01;
 
 /// A matrix Lie group of dimension `D` with the operations an optimiser needs.
-pub trait LieGroup<const D: usize>: Copy + Sized {
+pub trait LieGroup<const D: usize>: Copy + Sized + Send + Sync {
     /// The identity element.
     fn identity() -> Self;
     /// Exponential map from the tangent space at the identity.

@@ -238,7 +238,9 @@ impl LieGroup<7> for Sim3 {
 }
 
 /// The Sim(3) `ad(ξ)` in `[ρ, ω, σ]` order, `d/du Ad(Exp(u·ξ))` at `u = 0`:
-/// `[[ω^ + σI, ρ^, −ρ], [0, ω^, 0], [0, 0, 0]]`.
+/// `[[ω^ + σI, ρ^, −ρ], [0, ω^, 0], [0, 0, 0]]` (production code evaluates its polynomials in
+/// [`Blocks`]; the tests check both against each other).
+#[cfg(test)]
 pub(crate) fn ad(xi: &Vector7) -> Matrix7 {
     let rho = xi.fixed_rows::<3>(0).into_owned();
     let omega = xi.fixed_rows::<3>(3).into_owned();
@@ -265,12 +267,93 @@ pub(crate) const JACOBIAN_SERIES_RADIUS: f64 = 0.3;
 /// nilpotent part and does not limit accuracy. Returns `None` above that radius (callers fall
 /// back to quadrature); this is the regime of pose-graph residuals (odometry and loop edges near
 /// the solution), so almost every edge takes this path.
+///
+/// Evaluated in the block structure that `ad(ξ)` and all its polynomials share ([`Blocks`]):
+/// the same Horner scheme as [`crate::lie::bernoulli_series`] with 3×3 products, a third of the
+/// dense 7×7 flops (the pose graph evaluates it for every edge at every iteration).
 pub(crate) fn right_jacobian_inverse_series(xi: &Vector7) -> Option<Matrix7> {
     let theta2 = xi.fixed_rows::<3>(3).norm_squared();
     if theta2 + xi[6] * xi[6] > JACOBIAN_SERIES_RADIUS * JACOBIAN_SERIES_RADIUS {
         return None;
     }
-    Some(crate::lie::bernoulli_series(&ad(xi)))
+    let a = Blocks::ad(xi);
+    let a2 = a.mul(&a);
+    // ψ(−A) = I + ½·A + A²·(1/12 + A²·(−1/720 + A²·(1/30240 + A²·(−1/1209600 + A²/47900160)))).
+    let mut p = a2.scaled_plus_identity(1.0 / 47_900_160.0, -1.0 / 1_209_600.0);
+    p = a2.mul(&p).scaled_plus_identity(1.0, 1.0 / 30_240.0);
+    p = a2.mul(&p).scaled_plus_identity(1.0, -1.0 / 720.0);
+    p = a2.mul(&p).scaled_plus_identity(1.0, 1.0 / 12.0);
+    let mut out = a2.mul(&p);
+    out.add_scaled(&a, 0.5);
+    Some(out.scaled_plus_identity(1.0, 1.0).to_matrix())
+}
+
+/// A 7×7 matrix of the form `[[A, B, c], [0, D, 0], [0, 0, e]]` in `[ρ, ω, σ]` order: the form
+/// of `ad(ξ)`, of the adjoint and of their products and sums (so of every polynomial in `ad`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Blocks {
+    a: Matrix3<f64>,
+    b: Matrix3<f64>,
+    c: Vector3<f64>,
+    d: Matrix3<f64>,
+    e: f64,
+}
+
+impl Blocks {
+    /// `ad(ξ)`, see [`ad`].
+    fn ad(xi: &Vector7) -> Self {
+        let rho = xi.fixed_rows::<3>(0).into_owned();
+        let wx = so3::hat(&xi.fixed_rows::<3>(3).into_owned());
+        Self {
+            a: wx + Matrix3::identity() * xi[6],
+            b: so3::hat(&rho),
+            c: -rho,
+            d: wx,
+            e: 0.0,
+        }
+    }
+
+    /// The product `self · o`.
+    fn mul(&self, o: &Self) -> Self {
+        Self {
+            a: self.a * o.a,
+            b: self.a * o.b + self.b * o.d,
+            c: self.a * o.c + self.c * o.e,
+            d: self.d * o.d,
+            e: self.e * o.e,
+        }
+    }
+
+    /// `s·self + k·I`.
+    fn scaled_plus_identity(&self, s: f64, k: f64) -> Self {
+        let id = Matrix3::identity() * k;
+        Self {
+            a: self.a * s + id,
+            b: self.b * s,
+            c: self.c * s,
+            d: self.d * s + id,
+            e: self.e * s + k,
+        }
+    }
+
+    /// `self += s·o`.
+    fn add_scaled(&mut self, o: &Self, s: f64) {
+        self.a += o.a * s;
+        self.b += o.b * s;
+        self.c += o.c * s;
+        self.d += o.d * s;
+        self.e += o.e * s;
+    }
+
+    fn to_matrix(self) -> Matrix7 {
+        let mut m = Matrix7::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.a);
+        m.fixed_view_mut::<3, 3>(0, 3).copy_from(&self.b);
+        m.fixed_view_mut::<3, 1>(0, 6).copy_from(&self.c);
+        m.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.d);
+        m[(6, 6)] = self.e;
+        m
+    }
 }
 
 #[cfg(test)]
@@ -288,6 +371,22 @@ mod tests {
         let h = 1e-6;
         let num = (Sim3::exp(&(x * h)).adjoint() - Sim3::exp(&(x * -h)).adjoint()) / (2.0 * h);
         assert!((num - ad(&x)).norm() < 1e-8, "{}", (num - ad(&x)).norm());
+    }
+
+    /// The block evaluation of the series is the dense one (`bernoulli_series(ad(ξ))`) to
+    /// rounding.
+    #[test]
+    fn block_series_matches_the_dense_series() {
+        for x in [
+            xi([0.4, -0.2, 0.9], [0.1, 0.05, -0.2], 0.1),
+            xi([40.0, 2.0, -9.0], [0.0, 0.0, 0.0], -0.29),
+            xi([1e-3, 0.0, 5.0], [0.2, -0.2, 0.05], 0.0),
+        ] {
+            let dense = crate::lie::bernoulli_series(&ad(&x));
+            let blocks = right_jacobian_inverse_series(&x).expect("inside the radius");
+            let err = (dense - blocks).norm() / dense.norm();
+            assert!(err < 1e-15, "{x}: rel err {err:e}");
+        }
     }
 
     /// The series agrees with the inverse of the quadrature `J_r` (an independent evaluation)

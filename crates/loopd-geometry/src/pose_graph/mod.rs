@@ -84,11 +84,16 @@ pub struct PoseGraphParams {
     pub odometry_gate_chi2: Option<f64>,
 }
 
+/// The server's settings: Cauchy kernel (scale 5) on loops, the χ² gate at 24.32, at most 50
+/// LM iterations per solve, initial damping λ₀ = 1e-8 (as [`PoseGraphParams::least_squares`]:
+/// with 1e-4 the damped steps of the final re-weighting converge linearly, ~10 iterations per
+/// re-weighting round instead of ~3; `benches/pgo.rs`: 1 000 nodes 194 → 53 iterations with the
+/// one-iteration annealing stages, same optimum to 1e-7 m).
 impl Default for PoseGraphParams {
     fn default() -> Self {
         Self {
             max_iterations: 50,
-            initial_lambda: 1e-4,
+            initial_lambda: 1e-8,
             relative_tolerance: 1e-10,
             kernel: Some(RobustKernel::Cauchy { scale: 5.0 }),
             rejection_chi2: Some(24.32),

@@ -10,10 +10,11 @@
 //! solve with those weights. The kernel scale starts at `max(c, √(max initial loop χ²))` (every
 //! loop weight ≥ ½, a nearly convex problem) and halves each round down to `c`, then re-weights at
 //! `c` until the weights settle. The rounds above `c` only carry the estimate from one scale's
-//! basin into the next, so each is a short LM solve ([`SCHEDULE`]: ≤ 10 iterations); only the
-//! final re-weighting runs to convergence. This gives the same poses as fully converged rounds
-//! (to ~1e-6 m, within the final re-weighting's own tolerance) in about a third of the iterations. After that, loops with `χ² > gate` are rejected (weight 0) and the
-//! re-weighting at `c` runs once more without them. A loop whose final weight is below ½ is
+//! basin into the next, so each is a single LM iteration ([`SCHEDULE`]); only the final
+//! re-weighting runs to convergence. This gives the same poses as fully converged rounds (to
+//! ~1e-6 m, within the final re-weighting's own tolerance) in a tenth of the iterations. After
+//! that, loops with `χ² > gate` are rejected (weight 0) and the re-weighting at `c` runs once
+//! more without them. A loop whose final weight is below ½ is
 //! reported as down-weighted. With `odometry_gate_chi2`, loops whose innovation against the
 //! odometry chain between their nodes exceeds the gate ([`super::consistency`]) are rejected
 //! before all of this.
@@ -173,14 +174,16 @@ pub(super) struct Schedule {
     pub(super) stage_iterations: usize,
 }
 
-/// The schedule `optimize` uses: the same scales as [`REFERENCE_SCHEDULE`], at most 10 LM
-/// iterations at each scale above the final one. Measured on drifted graphs with false loops
-/// (`pose_graph::tests`, `benches/pgo.rs --reference`): the same poses as the reference to
-/// 7e-8 m (1k nodes) and 1.4e-6 m (10k nodes, 385 m of drift), the same loop decisions, with 3×
-/// fewer iterations.
+/// The schedule `optimize` uses: the same scales as [`REFERENCE_SCHEDULE`], one LM iteration at
+/// each scale above the final one. Measured on drifted graphs with false loops
+/// (`pose_graph::tests`, `benches/pgo.rs --reference`, with [`PoseGraphParams::default`]'s
+/// λ₀ = 1e-8): the same poses as the reference to 9e-8 m (1k nodes) and 1.1e-6 m (10k nodes,
+/// 385 m of drift), the same loop decisions, with 10× (1k) and 5× (10k) fewer iterations. (With
+/// 10 iterations per stage and λ₀ = 1e-4, as before: 194 and 330 iterations, 3× fewer than the
+/// reference; with 10 per stage and λ₀ = 1e-8: 149 at 1k; 1 per stage: 53 at 1k, 175 at 10k.)
 pub(super) const SCHEDULE: Schedule = Schedule {
     factor: 0.5,
-    stage_iterations: 10,
+    stage_iterations: 1,
 };
 
 /// The schedule before the speed-up: halve the scale, full LM solve at every stage.

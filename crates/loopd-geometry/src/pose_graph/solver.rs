@@ -26,6 +26,7 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, Par, Side};
 
 use nalgebra::{SMatrix, SVector};
+use rayon::prelude::*;
 
 use super::RelativeEdge;
 use crate::error::GeometryError;
@@ -45,19 +46,29 @@ pub(crate) fn residual<G: LieGroup<D>, const D: usize>(
         .log()
 }
 
-/// `rᵀΩr` of every edge.
+/// `rᵀΩr` of every edge (in parallel: each value is computed alone, so the result does not
+/// depend on the thread count).
 pub(crate) fn chi2_all<G: LieGroup<D>, const D: usize>(
     poses: &[G],
     edges: &[RelativeEdge<G, D>],
 ) -> Vec<f64> {
     edges
-        .iter()
+        .par_iter()
+        .with_min_len(PAR_MIN_EDGES)
         .map(|e| {
             let r = residual(poses, e);
             (r.transpose() * e.information * r)[(0, 0)]
         })
         .collect()
 }
+
+/// Fewest edges (or nodes) a parallel task takes: below this, rayon's overhead exceeds the
+/// work.
+const PAR_MIN_EDGES: usize = 512;
+
+/// Edges linearised per parallel batch before their terms are added into `H` and `g` (bounds
+/// the memory of the per-edge terms, ~1.3 KB each for Sim(3)).
+const LINEARIZE_BATCH: usize = 8192;
 
 fn weighted_cost(chi2: &[f64], weights: &[f64]) -> f64 {
     chi2.iter().zip(weights).map(|(c, w)| c * w).sum()
@@ -270,6 +281,45 @@ fn add_diag<const D: usize>(pat: &Pattern, h: &mut [f64], b: usize, blk: &SMatri
     }
 }
 
+/// One edge's terms of the normal equations: `J_iᵀΩJ_i`, `J_jᵀΩJ_j`, the off-diagonal block
+/// `J_hiᵀΩJ_lo` (hi, lo as [`Pattern`] orders the two nodes) and `J_iᵀΩr`, `J_jᵀΩr`, with
+/// `Ω` scaled by the edge's weight.
+struct EdgeTerms<const D: usize> {
+    h_ii: SMatrix<f64, D, D>,
+    h_jj: SMatrix<f64, D, D>,
+    h_off: SMatrix<f64, D, D>,
+    g_i: SVector<f64, D>,
+    g_j: SVector<f64, D>,
+}
+
+fn edge_terms<G: LieGroup<D>, const D: usize>(
+    poses: &[G],
+    e: &RelativeEdge<G, D>,
+    w: f64,
+    i_is_hi: bool,
+    jr_inverse: JrInverse<D>,
+) -> Option<EdgeTerms<D>> {
+    let i_from_j = poses[e.i].inverse().compose(&poses[e.j]);
+    let r = e.i_from_j.inverse().compose(&i_from_j).log();
+    let d_j = jr_inverse(&r)?;
+    let d_i = -(d_j * i_from_j.inverse().adjoint());
+    let om = e.information * w;
+    let (ji_t_om, jj_t_om) = (d_i.transpose() * om, d_j.transpose() * om);
+    Some(EdgeTerms {
+        h_ii: ji_t_om * d_i,
+        h_jj: jj_t_om * d_j,
+        h_off: if i_is_hi {
+            ji_t_om * d_j
+        } else {
+            jj_t_om * d_i
+        },
+        g_i: ji_t_om * r,
+        g_j: jj_t_om * r,
+    })
+}
+
+/// `H` and `g` at `poses`. The edges' terms are computed in parallel, batch by batch, and added
+/// in edge order, so the sums (and the solve) do not depend on the thread count.
 fn linearize<G: LieGroup<D>, const D: usize>(
     pat: &Pattern,
     poses: &[G],
@@ -281,44 +331,41 @@ fn linearize<G: LieGroup<D>, const D: usize>(
         h: vec![0.0; pat.symbolic.compute_nnz()],
         grad: vec![0.0; D * pat.n_free],
     };
-    for (k, (e, &w)) in edges.iter().zip(weights).enumerate() {
-        if w == 0.0 {
-            continue;
-        }
-        let i_from_j = poses[e.i].inverse().compose(&poses[e.j]);
-        let r = e.i_from_j.inverse().compose(&i_from_j).log();
-        let d_j = jr_inverse(&r)
-            .ok_or_else(|| GeometryError::Solver(format!("edge {k}: singular Jacobian")))?;
-        let d_i = -(d_j * i_from_j.inverse().adjoint());
-        let om = e.information * w;
-        let (ji_t_om, jj_t_om) = (d_i.transpose() * om, d_j.transpose() * om);
-        if e.i > 0 {
-            let b = pat.pos[e.i - 1];
-            add_diag(pat, &mut sys.h, b, &(ji_t_om * d_i));
-            let g = ji_t_om * r;
-            for (s, v) in sys.grad[D * b..D * b + D].iter_mut().zip(g.iter()) {
-                *s += v;
-            }
-        }
-        if e.j > 0 {
-            let b = pat.pos[e.j - 1];
-            add_diag(pat, &mut sys.h, b, &(jj_t_om * d_j));
-            let g = jj_t_om * r;
-            for (s, v) in sys.grad[D * b..D * b + D].iter_mut().zip(g.iter()) {
-                *s += v;
-            }
-        }
-        if let Some((lo, slot, i_is_hi)) = pat.edge_block[k] {
-            // Block (hi, lo) = J_hiᵀ Ω J_lo.
-            let blk = if i_is_hi {
-                ji_t_om * d_j
-            } else {
-                jj_t_om * d_i
+    let mut terms: Vec<Option<Option<EdgeTerms<D>>>> = Vec::with_capacity(LINEARIZE_BATCH);
+    for start in (0..edges.len()).step_by(LINEARIZE_BATCH) {
+        let end = (start + LINEARIZE_BATCH).min(edges.len());
+        (start..end)
+            .into_par_iter()
+            .with_min_len(PAR_MIN_EDGES)
+            .map(|k| {
+                let i_is_hi = pat.edge_block[k].is_some_and(|(_, _, hi)| hi);
+                (weights[k] != 0.0)
+                    .then(|| edge_terms(poses, &edges[k], weights[k], i_is_hi, jr_inverse))
+            })
+            .collect_into_vec(&mut terms);
+        for (k, t) in (start..end).zip(&terms) {
+            let Some(t) = t else {
+                continue; // weight 0
             };
-            for c in 0..D {
-                let p0 = pat.off_pos(lo, slot, 0, c);
-                for r in 0..D {
-                    sys.h[p0 + r] += blk[(r, c)];
+            let t = t
+                .as_ref()
+                .ok_or_else(|| GeometryError::Solver(format!("edge {k}: singular Jacobian")))?;
+            let e = &edges[k];
+            for (node, h, g) in [(e.i, &t.h_ii, &t.g_i), (e.j, &t.h_jj, &t.g_j)] {
+                if node > 0 {
+                    let b = pat.pos[node - 1];
+                    add_diag(pat, &mut sys.h, b, h);
+                    for (s, v) in sys.grad[D * b..D * b + D].iter_mut().zip(g.iter()) {
+                        *s += v;
+                    }
+                }
+            }
+            if let Some((lo, slot, _)) = pat.edge_block[k] {
+                for c in 0..D {
+                    let p0 = pat.off_pos(lo, slot, 0, c);
+                    for r in 0..D {
+                        sys.h[p0 + r] += t.h_off[(r, c)];
+                    }
                 }
             }
         }
@@ -418,9 +465,12 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
         for _ in 0..20 {
             let delta = solve_damped::<D>(pat, &sys, &mut vals, lambda)?;
             let mut cand = x.clone();
-            for (k, d) in delta.iter().enumerate() {
-                cand[k + 1] = x[k + 1].compose(&G::exp(d));
-            }
+            cand[1..]
+                .par_iter_mut()
+                .with_min_len(PAR_MIN_EDGES)
+                .zip(&x[1..])
+                .zip(&delta)
+                .for_each(|((c, p), d)| *c = p.compose(&G::exp(d)));
             let new_cost = weighted_cost(&chi2_all(&cand, edges), weights);
             if new_cost.is_finite() && new_cost <= cost {
                 let rel = (cost - new_cost) / cost.max(f64::MIN_POSITIVE);
