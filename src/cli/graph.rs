@@ -38,6 +38,8 @@ pub enum Robust {
     Gnc,
     /// The odometry-consistency gate, then GNC.
     GatedGnc,
+    /// The largest set of pairwise-consistent loops (PCM, Mangelson et al. 2018), then GNC.
+    PcmGnc,
 }
 
 /// `loopd graph optimize`.
@@ -101,6 +103,7 @@ fn params(robust: Robust, max_iterations: usize, dim: usize) -> PoseGraphParams 
         Robust::Cauchy => Robustness::Cauchy,
         Robust::Gnc => Robustness::Gnc,
         Robust::GatedGnc => Robustness::GatedGnc,
+        Robust::PcmGnc => Robustness::PcmGnc,
     };
     PoseGraphParams {
         max_iterations,

@@ -10,10 +10,11 @@
 //! loopd / GTSAM. Usage: `cargo bench -p loopd-geometry --bench g2o -- [--repeat N] [FILE ...]`.
 //!
 //! With `--outliers`, instead: each file (default smallGrid3D and sphere2500) with
-//! 10 %, 30 % and 50 % of its loop edges replaced by random false loops
+//! 10 %, 30 %, 50 % and 70 % of its loop edges replaced by random false loops
 //! (`loopd_geometry::synthetic::corrupt_loops`, extent the half-size of the solution's bounding box, seed 7),
-//! solved with the odometry gate + Cauchy kernel + χ² gate (the server's treatment), with GNC-TLS
-//! and with the odometry gate + GNC-TLS: the largest
+//! solved with the odometry gate + Cauchy kernel + χ² gate (the server's treatment, `cauchy`), with
+//! GNC-TLS (`gnc`), the odometry gate + GNC-TLS (`gate+gnc`) and PCM + GNC-TLS (`pcm+gnc`), or only
+//! the methods named by `--methods a,b`: the largest
 //! position difference to the outlier-free solution (the same graph without its false loops), the false loops flagged (rejected or
 //! down-weighted) and the true loops flagged, and the time.
 
@@ -73,6 +74,7 @@ fn main() {
         .collect();
     let outliers = args.iter().any(|a| a == "--outliers");
     let mut repeat = 1;
+    let mut methods: Option<Vec<String>> = None;
     let mut files = Vec::new();
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -80,6 +82,9 @@ fn main() {
             continue;
         } else if a == "--repeat" {
             repeat = it.next().and_then(|v| v.parse().ok()).expect("--repeat N");
+        } else if a == "--methods" {
+            let list = it.next().expect("--methods a,b");
+            methods = Some(list.split(',').map(str::to_string).collect());
         } else {
             files.push(PathBuf::from(a));
         }
@@ -100,7 +105,7 @@ fn main() {
         }
     }
     if outliers {
-        outlier_table(&files);
+        outlier_table(&files, methods.as_deref());
         return;
     }
     println!(
@@ -179,7 +184,7 @@ fn read_se3(file: &Path) -> Graph<SE3, 6> {
     }
 }
 
-fn outlier_table(files: &[PathBuf]) {
+fn outlier_table(files: &[PathBuf], methods: Option<&[String]>) {
     println!(
         "{:<16} {:>5} {:>7} {:>8} {:>12} {:>13} {:>12} {:>8}",
         "file", "false", "loops", "method", "max_diff_m", "false_flagged", "true_flagged", "time_s"
@@ -191,7 +196,7 @@ fn outlier_table(files: &[PathBuf]) {
             .expect("clean solve")
             .poses;
         let extent = half_extent(&solution);
-        for fraction in [0.1, 0.3, 0.5] {
+        for fraction in [0.1, 0.3, 0.5, 0.7] {
             let mut edges = g.edges.clone();
             let false_edges = corrupt_loops(&mut edges, g.poses.len(), fraction, extent, 7);
             let loops = edges.iter().filter(|e| e.kind == EdgeKind::Loop).count();
@@ -204,7 +209,11 @@ fn outlier_table(files: &[PathBuf]) {
                 ("cauchy", Robustness::Cauchy),
                 ("gnc", Robustness::Gnc),
                 ("gate+gnc", Robustness::GatedGnc),
+                ("pcm+gnc", Robustness::PcmGnc),
             ] {
+                if methods.is_some_and(|m| !m.iter().any(|x| x == method)) {
+                    continue;
+                }
                 let t = Instant::now();
                 let res = optimize(&g.poses, &edges, &PoseGraphParams::with_robustness(r, 6))
                     .expect("robust solve");

@@ -79,6 +79,28 @@ fn torus3d_reaches_gtsams_error() {
     check("torus3D");
 }
 
+/// smallGrid3D with `fraction` of its loops replaced by random false loops, their measurements
+/// spread over the map (the half-size of the solution's bounding box; seed 7): the graph, its
+/// corrupted edges and the indices of the false ones.
+fn corrupted_small_grid(
+    fraction: f64,
+) -> (
+    g2o::Graph<loopd_geometry::SE3, 6>,
+    Vec<loopd_geometry::Se3Edge>,
+    Vec<usize>,
+) {
+    use loopd_geometry::synthetic::{corrupt_loops, half_extent};
+    let path = shared_dir().join("data/pgo_g2o/smallGrid3D.g2o");
+    let G2oGraph::Se3(g) = g2o::parse(&std::fs::read_to_string(&path).unwrap()).unwrap() else {
+        panic!("an SE(3) graph");
+    };
+    let solution = optimize(&g.poses, &g.edges, &PoseGraphParams::least_squares()).unwrap();
+    let extent = half_extent(&solution.poses);
+    let mut edges = g.edges.clone();
+    let false_edges = corrupt_loops(&mut edges, g.poses.len(), fraction, extent, 7);
+    (g, edges, false_edges)
+}
+
 /// GNC-TLS on smallGrid3D with 30 % of its loops replaced by random false loops (as the GNC
 /// paper corrupts the benchmarks; it reports robustness to 70–80 %): every false loop is flagged,
 /// no true one, and the solution is the outlier-free optimum (the same graph without its false
@@ -87,16 +109,8 @@ fn torus3d_reaches_gtsams_error() {
 fn gnc_recovers_the_outlier_free_solution_at_30_percent_false_loops() {
     use loopd_geometry::LoopStatus;
     use loopd_geometry::pose_graph::Robustness;
-    use loopd_geometry::synthetic::{corrupt_loops, half_extent, max_difference, without_edges};
-    let path = shared_dir().join("data/pgo_g2o/smallGrid3D.g2o");
-    let G2oGraph::Se3(g) = g2o::parse(&std::fs::read_to_string(&path).unwrap()).unwrap() else {
-        panic!("an SE(3) graph");
-    };
-    // False measurements spread over the map: the half-size of the solution's bounding box.
-    let solution = optimize(&g.poses, &g.edges, &PoseGraphParams::least_squares()).unwrap();
-    let extent = half_extent(&solution.poses);
-    let mut edges = g.edges.clone();
-    let false_edges = corrupt_loops(&mut edges, g.poses.len(), 0.3, extent, 7);
+    use loopd_geometry::synthetic::{max_difference, without_edges};
+    let (g, edges, false_edges) = corrupted_small_grid(0.3);
     assert!(false_edges.len() > 40);
     let inliers = without_edges(&edges, &false_edges);
     let clean = optimize(&g.poses, &inliers, &PoseGraphParams::least_squares()).unwrap();
@@ -120,4 +134,44 @@ fn gnc_recovers_the_outlier_free_solution_at_30_percent_false_loops() {
     // Plain least squares is pulled far off by the same false loops (the test has teeth).
     let plain = optimize(&g.poses, &edges, &PoseGraphParams::least_squares()).unwrap();
     assert!(max_difference(&plain.poses, &clean.poses) > 0.5);
+}
+
+/// PCM + GNC on smallGrid3D with half of its loops replaced by random false loops: PCM's largest
+/// pairwise-consistent set leaves out every false loop and at most 5 % of the true ones, where
+/// GNC alone keeps a false loop (its solution is then metres off).
+#[test]
+fn pcm_leaves_out_every_false_loop_at_50_percent() {
+    use loopd_geometry::LoopStatus;
+    use loopd_geometry::pose_graph::Robustness;
+    let (g, edges, false_edges) = corrupted_small_grid(0.5);
+    let flagged = |r: &loopd_geometry::PoseGraphResult<_>, want_false: bool| {
+        r.loops
+            .iter()
+            .filter(|l| false_edges.binary_search(&l.edge).is_ok() == want_false)
+            .filter(|l| l.status != LoopStatus::Accepted)
+            .count()
+    };
+    let pcm = optimize(
+        &g.poses,
+        &edges,
+        &PoseGraphParams::with_robustness(Robustness::PcmGnc, 6),
+    )
+    .unwrap();
+    let true_loops = pcm.loops.len() - false_edges.len();
+    assert_eq!(flagged(&pcm, true), false_edges.len(), "false loops kept");
+    assert!(
+        flagged(&pcm, false) * 20 <= true_loops,
+        "{} of {true_loops} true loops left out",
+        flagged(&pcm, false)
+    );
+    let gnc = optimize(
+        &g.poses,
+        &edges,
+        &PoseGraphParams::with_robustness(Robustness::Gnc, 6),
+    )
+    .unwrap();
+    assert!(
+        flagged(&gnc, true) < false_edges.len(),
+        "GNC alone keeps a false loop"
+    );
 }

@@ -60,7 +60,7 @@ pub fn loop_innovations<G: LieGroup<D>, const D: usize>(
 }
 
 /// Prefix sums of the odometry chain's covariance (see [`loop_innovations`]).
-struct ChainPrefix<const D: usize> {
+pub(super) struct ChainPrefix<const D: usize> {
     /// First node of the run of consecutive odometry edges that node k belongs to.
     run: Vec<usize>,
     /// `Ad(P_k⁻¹)`, `P_k = T_run⁻¹·T_k`.
@@ -70,7 +70,10 @@ struct ChainPrefix<const D: usize> {
 }
 
 impl<const D: usize> ChainPrefix<D> {
-    fn new<G: LieGroup<D>>(poses: &[G], odometry: &HashMap<usize, &RelativeEdge<G, D>>) -> Self {
+    pub(super) fn new<G: LieGroup<D>>(
+        poses: &[G],
+        odometry: &HashMap<usize, &RelativeEdge<G, D>>,
+    ) -> Self {
         let n = poses.len();
         let (mut run, mut ad_inv, mut q) = (
             Vec::with_capacity(n),
@@ -100,6 +103,35 @@ impl<const D: usize> ChainPrefix<D> {
         Self { run, ad_inv, q }
     }
 
+    /// Whether nodes `a` and `b` are joined by a run of consecutive odometry edges.
+    pub(super) fn same_run(&self, a: usize, b: usize) -> bool {
+        self.run[a] == self.run[b]
+    }
+
+    /// The chain `C(a, b) = T_a⁻¹·T_b` between two nodes of one run and the covariance of its
+    /// right perturbation (for `a > b` that of the inverse of `C(b, a)`: `Ad(C(b, a))·Σ·Ad(C(b, a))ᵀ`);
+    /// `None` across runs or past a singular edge covariance.
+    pub(super) fn chain<G: LieGroup<D>>(
+        &self,
+        poses: &[G],
+        a: usize,
+        b: usize,
+    ) -> Option<(G, SMatrix<f64, D, D>)> {
+        if !self.same_run(a, b) {
+            return None;
+        }
+        let (lo, hi) = (a.min(b), a.max(b));
+        let diff = self.q[hi]? - self.q[lo]?;
+        let sigma = self.ad_inv[hi] * diff * self.ad_inv[hi].transpose();
+        let s = G::between(&poses[lo], &poses[hi]);
+        if a <= b {
+            Some((s, sigma))
+        } else {
+            let ad = s.adjoint();
+            Some((s.inverse(), ad * sigma * ad.transpose()))
+        }
+    }
+
     fn innovation<G: LieGroup<D>>(&self, poses: &[G], l: &RelativeEdge<G, D>) -> Option<f64> {
         let (a, b) = (l.i.min(l.j), l.i.max(l.j));
         if a == b || b >= poses.len() || self.run[a] != self.run[b] {
@@ -113,7 +145,7 @@ impl<const D: usize> ChainPrefix<D> {
 }
 
 /// The odometry edges `k ← k+1`, by `k`.
-fn odometry_chain<G, const D: usize>(
+pub(super) fn odometry_chain<G, const D: usize>(
     edges: &[RelativeEdge<G, D>],
 ) -> HashMap<usize, &RelativeEdge<G, D>> {
     edges

@@ -23,6 +23,7 @@
 //! lists each loop's final weight, χ² and status.
 
 pub mod consistency;
+pub mod pcm;
 pub mod robust;
 mod solver;
 
@@ -82,6 +83,11 @@ pub struct PoseGraphParams {
     /// Gate on a loop's innovation against the odometry chain between its nodes, before the
     /// optimisation ([`consistency`]; `None`: no test). Loops above it are rejected.
     pub odometry_gate_chi2: Option<f64>,
+    /// Gate on the cycle χ² of two loops ([`pcm`]; `None`: no test): a χ² value, or
+    /// [`pcm::FAMILY_GATE`] for the gate that a true loop passes against all the others with
+    /// probability 0.999. Loops outside the largest set of pairwise-consistent loops are rejected
+    /// before the optimisation.
+    pub pairwise_gate_chi2: Option<f64>,
 }
 
 /// The server's settings: Cauchy kernel (scale 5) on loops, the χ² gate at 24.32, at most 50
@@ -98,6 +104,7 @@ impl Default for PoseGraphParams {
             kernel: Some(RobustKernel::Cauchy { scale: 5.0 }),
             rejection_chi2: Some(24.32),
             odometry_gate_chi2: None,
+            pairwise_gate_chi2: None,
         }
     }
 }
@@ -128,12 +135,17 @@ impl PoseGraphParams {
             Robustness::None => (None, None, None),
             Robustness::Cauchy => (Self::default().kernel, Some(gate), Some(gate)),
             Robustness::Gnc => (tls, None, None),
-            Robustness::GatedGnc => (tls, None, Some(gate)),
+            Robustness::GatedGnc | Robustness::PcmGnc => (tls, None, None),
+        };
+        let odometry_gate_chi2 = match r {
+            Robustness::GatedGnc => Some(gate),
+            _ => odometry_gate_chi2,
         };
         Self {
             kernel,
             rejection_chi2,
             odometry_gate_chi2,
+            pairwise_gate_chi2: (r == Robustness::PcmGnc).then_some(pcm::FAMILY_GATE),
             ..Self::least_squares()
         }
     }
@@ -154,6 +166,9 @@ pub enum Robustness {
     Gnc,
     /// The odometry consistency gate of `Cauchy`, then GNC on the loops it lets through.
     GatedGnc,
+    /// The largest pairwise-consistent set of loops ([`pcm`], [`pcm::FAMILY_GATE`]), then GNC on
+    /// it.
+    PcmGnc,
 }
 
 /// The 99.9 % quantile of χ²(D) for a D-dimensional residual: 22.458 (SE(3), D = 6) and 24.322

@@ -17,7 +17,8 @@
 //! more without them. A loop whose final weight is below ½ is
 //! reported as down-weighted. With `odometry_gate_chi2`, loops whose innovation against the
 //! odometry chain between their nodes exceeds the gate ([`super::consistency`]) are rejected
-//! before all of this.
+//! before all of this, and with `pairwise_gate_chi2` the loops outside the largest
+//! pairwise-consistent set ([`super::pcm`]) too.
 
 use super::solver::{self, JrInverse, LmSettings, Pattern};
 use super::{EdgeKind, LoopReport, PoseGraphParams, PoseGraphResult, RelativeEdge};
@@ -172,6 +173,8 @@ pub(super) struct Schedule {
     /// estimate into the basin of the next one; the final re-weighting at the kernel's own scale
     /// runs to [`PoseGraphParams::max_iterations`] and the tolerance).
     pub(super) stage_iterations: usize,
+    /// Cap on the LM iterations of each GNC step (each μ) before the last.
+    pub(super) gnc_iterations: usize,
 }
 
 /// The schedule `optimize` uses: the same scales as [`REFERENCE_SCHEDULE`], one LM iteration at
@@ -184,12 +187,14 @@ pub(super) struct Schedule {
 pub(super) const SCHEDULE: Schedule = Schedule {
     factor: 0.5,
     stage_iterations: 1,
+    gnc_iterations: 10,
 };
 
 /// The schedule before the speed-up: halve the scale, full LM solve at every stage.
 pub(super) const REFERENCE_SCHEDULE: Schedule = Schedule {
     factor: 0.5,
     stage_iterations: usize::MAX,
+    gnc_iterations: usize::MAX,
 };
 
 struct Run<'a, G, const D: usize> {
@@ -302,6 +307,16 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
         .iter()
         .map(|c| !matches!((c, params.odometry_gate_chi2), (Some(c), Some(gate)) if *c > gate))
         .collect();
+    let mut left_out: Vec<usize> = Vec::new();
+    if let Some(gate) = params.pairwise_gate_chi2 {
+        let keep = super::pcm::consistent_loops(poses, edges, &active, gate);
+        for (k, (a, keep)) in active.iter_mut().zip(keep).enumerate() {
+            if *a && !keep {
+                *a = false;
+                left_out.push(k);
+            }
+        }
+    }
     let chi2_0 = solver::chi2_all(poses, edges);
     let initial_cost = robust_cost(edges, &chi2_0, params.kernel, &active);
     let mut run = Run {
@@ -315,12 +330,12 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
         },
         iterations: 0,
     };
-    let x = match params.kernel {
+    let mut x = match params.kernel {
         Some(RobustKernel::TruncatedLeastSquares { scale }) => run.gnc(
             poses.to_vec(),
             scale * scale,
             &mut active,
-            schedule.stage_iterations,
+            schedule.gnc_iterations,
         )?,
         _ => {
             // A loop rejected by the previous solve does not set where the annealing starts (see
@@ -334,6 +349,25 @@ pub(super) fn optimize_robust_with<G: LieGroup<D>, const D: usize>(
             run.anneal_and_gate(poses.to_vec(), &chi2_start, params, &mut active, schedule)?
         }
     };
+    // A true loop can fail a pairwise test by chance (one pair in a thousand at the 99.9 % gate,
+    // and a set of L loops has L²/2 pairs), which leaves it out of the clique: the loops PCM left
+    // out that fit the solution within the 99.9 % gate of one loop come back, and the graph is
+    // solved again.
+    if params.pairwise_gate_chi2.is_some() {
+        let gate = super::chi2_999(D);
+        let chi2 = solver::chi2_all(&x, edges);
+        let back: Vec<usize> = left_out.into_iter().filter(|&k| chi2[k] <= gate).collect();
+        if !back.is_empty() {
+            for &k in &back {
+                active[k] = true;
+            }
+            let kernel = match params.kernel {
+                Some(RobustKernel::TruncatedLeastSquares { .. }) => None,
+                k => k,
+            };
+            x = run.irls(x, kernel, &active)?;
+        }
+    }
     Ok(report(
         edges,
         x,

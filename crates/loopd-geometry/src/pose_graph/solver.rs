@@ -318,19 +318,22 @@ fn edge_terms<G: LieGroup<D>, const D: usize>(
     })
 }
 
-/// `H` and `g` at `poses`. The edges' terms are computed in parallel, batch by batch, and added
-/// in edge order, so the sums (and the solve) do not depend on the thread count.
+/// `H` and `g` at `poses`, into `sys` (its buffers reused: at 100 000 nodes they hold 64 MB,
+/// and allocating them afresh at every iteration cost page faults). The edges' terms are
+/// computed in parallel, batch by batch, and added in edge order, so the sums (and the solve) do
+/// not depend on the thread count.
 fn linearize<G: LieGroup<D>, const D: usize>(
     pat: &Pattern,
+    sys: &mut System,
     poses: &[G],
     edges: &[RelativeEdge<G, D>],
     weights: &[f64],
     jr_inverse: JrInverse<D>,
-) -> Result<System, GeometryError> {
-    let mut sys = System {
-        h: vec![0.0; pat.symbolic.compute_nnz()],
-        grad: vec![0.0; D * pat.n_free],
-    };
+) -> Result<(), GeometryError> {
+    sys.h.clear();
+    sys.h.resize(pat.symbolic.compute_nnz(), 0.0);
+    sys.grad.clear();
+    sys.grad.resize(D * pat.n_free, 0.0);
     let mut terms: Vec<Option<Option<EdgeTerms<D>>>> = Vec::with_capacity(LINEARIZE_BATCH);
     for start in (0..edges.len()).step_by(LINEARIZE_BATCH) {
         let end = (start + LINEARIZE_BATCH).min(edges.len());
@@ -370,7 +373,7 @@ fn linearize<G: LieGroup<D>, const D: usize>(
             }
         }
     }
-    Ok(sys)
+    Ok(())
 }
 
 /// Numeric Cholesky factorisation of `H` damped as `H_jj ← (1 + λ)·H_jj + 1e-12` (Marquardt;
@@ -452,6 +455,11 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
         return Ok((x, 0));
     }
     let mut vals = Vec::new();
+    let mut sys = System {
+        h: Vec::new(),
+        grad: Vec::new(),
+    };
+    let mut cand = x.clone();
     let mut cost = weighted_cost(&chi2_all(&x, edges), weights);
     // Below this the poses fit every weighted edge to rounding (e.g. odometry alone on its own
     // chain): there is nothing to reduce, and each damped retry would only cost a factorisation.
@@ -460,11 +468,10 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
     let mut it = 0;
     while it < lm.max_iterations && cost > floor {
         it += 1;
-        let sys = linearize(pat, &x, edges, weights, lm.jr_inverse)?;
+        linearize(pat, &mut sys, &x, edges, weights, lm.jr_inverse)?;
         let mut accepted = false;
         for _ in 0..20 {
             let delta = solve_damped::<D>(pat, &sys, &mut vals, lambda)?;
-            let mut cand = x.clone();
             cand[1..]
                 .par_iter_mut()
                 .with_min_len(PAR_MIN_EDGES)
@@ -474,7 +481,7 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
             let new_cost = weighted_cost(&chi2_all(&cand, edges), weights);
             if new_cost.is_finite() && new_cost <= cost {
                 let rel = (cost - new_cost) / cost.max(f64::MIN_POSITIVE);
-                x = cand;
+                std::mem::swap(&mut x, &mut cand);
                 cost = new_cost;
                 lambda = (lambda / 3.0).max(1e-12);
                 accepted = true;
@@ -521,7 +528,11 @@ pub(crate) fn marginal_covariances<G: LieGroup<D>, const D: usize>(
     if free.is_empty() {
         return Ok(out);
     }
-    let sys = linearize(pat, poses, edges, weights, jr_inverse)?;
+    let mut sys = System {
+        h: Vec::new(),
+        grad: Vec::new(),
+    };
+    linearize(pat, &mut sys, poses, edges, weights, jr_inverse)?;
     let dim = D * pat.n_free;
     let mut vals = Vec::new();
     let llt = factorize(
