@@ -242,16 +242,7 @@ impl LieGroup<7> for Sim3 {
 /// [`Blocks`]; the tests check both against each other).
 #[cfg(test)]
 pub(crate) fn ad(xi: &Vector7) -> Matrix7 {
-    let rho = xi.fixed_rows::<3>(0).into_owned();
-    let omega = xi.fixed_rows::<3>(3).into_owned();
-    let wx = so3::hat(&omega);
-    let mut m = Matrix7::zeros();
-    m.fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&(wx + Matrix3::identity() * xi[6]));
-    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&so3::hat(&rho));
-    m.fixed_view_mut::<3, 1>(0, 6).copy_from(&(-rho));
-    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&wx);
-    m
+    Blocks::ad(xi).to_matrix()
 }
 
 /// Spectral radius `√(θ² + σ²)` of `ad(ξ)` up to which [`right_jacobian_inverse_series`] is used.

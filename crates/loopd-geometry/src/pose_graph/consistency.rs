@@ -134,12 +134,10 @@ impl<const D: usize> ChainPrefix<D> {
 
     fn innovation<G: LieGroup<D>>(&self, poses: &[G], l: &RelativeEdge<G, D>) -> Option<f64> {
         let (a, b) = (l.i.min(l.j), l.i.max(l.j));
-        if a == b || b >= poses.len() || self.run[a] != self.run[b] {
+        if a == b || b >= poses.len() {
             return None;
         }
-        let diff = self.q[b]? - self.q[a]?;
-        let sigma = self.ad_inv[b] * diff * self.ad_inv[b].transpose();
-        let s = G::between(&poses[a], &poses[b]);
+        let (s, sigma) = self.chain(poses, a, b)?;
         finish(s, sigma, l)
     }
 }

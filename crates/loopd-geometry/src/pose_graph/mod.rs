@@ -135,11 +135,8 @@ impl PoseGraphParams {
             Robustness::None => (None, None, None),
             Robustness::Cauchy => (Self::default().kernel, Some(gate), Some(gate)),
             Robustness::Gnc => (tls, None, None),
-            Robustness::GatedGnc | Robustness::PcmGnc => (tls, None, None),
-        };
-        let odometry_gate_chi2 = match r {
-            Robustness::GatedGnc => Some(gate),
-            _ => odometry_gate_chi2,
+            Robustness::GatedGnc => (tls, None, Some(gate)),
+            Robustness::PcmGnc => (tls, None, None),
         };
         Self {
             kernel,

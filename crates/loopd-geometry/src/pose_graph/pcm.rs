@@ -44,38 +44,35 @@ pub fn family_gate(dim: usize, loops: usize) -> f64 {
         .unwrap_or(f64::INFINITY)
 }
 
-/// The cycle χ² of loops `l` and `m` (see the module docs), `None` when their ends do not lie on
-/// shared runs in either orientation of `m`, or a covariance is singular.
+/// The cycle χ² of loops `l` and `m` with measurement covariances `s_l = Ω_l⁻¹`, `s_m = Ω_m⁻¹`
+/// (see the module docs), `None` when their ends do not lie on shared runs in either orientation
+/// of `m`, or a covariance is singular.
 fn pair_chi2<G: LieGroup<D>, const D: usize>(
     prefix: &ChainPrefix<D>,
     poses: &[G],
-    l: &RelativeEdge<G, D>,
-    m: &RelativeEdge<G, D>,
+    (l, s1): (&RelativeEdge<G, D>, &SMatrix<f64, D, D>),
+    (m, s_m): (&RelativeEdge<G, D>, &SMatrix<f64, D, D>),
 ) -> Option<f64> {
-    // `m` as `i ← j`, or turned round so that its ends meet `l`'s runs.
-    let (mi, mj, zm, om_m) = if prefix.same_run(l.j, m.j) && prefix.same_run(l.i, m.i) {
-        (m.i, m.j, m.i_from_j, m.information)
-    } else if prefix.same_run(l.j, m.i) && prefix.same_run(l.i, m.j) {
+    // The third factor `A_3` goes from `m`'s end on `l.j`'s run to its end on `l.i`'s run: `Z_m⁻¹`
+    // (right-perturbation covariance `Ad(Z_m)·Ω_m⁻¹·Ad(Z_m)ᵀ`), or `Z_m` itself when `m` is
+    // written the other way round.
+    let (mi, mj, a3, s3) = if prefix.same_run(l.j, m.j) && prefix.same_run(l.i, m.i) {
         let ad = m.i_from_j.adjoint();
-        // The covariance of `Z⁻¹`'s right perturbation is `Ad(Z)·Ω⁻¹·Ad(Z)ᵀ`.
-        let cov = ad * m.information.try_inverse()? * ad.transpose();
-        (m.j, m.i, m.i_from_j.inverse(), cov.try_inverse()?)
+        (m.i, m.j, m.i_from_j.inverse(), ad * s_m * ad.transpose())
+    } else if prefix.same_run(l.j, m.i) && prefix.same_run(l.i, m.j) {
+        (m.j, m.i, m.i_from_j, *s_m)
     } else {
         return None;
     };
     let (c2, s2) = prefix.chain(poses, l.j, mj)?;
     let (c4, s4) = prefix.chain(poses, mi, l.i)?;
-    let a3 = zm.inverse();
-    let ad_zm = zm.adjoint();
-    let s3 = ad_zm * om_m.try_inverse()? * ad_zm.transpose();
-    let s1 = l.information.try_inverse()?;
     let e = l.i_from_j.compose(&c2).compose(&a3).compose(&c4);
     // Ad((A_{k+1}⋯A_4)⁻¹) for k = 1, 2, 3 (and the identity for k = 4).
     let t4 = c4;
     let t34 = a3.compose(&c4);
     let t234 = c2.compose(&t34);
     let mut sigma = s4;
-    for (t, s) in [(&t234, &s1), (&t34, &s2), (&t4, &s3)] {
+    for (t, s) in [(&t234, s1), (&t34, &s2), (&t4, &s3)] {
         let ad = t.inverse().adjoint();
         sigma += ad * s * ad.transpose();
     }
@@ -107,6 +104,11 @@ pub fn consistent_loops<G: LieGroup<D>, const D: usize>(
     let loops: Vec<usize> = (0..edges.len())
         .filter(|&k| edges[k].kind == EdgeKind::Loop && candidates[k])
         .collect();
+    // Each loop's measurement covariance, once (a loop takes part in L − 1 pairs).
+    let covs: Vec<Option<SMatrix<f64, D, D>>> = loops
+        .iter()
+        .map(|&k| edges[k].information.try_inverse())
+        .collect();
     let n = loops.len();
     let gate_chi2 = if gate_chi2 == FAMILY_GATE {
         family_gate(D, n)
@@ -119,8 +121,11 @@ pub fn consistent_loops<G: LieGroup<D>, const D: usize>(
     let mut testable = vec![false; n];
     for a in 0..n {
         for b in a + 1..n {
+            let (Some(s_a), Some(s_b)) = (&covs[a], &covs[b]) else {
+                continue;
+            };
             let (l, m) = (&edges[loops[a]], &edges[loops[b]]);
-            let Some(c) = pair_chi2(&prefix, poses, l, m) else {
+            let Some(c) = pair_chi2(&prefix, poses, (l, s_a), (m, s_b)) else {
                 continue;
             };
             testable[a] = true;

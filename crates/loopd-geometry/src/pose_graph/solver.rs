@@ -267,6 +267,7 @@ fn off_block(i: usize, j: usize) -> Option<(usize, usize)> {
 
 /// Linear system at the current poses, in the ordered block numbering: lower-triangle values of
 /// `H` (undamped) and `g`.
+#[derive(Default)]
 struct System {
     h: Vec<f64>,
     grad: Vec<f64>,
@@ -455,10 +456,7 @@ pub(crate) fn solve<G: LieGroup<D>, const D: usize>(
         return Ok((x, 0));
     }
     let mut vals = Vec::new();
-    let mut sys = System {
-        h: Vec::new(),
-        grad: Vec::new(),
-    };
+    let mut sys = System::default();
     let mut cand = x.clone();
     let mut cost = weighted_cost(&chi2_all(&x, edges), weights);
     // Below this the poses fit every weighted edge to rounding (e.g. odometry alone on its own
@@ -528,10 +526,7 @@ pub(crate) fn marginal_covariances<G: LieGroup<D>, const D: usize>(
     if free.is_empty() {
         return Ok(out);
     }
-    let mut sys = System {
-        h: Vec::new(),
-        grad: Vec::new(),
-    };
+    let mut sys = System::default();
     linearize(pat, &mut sys, poses, edges, weights, jr_inverse)?;
     let dim = D * pat.n_free;
     let mut vals = Vec::new();
