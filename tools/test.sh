@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . tools/setup.sh
-export LOOPD_REQUIRE_GRPCURL=1 LOOPD_REQUIRE_WEIGHTS=1
+export LOOPD_REQUIRE_GRPCURL=1 LOOPD_REQUIRE_WEIGHTS=1 LOOPD_REQUIRE_BAGS=1
 cargo test --workspace --release "$@"
 # The HTTP API against its OpenAPI document (schemathesis from PyPI, every default check), on the
 # binary the tests just built; skipped when the tests were filtered by arguments.

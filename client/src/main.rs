@@ -1,4 +1,4 @@
-//! `loopd-client`: stream an image sequence to a loopd server, or run odometry alone.
+//! `loopd-client`: stream an image sequence or a bag to a loopd server, or run odometry alone.
 
 use clap::{Parser, Subcommand};
 
@@ -17,6 +17,8 @@ enum Command {
     Run(loopd_client::commands::run::RunArgs),
     /// Run odometry alone on a dataset and write its trajectory (TUM format).
     Vo(loopd_client::vo::cli::VoArgs),
+    /// List a bag's topics (ROS 1 .bag, ROS 2 .db3 / .mcap, MCAP) and those the commands would read.
+    Topics(loopd_client::commands::topics::TopicsArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -31,5 +33,6 @@ fn main() -> anyhow::Result<()> {
         Command::Stream(args) => loopd_client::commands::stream::run(args),
         Command::Run(args) => loopd_client::commands::run::run(args),
         Command::Vo(args) => loopd_client::vo::cli::run(args),
+        Command::Topics(args) => loopd_client::commands::topics::run(args),
     }
 }

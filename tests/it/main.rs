@@ -3,6 +3,7 @@
 
 mod auth;
 mod bad_input;
+mod bags;
 mod common;
 mod crash;
 mod deploy;

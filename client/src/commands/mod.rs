@@ -1,7 +1,8 @@
-//! The subcommands of `loopd-client` that talk to a server.
+//! The subcommands of `loopd-client` that talk to a server, and `topics`.
 
 pub mod run;
 pub mod stream;
+pub mod topics;
 
 use loopd_proto::v1 as pb;
 

@@ -35,12 +35,15 @@ pub struct RunArgs {
     /// TLS and token of a secured server.
     #[command(flatten)]
     pub connect: link::ConnectArgs,
-    /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
+    /// Dataset: a folder (TUM RGB-D, EuRoC, KITTI odometry, or images with intrinsics) or a bag
+    /// (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Calibration file overriding the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    #[command(flatten)]
+    pub topics: super::topics::TopicArgs,
     /// Seed of the odometry's patch selection.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -88,8 +91,7 @@ fn keyframe_message(
     height: u32,
     applied_revision: u64,
 ) -> anyhow::Result<pb::Keyframe> {
-    let image = std::fs::read(&k.image_path)
-        .with_context(|| format!("reading frame {}", k.image_path.display()))?;
+    let image = k.image.clone();
     // Only points the server accepts: inside the image, positive finite inverse depth.
     let points = k
         .patches_uvd
@@ -302,7 +304,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 }
 
 async fn run_async(args: RunArgs) -> anyhow::Result<()> {
-    let ds = dataset::open(&args.dataset, args.calib.as_deref())?;
+    let ds = dataset::open_with(
+        &args.dataset,
+        &dataset::OpenOptions {
+            calib: args.calib.clone(),
+            topics: args.topics.choice(),
+            ..Default::default()
+        },
+    )?;
     let endpoint = link::Target::new(&args.server, &args.connect)?;
     let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
     let c = &ds.camera;
@@ -366,7 +375,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
                 {
                     anyhow::bail!("the link to the server closed");
                 }
-                for k in runner.take_stable_keyframes() {
+                for k in runner.take_stable_keyframes()? {
                     let message = keyframe_message(&sid, &k, width, height, applied.revision)?;
                     let w = k.world_from_camera;
                     let w = SE3::from_parts(w.rotation, w.translation.vector);

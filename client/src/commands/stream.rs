@@ -1,5 +1,6 @@
-//! `loopd-client stream`: send a dataset's frames with poses from a TUM trajectory file as
-//! keyframes, print what the server sends back, and write the server's final trajectory.
+//! `loopd-client stream`: send a dataset's frames with poses from a TUM trajectory file (or a
+//! bag's pose topic) as keyframes, print what the server sends back, and write the server's
+//! final trajectory.
 //!
 //! With `--drift-seed` the poses sent are corrupted by a seeded synthetic drift ([`DriftModel`],
 //! applied to the poses in the order they are sent), so that the server's loop closure can be
@@ -29,15 +30,19 @@ pub struct StreamArgs {
     /// TLS and token of a secured server.
     #[command(flatten)]
     pub connect: link::ConnectArgs,
-    /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or a folder of images with intrinsics).
+    /// Dataset: a folder (TUM RGB-D, EuRoC, KITTI odometry, or images with intrinsics) or a bag
+    /// (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Calibration file overriding the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Poses of the frames: a TUM trajectory (`timestamp tx ty tz qx qy qz qw`, world_from_camera).
+    #[command(flatten)]
+    pub topics: super::topics::TopicArgs,
+    /// Poses of the frames: a TUM trajectory (`timestamp tx ty tz qx qy qz qw`,
+    /// world_from_camera). A bag may give them by its pose topic instead (--pose-topic).
     #[arg(long)]
-    pub poses: PathBuf,
+    pub poses: Option<PathBuf>,
     /// Largest gap between a frame's timestamp and its pose's, seconds.
     #[arg(long, default_value_t = 0.02)]
     pub max_pose_dt: f64,
@@ -92,8 +97,8 @@ pub struct StreamArgs {
     #[arg(long)]
     pub write_drifted: Option<PathBuf>,
     /// Send each keyframe's depth image (TUM RGB-D: `depth.txt` in the dataset folder, 16-bit
-    /// PNG, 5000 units per metre), the nearest within `--max-pose-dt`. The server then lifts
-    /// keypoints with it instead of triangulating.
+    /// PNG, 5000 units per metre; a bag: its depth topic, see --depth-topic), the nearest within
+    /// `--max-pose-dt`. The server then lifts keypoints with it instead of triangulating.
     #[arg(long)]
     pub depth: bool,
 }
@@ -200,8 +205,35 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
     if args.every == 0 {
         anyhow::bail!("--every must be at least 1");
     }
-    let ds: Dataset = dataset::open(&args.dataset, args.calib.as_deref())?;
-    let mut poses = dataset::read_tum_trajectory(&args.poses)?;
+    let ds: Dataset = dataset::open_with(
+        &args.dataset,
+        &dataset::OpenOptions {
+            calib: args.calib.clone(),
+            topics: args.topics.choice(),
+            poses: args.poses.is_none(),
+            depth: args.depth,
+            depth_units_per_metre: Some(args.topics.depth_units),
+        },
+    )?;
+    let (mut poses, poses_from) = match (&args.poses, &ds.poses) {
+        (Some(file), _) => (
+            dataset::read_tum_trajectory(file)?,
+            file.display().to_string(),
+        ),
+        (None, Some(track)) => (
+            track.clone(),
+            format!("{}'s pose topic", args.dataset.display()),
+        ),
+        (None, None) if ds.bag.is_some() => anyhow::bail!(
+            "{} has no pose topic to stream with (none named, and not exactly one PoseStamped or \
+             Odometry topic): pass --pose-topic, --tf-frames WORLD,CAMERA, or --poses FILE",
+            args.dataset.display()
+        ),
+        (None, None) => anyhow::bail!(
+            "--poses FILE is required: a TUM trajectory (world_from_camera) of {}",
+            args.dataset.display()
+        ),
+    };
     poses.sort_by(|a, b| a.0.total_cmp(&b.0));
     let endpoint = link::Target::new(&args.server, &args.connect)?;
     let mut client = link::connect(&endpoint, Duration::from_secs(args.reconnect_secs)).await?;
@@ -243,16 +275,14 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
     }
     if without_pose > 0 {
         eprintln!(
-            "{without_pose} frames skipped: no pose within {} s in {}",
+            "{without_pose} frames skipped: no pose within {} s in {poses_from}",
             args.max_pose_dt,
-            args.poses.display()
         );
     }
     if selected.is_empty() {
         anyhow::bail!(
-            "no frame of {} has a pose in {} within {} s; check the trajectory's timestamps or raise --max-pose-dt",
+            "no frame of {} has a pose in {poses_from} within {} s; check the trajectory's timestamps or raise --max-pose-dt",
             args.dataset.display(),
-            args.poses.display(),
             args.max_pose_dt
         );
     }
@@ -295,16 +325,26 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
         ev_tx,
     ));
 
-    let depth_index = if args.depth {
+    let depth_index = if args.depth && ds.bag.is_none() {
         Some(read_tum_depth_index(&args.dataset)?)
     } else {
         None
     };
+    let bag_depth = args.depth && ds.bag.is_some();
     let max_dt = args.max_pose_dt;
     let sid = session_id.clone();
     let producer = tokio::spawn(async move {
         for (f, pose) in selected {
             let depth = match &depth_index {
+                None if bag_depth => {
+                    ds.depth_png_near(f.timestamp_s, max_dt)?
+                        .map(|(png, scale)| {
+                            pb::keyframe::Depth::DepthImage(pb::DepthImage {
+                                png,
+                                scale: f64::from(scale),
+                            })
+                        })
+                }
                 Some(index) => {
                     let i = index.partition_point(|(t, _)| *t < f.timestamp_s);
                     let best = [i.checked_sub(1), Some(i)]
@@ -329,9 +369,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 }
                 None => None,
             };
-            let image = tokio::fs::read(&f.image_path)
-                .await
-                .with_context(|| format!("reading frame {}", f.image_path.display()))?;
+            let image = ds.encoded_image(&f)?;
             let kf = pb::Keyframe {
                 session_id: sid.clone(),
                 keyframe_id: f.index as u64,

@@ -47,7 +47,7 @@ pub(super) fn open(
         frames.push(FrameRef {
             index: frames.len(),
             timestamp_s: ns as f64 * 1e-9,
-            image_path: cam0.join("data").join(file),
+            source: super::FrameSource::File(cam0.join("data").join(file)),
         });
     }
     check_exists(&frames, &csv)?;
@@ -60,6 +60,8 @@ pub(super) fn open(
         root: cam0.to_path_buf(),
         camera,
         frames,
+        poses: None,
+        bag: None,
     })
 }
 

@@ -70,7 +70,7 @@ pub(super) fn open(
         .map(|(index, image_path)| FrameRef {
             index,
             timestamp_s: stems.as_ref().map_or(index as f64, |s| s[index]),
-            image_path,
+            source: super::FrameSource::File(image_path),
         })
         .collect();
     Ok(Dataset {
@@ -78,5 +78,7 @@ pub(super) fn open(
         root: root.to_path_buf(),
         camera,
         frames,
+        poses: None,
+        bag: None,
     })
 }

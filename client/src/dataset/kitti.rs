@@ -42,7 +42,7 @@ pub(super) fn open(
         frames.push(FrameRef {
             index,
             timestamp_s: t,
-            image_path: root.join(img_dir).join(format!("{index:06}.png")),
+            source: super::FrameSource::File(root.join(img_dir).join(format!("{index:06}.png"))),
         });
     }
     check_exists(&frames, &times)?;
@@ -55,6 +55,8 @@ pub(super) fn open(
         root: root.to_path_buf(),
         camera,
         frames,
+        poses: None,
+        bag: None,
     })
 }
 

@@ -17,9 +17,15 @@
 //!   `intrinsics.txt` / `camera.txt` or `--calib`. Timestamps are the file stems when they all
 //!   parse as increasing numbers (seconds), else the frame index.
 //!
+//! - **Bags** ([`bag`]): a ROS 1 `.bag`, a rosbag2 folder or its `.db3` / `.mcap` file, or a
+//!   plain `.mcap`: frames from an image topic (raw `Image` or `CompressedImage`), stamps from
+//!   their headers, calibration from the paired `CameraInfo` (or `--calib`), optionally poses
+//!   and depth from other topics ([`bag::select`] says how topics are chosen).
+//!
 //! A `--calib` override is either a DPVO-style one-line file `fx fy cx cy [k1 k2 p1 p2 [k3]]` or
 //! a key-value file like TUM's `camera.txt`; it replaces the layout's own calibration.
 
+pub mod bag;
 mod calib;
 mod euroc;
 mod folder;
@@ -31,6 +37,12 @@ pub use calib::{CameraCalibration, parse_calibration_text};
 pub use trajectory::{read_tum_trajectory, write_tum_trajectory};
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use nalgebra::Isometry3;
+
+use bag::select::{BagFrame, TopicChoice};
+use bag::{Bag, MessageKind, MessageRef};
 
 /// Which on-disk layout a [`Dataset`] was read from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,6 +55,17 @@ pub enum DatasetKind {
     Kitti,
     /// A plain folder of images with an intrinsics file.
     Folder,
+    /// A ROS 1 / ROS 2 bag or an MCAP file.
+    Bag(bag::Container),
+}
+
+/// Where a frame's image is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameSource {
+    /// An image file (absolute or root-relative).
+    File(PathBuf),
+    /// A message of the dataset's bag image topic.
+    Message(MessageRef),
 }
 
 /// One frame of a sequence.
@@ -50,10 +73,54 @@ pub enum DatasetKind {
 pub struct FrameRef {
     /// Position in [`Dataset::frames`] (0-based).
     pub index: usize,
-    /// Capture time in seconds, as the dataset gives it (EuRoC nanoseconds are divided by 1e9).
+    /// Capture time in seconds, as the dataset gives it (EuRoC nanoseconds are divided by 1e9;
+    /// a bag message's header stamp as [`bag::msgs::stamp_seconds`] rounds it).
     pub timestamp_s: f64,
-    /// Absolute or root-relative path of the image file.
-    pub image_path: PathBuf,
+    pub source: FrameSource,
+}
+
+impl FrameRef {
+    /// A frame read from an image file.
+    pub fn file(index: usize, timestamp_s: f64, image_path: PathBuf) -> Self {
+        Self {
+            index,
+            timestamp_s,
+            source: FrameSource::File(image_path),
+        }
+    }
+
+    /// The image file, `None` for a bag message.
+    pub fn image_path(&self) -> Option<&Path> {
+        match &self.source {
+            FrameSource::File(p) => Some(p),
+            FrameSource::Message(_) => None,
+        }
+    }
+}
+
+/// What a dataset read from a bag keeps: the bag and the topics chosen.
+#[derive(Debug)]
+pub struct BagSource {
+    pub bag: Bag,
+    pub image_topic: usize,
+    /// Depth frames (stamp order) and the 16-bit units per metre of `16UC1` messages.
+    pub depth: Option<(usize, Vec<BagFrame>)>,
+    /// `16UC1` depth units per metre (REP 118: millimetres).
+    pub depth_units_per_metre: f32,
+}
+
+/// How to open a dataset: calibration override and, for bags, which topics to read.
+#[derive(Debug, Clone, Default)]
+pub struct OpenOptions {
+    /// A calibration file replacing the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).
+    pub calib: Option<PathBuf>,
+    pub topics: TopicChoice,
+    /// Read a pose track from the bag (the named or only pose topic).
+    pub poses: bool,
+    /// Read depth frames from the bag (the named or only depth topic).
+    pub depth: bool,
+    /// Units per metre of `16UC1` depth images (default 1000, REP 118's millimetres).
+    pub depth_units_per_metre: Option<f32>,
 }
 
 /// An opened image sequence.
@@ -66,6 +133,10 @@ pub struct Dataset {
     pub camera: CameraCalibration,
     /// Frames in capture order, timestamps strictly increasing.
     pub frames: Vec<FrameRef>,
+    /// `(stamp s, world_from_camera)` from the bag's pose topic, when asked for.
+    pub poses: Option<Vec<(f64, Isometry3<f64>)>>,
+    /// The bag frames come from (`None` for folders).
+    pub bag: Option<Arc<BagSource>>,
 }
 
 /// Why a dataset could not be opened or a frame read.
@@ -109,6 +180,15 @@ pub enum DatasetError {
     },
     #[error("{path}: no frames")]
     Empty { path: PathBuf },
+    #[error(transparent)]
+    Bag(#[from] bag::BagError),
+    #[error("{path}: {topic} message at {timestamp_s} s: {message}")]
+    BagMessage {
+        path: PathBuf,
+        topic: String,
+        timestamp_s: f64,
+        message: String,
+    },
 }
 
 impl DatasetError {
@@ -138,11 +218,33 @@ pub(crate) fn read_text(path: &Path) -> Result<String, DatasetError> {
 /// [`Dataset::load_image`]. When the calibration does not give the image size, it is read from the
 /// first frame's header.
 pub fn open(path: &Path, calib_override: Option<&Path>) -> Result<Dataset, DatasetError> {
+    open_with(
+        path,
+        &OpenOptions {
+            calib: calib_override.map(Path::to_path_buf),
+            ..OpenOptions::default()
+        },
+    )
+}
+
+/// [`open`] with bag topics: a bag file or rosbag2 folder is read as [`bag`] says; any other
+/// folder as [`open`] does (then `options.poses` / `options.depth` are ignored: the commands
+/// read poses and depth of folders from their own files).
+pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetError> {
+    let calib_override = options.calib.as_deref();
     let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
+    if bag::looks_like_bag(path) {
+        let override_calib = calib_override
+            .map(calib::read_calibration_file)
+            .transpose()?;
+        let mut ds = open_bag(path, override_calib, options)?;
+        finish(&mut ds)?;
+        return Ok(ds);
+    }
     if !meta.is_dir() {
         return Err(DatasetError::WrongLayout {
             path: path.to_path_buf(),
-            message: "expected a folder, found a file".into(),
+            message: "expected a dataset folder or a .bag, .db3 or .mcap file".into(),
         });
     }
     let override_calib = calib_override
@@ -168,16 +270,23 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
             path: ds.root.clone(),
         });
     };
-    let (w, h) = image::image_dimensions(&first.image_path).map_err(|e| DatasetError::Image {
-        path: first.image_path.clone(),
-        source: e,
-    })?;
+    let first = first.clone();
+    let (w, h) = match &first.source {
+        FrameSource::File(p) => image::image_dimensions(p).map_err(|e| DatasetError::Image {
+            path: p.clone(),
+            source: e,
+        })?,
+        FrameSource::Message(_) => {
+            let img = ds.decode_frame(&first)?;
+            (img.width(), img.height())
+        }
+    };
     if ds.camera.width == 0 || ds.camera.height == 0 {
         ds.camera.width = w;
         ds.camera.height = h;
     } else if (w, h) != (ds.camera.width, ds.camera.height) {
         return Err(DatasetError::ImageSize {
-            path: first.image_path.clone(),
+            path: ds.frame_label(&first),
             found_w: w,
             found_h: h,
             want_w: ds.camera.width,
@@ -189,7 +298,7 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
             != Some(std::cmp::Ordering::Greater)
         {
             return Err(DatasetError::WrongLayout {
-                path: pair[1].image_path.clone(),
+                path: ds.frame_label(&pair[1]),
                 message: format!(
                     "timestamp {} of frame {} does not increase after {}",
                     pair[1].timestamp_s, pair[1].index, pair[0].timestamp_s
@@ -202,9 +311,10 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
 
 pub(crate) fn check_exists(frames: &[FrameRef], listed_in: &Path) -> Result<(), DatasetError> {
     for f in frames {
-        if !f.image_path.is_file() {
+        let Some(path) = f.image_path() else { continue };
+        if !path.is_file() {
             return Err(DatasetError::MissingFrame {
-                path: f.image_path.clone(),
+                path: path.to_path_buf(),
                 index: f.index,
                 listed_in: listed_in.to_path_buf(),
             });
@@ -214,15 +324,125 @@ pub(crate) fn check_exists(frames: &[FrameRef], listed_in: &Path) -> Result<(), 
 }
 
 impl Dataset {
+    /// Names a frame in messages: its file, or `BAG#TOPIC@STAMP`.
+    pub fn frame_label(&self, frame: &FrameRef) -> PathBuf {
+        match (&frame.source, &self.bag) {
+            (FrameSource::File(p), _) => p.clone(),
+            (FrameSource::Message(_), Some(b)) => PathBuf::from(format!(
+                "{}#{}@{}",
+                b.bag.path.display(),
+                b.bag.topics[b.image_topic].name,
+                frame.timestamp_s
+            )),
+            (FrameSource::Message(_), None) => self.root.clone(),
+        }
+    }
+
+    fn bag_error(&self, topic: usize, timestamp_s: f64, message: String) -> DatasetError {
+        let b = self.bag.as_ref().expect("a bag dataset");
+        DatasetError::BagMessage {
+            path: b.bag.path.clone(),
+            topic: b.bag.topics[topic].name.clone(),
+            timestamp_s,
+            message,
+        }
+    }
+
+    /// Decodes a frame without checking its size.
+    fn decode_frame(&self, frame: &FrameRef) -> Result<image::DynamicImage, DatasetError> {
+        match &frame.source {
+            FrameSource::File(p) => image::open(p).map_err(|e| DatasetError::Image {
+                path: p.clone(),
+                source: e,
+            }),
+            FrameSource::Message(at) => {
+                let b = self.bag.as_ref().expect("bag frames come with their bag");
+                let topic = b.image_topic;
+                let enc = bag::select::encoding(&b.bag, topic);
+                let bytes = b.bag.read(*at)?;
+                let err = |m: String| self.bag_error(topic, frame.timestamp_s, m);
+                match b.bag.topics[topic].kind {
+                    MessageKind::CompressedImage => {
+                        let m = bag::msgs::compressed_image(enc, &bytes)
+                            .map_err(|e| err(e.to_string()))?;
+                        image::load_from_memory(&m.data)
+                            .map_err(|e| err(format!("format `{}`: {e}", m.format)))
+                    }
+                    _ => {
+                        let m = bag::msgs::image(enc, &bytes).map_err(|e| err(e.to_string()))?;
+                        bag::pixels::to_dynamic_image(&m).map_err(|e| err(e.to_string()))
+                    }
+                }
+            }
+        }
+    }
+
+    /// A frame as the encoded image file to send: the file's bytes, a `CompressedImage`'s JPEG
+    /// or PNG as recorded, or a raw `Image` encoded as PNG (lossless: the server decodes the
+    /// very pixels of the message).
+    pub fn encoded_image(&self, frame: &FrameRef) -> Result<Vec<u8>, DatasetError> {
+        match &frame.source {
+            FrameSource::File(p) => std::fs::read(p).map_err(|e| DatasetError::io(p, e)),
+            FrameSource::Message(at) => {
+                let b = self.bag.as_ref().expect("bag frames come with their bag");
+                if b.bag.topics[b.image_topic].kind == MessageKind::CompressedImage {
+                    let enc = bag::select::encoding(&b.bag, b.image_topic);
+                    let bytes = b.bag.read(*at)?;
+                    let m = bag::msgs::compressed_image(enc, &bytes).map_err(|e| {
+                        self.bag_error(b.image_topic, frame.timestamp_s, e.to_string())
+                    })?;
+                    if matches!(
+                        image::guess_format(&m.data),
+                        Ok(image::ImageFormat::Jpeg | image::ImageFormat::Png)
+                    ) {
+                        return Ok(m.data);
+                    }
+                }
+                let img = self.load_image(frame)?;
+                encode_png(&img).map_err(|m| self.bag_error(b.image_topic, frame.timestamp_s, m))
+            }
+        }
+    }
+
+    /// The bag's depth frame nearest to `timestamp_s` within `max_dt` s, as a 16-bit PNG and its
+    /// units per metre; `None` without a depth topic or a close enough frame.
+    pub fn depth_png_near(
+        &self,
+        timestamp_s: f64,
+        max_dt: f64,
+    ) -> Result<Option<(Vec<u8>, f32)>, DatasetError> {
+        let Some(b) = &self.bag else { return Ok(None) };
+        let Some((topic, frames)) = &b.depth else {
+            return Ok(None);
+        };
+        let i = frames.partition_point(|f| f.timestamp_s < timestamp_s);
+        let best = [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|j| frames.get(j))
+            .min_by(|a, c| {
+                (a.timestamp_s - timestamp_s)
+                    .abs()
+                    .total_cmp(&(c.timestamp_s - timestamp_s).abs())
+            })
+            .filter(|f| (f.timestamp_s - timestamp_s).abs() <= max_dt);
+        let Some(f) = best else { return Ok(None) };
+        let err = |m: String| self.bag_error(*topic, f.timestamp_s, m);
+        let bytes = b.bag.read(f.at)?;
+        let m = bag::msgs::image(bag::select::encoding(&b.bag, *topic), &bytes)
+            .map_err(|e| err(e.to_string()))?;
+        let d = bag::pixels::to_depth_map(&m, b.depth_units_per_metre)
+            .map_err(|e| err(e.to_string()))?;
+        let png = encode_png(&image::DynamicImage::ImageLuma16(d.image)).map_err(err)?;
+        Ok(Some((png, d.units_per_metre)))
+    }
+
     /// Decode a frame's image as stored (colour or grey), checking its size against the calibration.
     pub fn load_image(&self, frame: &FrameRef) -> Result<image::DynamicImage, DatasetError> {
-        let img = image::open(&frame.image_path).map_err(|e| DatasetError::Image {
-            path: frame.image_path.clone(),
-            source: e,
-        })?;
+        let img = self.decode_frame(frame)?;
         if (img.width(), img.height()) != (self.camera.width, self.camera.height) {
             return Err(DatasetError::ImageSize {
-                path: frame.image_path.clone(),
+                path: self.frame_label(frame),
                 found_w: img.width(),
                 found_h: img.height(),
                 want_w: self.camera.width,
@@ -236,6 +456,76 @@ impl Dataset {
     pub fn load_gray(&self, frame: &FrameRef) -> Result<image::GrayImage, DatasetError> {
         Ok(self.load_image(frame)?.into_luma8())
     }
+}
+
+fn encode_png(img: &image::DynamicImage) -> Result<Vec<u8>, String> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| format!("cannot encode as PNG: {e}"))?;
+    Ok(out.into_inner())
+}
+
+/// A dataset from a bag (see [`bag`]).
+fn open_bag(
+    path: &Path,
+    override_calib: Option<CameraCalibration>,
+    options: &OpenOptions,
+) -> Result<Dataset, DatasetError> {
+    let b = Bag::open(path)?;
+    let choice = &options.topics;
+    let image_topic = bag::select::image_topic(&b, choice)?;
+    let camera = match override_calib {
+        Some(c) => c,
+        None => match bag::select::camera_info_topic(&b, choice, image_topic)? {
+            Some(t) => bag::select::calibration(&b, t)?,
+            None => {
+                return Err(DatasetError::WrongLayout {
+                    path: b.path.clone(),
+                    message: format!(
+                        "no sensor_msgs/CameraInfo topic for {}: pass --camera-info-topic or \
+                         --calib (`fx fy cx cy [k1 k2 p1 p2 [k3]]`)",
+                        b.topics[image_topic].name
+                    ),
+                });
+            }
+        },
+    };
+    let frames: Vec<FrameRef> = bag::select::frames(&b, image_topic)?
+        .into_iter()
+        .enumerate()
+        .map(|(index, f)| FrameRef {
+            index,
+            timestamp_s: f.timestamp_s,
+            source: FrameSource::Message(f.at),
+        })
+        .collect();
+    let poses = if options.poses {
+        match bag::select::pose_topic(&b, choice)? {
+            Some(t) => Some(bag::select::poses(&b, t, choice.tf_frames.as_ref())?),
+            None => None,
+        }
+    } else {
+        None
+    };
+    let depth = if options.depth {
+        let t = bag::select::depth_topic(&b, choice)?;
+        Some((t, bag::select::frames(&b, t)?))
+    } else {
+        None
+    };
+    Ok(Dataset {
+        kind: DatasetKind::Bag(b.container),
+        root: path.to_path_buf(),
+        camera,
+        frames,
+        poses,
+        bag: Some(Arc::new(BagSource {
+            bag: b,
+            image_topic,
+            depth,
+            depth_units_per_metre: options.depth_units_per_metre.unwrap_or(1000.0),
+        })),
+    })
 }
 
 #[cfg(test)]

@@ -38,7 +38,8 @@ fn tum_fr1_rpy_opens_with_its_calibration() {
     assert_eq!(ds.frames[0].timestamp_s, 1305031229.528748);
     assert!(
         ds.frames[0]
-            .image_path
+            .image_path()
+            .unwrap()
             .ends_with("rgb/1305031229.528748.jpg")
     );
     assert_eq!((ds.camera.width, ds.camera.height), (640, 480));

@@ -38,6 +38,8 @@ pub(super) fn open(
         root: root.to_path_buf(),
         camera,
         frames,
+        poses: None,
+        bag: None,
     })
 }
 
@@ -71,7 +73,7 @@ pub(super) fn parse_rgb_list(
         frames.push(FrameRef {
             index: frames.len(),
             timestamp_s,
-            image_path: root.join(file),
+            source: super::FrameSource::File(root.join(file)),
         });
     }
     Ok(frames)

@@ -9,7 +9,8 @@ use super::config::VoConfig;
 /// Arguments of `loopd-client vo`.
 #[derive(Debug, clap::Args)]
 pub struct VoArgs {
-    /// Dataset folder (TUM RGB-D, EuRoC, KITTI odometry, or images + intrinsics.txt).
+    /// Dataset: a folder (TUM RGB-D, EuRoC, KITTI odometry, or images + intrinsics.txt) or a
+    /// bag (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Output trajectory (TUM format, world_from_camera, dataset timestamps).
@@ -18,6 +19,8 @@ pub struct VoArgs {
     /// Calibration file replacing the dataset's: `fx fy cx cy [k1 k2 p1 p2 [k3]]`.
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    #[command(flatten)]
+    pub topics: crate::commands::topics::TopicArgs,
     /// Seed for patch selection and initial depths.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -85,7 +88,11 @@ pub fn run(args: VoArgs) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let (traj, proximity) = super::run_dataset(
         &args.dataset,
-        args.calib.as_deref(),
+        &crate::dataset::OpenOptions {
+            calib: args.calib.clone(),
+            topics: args.topics.choice(),
+            ..Default::default()
+        },
         &args.out,
         cfg,
         |done, total| {

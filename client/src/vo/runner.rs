@@ -31,7 +31,8 @@ pub struct KeyframeOut {
     /// Index in [`Dataset::frames`].
     pub frame_index: usize,
     pub timestamp_s: f64,
-    pub image_path: PathBuf,
+    /// The frame as an encoded image file (see [`Dataset::encoded_image`]).
+    pub image: Vec<u8>,
     /// `world_from_camera` (odometry's world = first keyframe's camera, arbitrary scale).
     pub world_from_camera: Isometry3<f64>,
     /// Sparse depth: (u, v, inverse depth) with (u, v) in the *input image's* pixels (distorted,
@@ -76,7 +77,7 @@ impl VoRunner {
         let gray = self.dataset.load_gray(&frame)?;
         let (img, valid): (ImageF32, Vec<bool>) =
             self.camera.prepare(&gray).map_err(|e| VoError::Camera {
-                path: frame.image_path.clone(),
+                path: self.dataset.frame_label(&frame),
                 source: e,
             })?;
         Ok(Some(self.odometry.track(
@@ -88,23 +89,27 @@ impl VoRunner {
     }
 
     /// Keyframes that became stable since the last call, in order.
-    pub fn take_stable_keyframes(&mut self) -> Vec<KeyframeOut> {
+    pub fn take_stable_keyframes(&mut self) -> Result<Vec<KeyframeOut>, VoError> {
         self.odometry
             .take_stable_keyframes()
             .into_iter()
-            .map(|k| KeyframeOut {
-                frame_index: k.frame_id,
-                timestamp_s: k.timestamp_s,
-                image_path: self.dataset.frames[k.frame_id].image_path.clone(),
-                world_from_camera: k.world_from_camera.to_isometry(),
-                patches_uvd: k
-                    .patches_uvd
-                    .iter()
-                    .map(|p| {
-                        let (u, v) = self.camera.to_input_pixel(p[0], p[1]);
-                        [u, v, p[2]]
-                    })
-                    .collect(),
+            .map(|k| {
+                Ok(KeyframeOut {
+                    frame_index: k.frame_id,
+                    timestamp_s: k.timestamp_s,
+                    image: self
+                        .dataset
+                        .encoded_image(&self.dataset.frames[k.frame_id])?,
+                    world_from_camera: k.world_from_camera.to_isometry(),
+                    patches_uvd: k
+                        .patches_uvd
+                        .iter()
+                        .map(|p| {
+                            let (u, v) = self.camera.to_input_pixel(p[0], p[1]);
+                            [u, v, p[2]]
+                        })
+                        .collect(),
+                })
             })
             .collect()
     }
@@ -140,12 +145,12 @@ pub type Trajectory = Vec<(f64, Isometry3<f64>)>;
 /// proximity loop closure did (`None` when it was off).
 pub fn run_dataset(
     dataset_path: &Path,
-    calib: Option<&Path>,
+    options: &dataset::OpenOptions,
     out: &Path,
     cfg: VoConfig,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Trajectory, Option<ProximityStats>), VoError> {
-    let ds = dataset::open(dataset_path, calib)?;
+    let ds = dataset::open_with(dataset_path, options)?;
     let proximity = cfg.proximity.enabled;
     let total = ds.frames.len();
     let mut runner = VoRunner::new(ds, cfg)?;

@@ -72,6 +72,7 @@ async fn the_client_run_writes_the_final_revision_of_loops_closed_after_its_stre
         connect: Default::default(),
         dataset,
         calib: None,
+        topics: Default::default(),
         seed: 0,
         name: Some("there-and-back".into()),
         map: None,
