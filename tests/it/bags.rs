@@ -1,4 +1,5 @@
-//! `loopd-client stream` on bags written by an independent implementation (PyPI `rosbags`,
+//! `loopd-client stream` on videos made by `ffmpeg` and on bags written by an independent
+//! implementation (PyPI `rosbags`,
 //! `tools/bags/make-bags.py`, from TUM fr1_rpy) into a real server: the images the server stores
 //! are the source pixels (raw encodings, sent as PNG) or the recorded JPEG bytes
 //! (`CompressedImage`), the keyframe stamps are `rgb.txt`'s exactly, the session's intrinsics are
@@ -171,6 +172,77 @@ async fn streamed_bags_store_the_source_pixels_stamps_intrinsics_poses_and_depth
             };
             assert_eq!(depth_kind, want_depth, "{bag} keyframe {id}");
         }
+    }
+    server.shutdown().await;
+}
+
+/// A lossless (FFV1) video made from fr1_rpy by the `ffmpeg` program streams frame-exact: the
+/// server stores FFmpeg's own decoding of each source JPEG, stamped with the container's times.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_streamed_lossless_video_stores_each_source_frame_with_its_container_time() {
+    use loopd_client::dataset::video::testing::*;
+    if !ffmpeg_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(dir.path()).await;
+    let tum = shared_data().join("tum_fr1_rpy");
+    let ds = loopd_client::dataset::open(&tum, None).unwrap();
+    let n = 20;
+    let images: Vec<PathBuf> = ds.frames[..n]
+        .iter()
+        .map(|f| f.image_path().unwrap().to_path_buf())
+        .collect();
+    let mkv = dir.path().join("fr1_rpy.mkv");
+    make_video(&images, 30, &["-c:v", "ffv1", "-pix_fmt", "bgr0"], &mkv);
+    let times = ffprobe_frame_times(&mkv);
+    assert_eq!(times.len(), n);
+    // Poses at the video's clock: the ground truth nearest each source frame.
+    let gt = loopd_client::dataset::read_tum_trajectory(&tum.join("groundtruth.txt")).unwrap();
+    let poses: Vec<_> = ds.frames[..n]
+        .iter()
+        .zip(&times)
+        .map(|(f, t)| {
+            let (_, p) = gt
+                .iter()
+                .min_by(|a, b| {
+                    (a.0 - f.timestamp_s)
+                        .abs()
+                        .total_cmp(&(b.0 - f.timestamp_s).abs())
+                })
+                .unwrap();
+            (*t, *p)
+        })
+        .collect();
+    let poses_file = dir.path().join("poses.tum");
+    loopd_client::dataset::write_tum_trajectory(&poses_file, &poses).unwrap();
+    let mut a = args(&server, mkv.clone(), TopicArgs::default(), false);
+    a.calib = Some(tum.join("camera.txt"));
+    a.poses = Some(poses_file);
+    a.name = Some("video".into());
+    let stats = run_async(a).await.unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(stats.acknowledged as usize, n);
+
+    let mut client = grpc(server.grpc_addr).await;
+    let session = list_sessions(&mut client).await.remove(0);
+    let snap = snapshot(&mut client, &session.id).await;
+    assert_eq!(snap.keyframes.len(), n);
+    for (((id, t, _, format, _, _), data), (image, want_t)) in snap
+        .keyframes
+        .iter()
+        .zip(&snap.images)
+        .zip(images.iter().zip(&times))
+    {
+        assert_eq!(t, want_t, "keyframe {id}: stamp");
+        assert_eq!(format, "png");
+        let got = image::load_from_memory(data)
+            .unwrap()
+            .into_rgb8()
+            .into_raw();
+        assert!(
+            got == ffmpeg_rgb(image),
+            "keyframe {id}: stored pixels differ"
+        );
     }
     server.shutdown().await;
 }

@@ -31,7 +31,8 @@ pub struct StreamArgs {
     #[command(flatten)]
     pub connect: link::ConnectArgs,
     /// Dataset: a folder (TUM RGB-D, EuRoC, KITTI odometry, or images with intrinsics) or a bag
-    /// (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file).
+    /// (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file), or a video (mp4, mkv, avi, mov,
+    /// webm; with --calib).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Calibration file overriding the dataset's (`fx fy cx cy [k1 k2 p1 p2 [k3]]`).

@@ -62,6 +62,7 @@ pub(super) fn open(
         frames,
         poses: None,
         bag: None,
+        video: None,
     })
 }
 

@@ -80,5 +80,6 @@ pub(super) fn open(
         frames,
         poses: None,
         bag: None,
+        video: None,
     })
 }

@@ -57,6 +57,7 @@ pub(super) fn open(
         frames,
         poses: None,
         bag: None,
+        video: None,
     })
 }
 

@@ -21,6 +21,8 @@
 //!   plain `.mcap`: frames from an image topic (raw `Image` or `CompressedImage`), stamps from
 //!   their headers, calibration from the paired `CameraInfo` (or `--calib`), optionally poses
 //!   and depth from other topics ([`bag::select`] says how topics are chosen).
+//! - **Videos** ([`video`]): `mp4`, `mkv`, `avi`, `mov`, `webm`, decoded by FFmpeg, stamped by
+//!   the container, intrinsics from `--calib`.
 //!
 //! A `--calib` override is either a DPVO-style one-line file `fx fy cx cy [k1 k2 p1 p2 [k3]]` or
 //! a key-value file like TUM's `camera.txt`; it replaces the layout's own calibration.
@@ -32,6 +34,7 @@ mod folder;
 mod kitti;
 pub mod trajectory;
 mod tum;
+pub mod video;
 
 pub use calib::{CameraCalibration, parse_calibration_text};
 pub use trajectory::{read_tum_trajectory, write_tum_trajectory};
@@ -57,6 +60,8 @@ pub enum DatasetKind {
     Folder,
     /// A ROS 1 / ROS 2 bag or an MCAP file.
     Bag(bag::Container),
+    /// A video file.
+    Video,
 }
 
 /// Where a frame's image is.
@@ -66,6 +71,8 @@ pub enum FrameSource {
     File(PathBuf),
     /// A message of the dataset's bag image topic.
     Message(MessageRef),
+    /// A frame (presentation order) of the dataset's video.
+    VideoFrame(usize),
 }
 
 /// One frame of a sequence.
@@ -93,7 +100,7 @@ impl FrameRef {
     pub fn image_path(&self) -> Option<&Path> {
         match &self.source {
             FrameSource::File(p) => Some(p),
-            FrameSource::Message(_) => None,
+            FrameSource::Message(_) | FrameSource::VideoFrame(_) => None,
         }
     }
 }
@@ -137,6 +144,8 @@ pub struct Dataset {
     pub poses: Option<Vec<(f64, Isometry3<f64>)>>,
     /// The bag frames come from (`None` for folders).
     pub bag: Option<Arc<BagSource>>,
+    /// The video frames come from.
+    pub video: Option<Arc<video::Video>>,
 }
 
 /// Why a dataset could not be opened or a frame read.
@@ -182,6 +191,8 @@ pub enum DatasetError {
     Empty { path: PathBuf },
     #[error(transparent)]
     Bag(#[from] bag::BagError),
+    #[error(transparent)]
+    Video(#[from] video::VideoError),
     #[error("{path}: {topic} message at {timestamp_s} s: {message}")]
     BagMessage {
         path: PathBuf,
@@ -232,6 +243,51 @@ pub fn open(path: &Path, calib_override: Option<&Path>) -> Result<Dataset, Datas
 /// read poses and depth of folders from their own files).
 pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetError> {
     let calib_override = options.calib.as_deref();
+    if let Some(dev) = path.to_str().filter(|p| p.starts_with("/dev/video")) {
+        return Err(DatasetError::WrongLayout {
+            path: path.to_path_buf(),
+            message: if Path::new(dev).exists() {
+                "live V4L2 cameras are not read yet: record a video or a bag and pass its file"
+                    .into()
+            } else {
+                "no such V4L2 camera (`ls /dev/video*` lists the cameras; is the device \
+                 connected and its driver loaded?)"
+                    .into()
+            },
+        });
+    }
+    if video::looks_like_video(path) {
+        let camera = calib_override
+            .map(calib::read_calibration_file)
+            .transpose()?
+            .ok_or_else(|| DatasetError::WrongLayout {
+                path: path.to_path_buf(),
+                message: "a video carries no calibration: pass --calib FILE \
+                          (`fx fy cx cy [k1 k2 p1 p2 [k3]]`)"
+                    .into(),
+            })?;
+        let v = video::Video::open(path)?;
+        let mut ds = Dataset {
+            kind: DatasetKind::Video,
+            root: path.to_path_buf(),
+            camera,
+            frames: v
+                .timestamps
+                .iter()
+                .enumerate()
+                .map(|(index, t)| FrameRef {
+                    index,
+                    timestamp_s: *t,
+                    source: FrameSource::VideoFrame(index),
+                })
+                .collect(),
+            poses: None,
+            bag: None,
+            video: Some(Arc::new(v)),
+        };
+        finish(&mut ds)?;
+        return Ok(ds);
+    }
     let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
     if bag::looks_like_bag(path) {
         let override_calib = calib_override
@@ -276,7 +332,7 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
             path: p.clone(),
             source: e,
         })?,
-        FrameSource::Message(_) => {
+        FrameSource::Message(_) | FrameSource::VideoFrame(_) => {
             let img = ds.decode_frame(&first)?;
             (img.width(), img.height())
         }
@@ -335,6 +391,11 @@ impl Dataset {
                 frame.timestamp_s
             )),
             (FrameSource::Message(_), None) => self.root.clone(),
+            (FrameSource::VideoFrame(i), _) => PathBuf::from(format!(
+                "{}#frame{i}@{}",
+                self.root.display(),
+                frame.timestamp_s
+            )),
         }
     }
 
@@ -355,6 +416,13 @@ impl Dataset {
                 path: p.clone(),
                 source: e,
             }),
+            FrameSource::VideoFrame(i) => {
+                let v = self
+                    .video
+                    .as_ref()
+                    .expect("video frames come with their video");
+                Ok(image::DynamicImage::ImageRgb8((*v.frame(*i)?).clone()))
+            }
             FrameSource::Message(at) => {
                 let b = self.bag.as_ref().expect("bag frames come with their bag");
                 let topic = b.image_topic;
@@ -383,6 +451,13 @@ impl Dataset {
     pub fn encoded_image(&self, frame: &FrameRef) -> Result<Vec<u8>, DatasetError> {
         match &frame.source {
             FrameSource::File(p) => std::fs::read(p).map_err(|e| DatasetError::io(p, e)),
+            FrameSource::VideoFrame(_) => {
+                let img = self.load_image(frame)?;
+                encode_png(&img).map_err(|message| DatasetError::WrongLayout {
+                    path: self.frame_label(frame),
+                    message,
+                })
+            }
             FrameSource::Message(at) => {
                 let b = self.bag.as_ref().expect("bag frames come with their bag");
                 if b.bag.topics[b.image_topic].kind == MessageKind::CompressedImage {
@@ -519,6 +594,7 @@ fn open_bag(
         camera,
         frames,
         poses,
+        video: None,
         bag: Some(Arc::new(BagSource {
             bag: b,
             image_topic,

@@ -40,6 +40,7 @@ pub(super) fn open(
         frames,
         poses: None,
         bag: None,
+        video: None,
     })
 }
 

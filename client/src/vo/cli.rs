@@ -10,7 +10,8 @@ use super::config::VoConfig;
 #[derive(Debug, clap::Args)]
 pub struct VoArgs {
     /// Dataset: a folder (TUM RGB-D, EuRoC, KITTI odometry, or images + intrinsics.txt) or a
-    /// bag (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file).
+    /// bag (ROS 1 .bag, rosbag2 folder / .db3 / .mcap, MCAP file), or a video (mp4, mkv, avi, mov,
+    /// webm; with --calib).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Output trajectory (TUM format, world_from_camera, dataset timestamps).
