@@ -310,6 +310,7 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
         &dataset::OpenOptions {
             calib: args.calib.clone(),
             topics: args.topics.choice(),
+            max_frames: args.topics.max_frames,
             ..Default::default()
         },
     )?;
@@ -335,6 +336,8 @@ async fn run_async(args: RunArgs) -> anyhow::Result<()> {
     let frames = ds.frames.len() as u64;
     let bar = if args.quiet {
         ProgressBar::hidden()
+    } else if ds.is_live() {
+        ProgressBar::new_spinner()
     } else {
         ProgressBar::new(frames)
     };

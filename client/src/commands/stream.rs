@@ -214,8 +214,16 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
             poses: args.poses.is_none(),
             depth: args.depth,
             depth_units_per_metre: Some(args.topics.depth_units),
+            max_frames: args.topics.max_frames,
         },
     )?;
+    if ds.is_live() {
+        anyhow::bail!(
+            "`stream` sends the poses of a file or bag, which a live camera has none of: use \
+             `loopd-client run --dataset {}` (the client's odometry gives the poses)",
+            args.dataset.display()
+        );
+    }
     let (mut poses, poses_from) = match (&args.poses, &ds.poses) {
         (Some(file), _) => (
             dataset::read_tum_trajectory(file)?,

@@ -29,6 +29,10 @@ pub struct TopicArgs {
     /// Units per metre of 16UC1 depth images (REP 118: millimetres = 1000; TUM: 5000).
     #[arg(long, default_value_t = 1000.0)]
     pub depth_units: f32,
+    /// Read at most this many frames of the dataset (a live camera, `--dataset /dev/video0`,
+    /// stops after them; without it, when the camera stops).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
 }
 
 fn parse_frames(s: &str) -> Result<(String, String), String> {

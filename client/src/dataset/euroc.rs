@@ -63,6 +63,7 @@ pub(super) fn open(
         poses: None,
         bag: None,
         video: None,
+        max_frames: None,
     })
 }
 

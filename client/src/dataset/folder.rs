@@ -81,5 +81,6 @@ pub(super) fn open(
         poses: None,
         bag: None,
         video: None,
+        max_frames: None,
     })
 }

@@ -62,6 +62,8 @@ pub enum DatasetKind {
     Bag(bag::Container),
     /// A video file.
     Video,
+    /// A live V4L2 camera: frames arrive as the odometry asks for them.
+    Camera,
 }
 
 /// Where a frame's image is.
@@ -128,6 +130,8 @@ pub struct OpenOptions {
     pub depth: bool,
     /// Units per metre of `16UC1` depth images (default 1000, REP 118's millimetres).
     pub depth_units_per_metre: Option<f32>,
+    /// Read at most this many frames (a live camera stops after them).
+    pub max_frames: Option<usize>,
 }
 
 /// An opened image sequence.
@@ -144,8 +148,10 @@ pub struct Dataset {
     pub poses: Option<Vec<(f64, Isometry3<f64>)>>,
     /// The bag frames come from (`None` for folders).
     pub bag: Option<Arc<BagSource>>,
-    /// The video frames come from.
+    /// The video (or live camera) frames come from.
     pub video: Option<Arc<video::Video>>,
+    /// A live camera stops after this many frames.
+    pub max_frames: Option<usize>,
 }
 
 /// Why a dataset could not be opened or a frame read.
@@ -243,18 +249,8 @@ pub fn open(path: &Path, calib_override: Option<&Path>) -> Result<Dataset, Datas
 /// read poses and depth of folders from their own files).
 pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetError> {
     let calib_override = options.calib.as_deref();
-    if let Some(dev) = path.to_str().filter(|p| p.starts_with("/dev/video")) {
-        return Err(DatasetError::WrongLayout {
-            path: path.to_path_buf(),
-            message: if Path::new(dev).exists() {
-                "live V4L2 cameras are not read yet: record a video or a bag and pass its file"
-                    .into()
-            } else {
-                "no such V4L2 camera (`ls /dev/video*` lists the cameras; is the device \
-                 connected and its driver loaded?)"
-                    .into()
-            },
-        });
+    if path.to_str().is_some_and(|p| p.starts_with("/dev/video")) {
+        return open_camera(path, calib_override, options.max_frames);
     }
     if video::looks_like_video(path) {
         let camera = calib_override
@@ -284,6 +280,7 @@ pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetE
             poses: None,
             bag: None,
             video: Some(Arc::new(v)),
+            max_frames: options.max_frames,
         };
         finish(&mut ds)?;
         return Ok(ds);
@@ -315,12 +312,17 @@ pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetE
     } else {
         folder::open(path, override_calib.as_ref())?
     };
+    ds.max_frames = options.max_frames;
     finish(&mut ds)?;
     Ok(ds)
 }
 
-/// Common checks: non-empty, files exist, timestamps increase, image size known.
+/// Common checks: non-empty, files exist, timestamps increase, image size known; at most
+/// `max_frames` frames.
 fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
+    if let Some(m) = ds.max_frames {
+        ds.frames.truncate(m);
+    }
     let Some(first) = ds.frames.first() else {
         return Err(DatasetError::Empty {
             path: ds.root.clone(),
@@ -365,6 +367,56 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
     Ok(())
 }
 
+/// A live V4L2 camera: calibration (with the image size) from `--calib`, frames as they come.
+fn open_camera(
+    path: &Path,
+    calib: Option<&Path>,
+    max_frames: Option<usize>,
+) -> Result<Dataset, DatasetError> {
+    if !path.exists() {
+        return Err(DatasetError::WrongLayout {
+            path: path.to_path_buf(),
+            message: "no such V4L2 camera (`ls /dev/video*` lists the cameras; is the device \
+                      connected and its driver loaded?)"
+                .into(),
+        });
+    }
+    let camera = calib
+        .map(calib::read_calibration_file)
+        .transpose()?
+        .filter(|c| c.width > 0 && c.height > 0)
+        .ok_or_else(|| DatasetError::WrongLayout {
+            path: path.to_path_buf(),
+            message: "a live camera needs --calib FILE with its image size (key-value lines \
+                      `fx … width 640 height 480`): the frames are captured at that size"
+                .into(),
+        })?;
+    let v = video::Video::open_camera(path, camera.width, camera.height)?;
+    live_dataset(v, camera, max_frames)
+}
+
+/// A dataset over a live source ([`video::Video::open_camera`], or in tests
+/// [`video::Video::open_live`] on a file read at its frame rate); waits for its first frame.
+pub fn live_dataset(
+    source: video::Video,
+    camera: CameraCalibration,
+    max_frames: Option<usize>,
+) -> Result<Dataset, DatasetError> {
+    let mut ds = Dataset {
+        kind: DatasetKind::Camera,
+        root: source.path.clone(),
+        camera,
+        frames: Vec::new(),
+        poses: None,
+        bag: None,
+        video: Some(Arc::new(source)),
+        max_frames,
+    };
+    // The first frame proves the camera works (or says why not).
+    ds.next_live_frame()?;
+    Ok(ds)
+}
+
 pub(crate) fn check_exists(frames: &[FrameRef], listed_in: &Path) -> Result<(), DatasetError> {
     for f in frames {
         let Some(path) = f.image_path() else { continue };
@@ -380,6 +432,33 @@ pub(crate) fn check_exists(frames: &[FrameRef], listed_in: &Path) -> Result<(), 
 }
 
 impl Dataset {
+    /// Whether frames keep arriving (a live camera): take them with [`Dataset::next_live_frame`].
+    pub fn is_live(&self) -> bool {
+        self.video.as_ref().is_some_and(|v| v.is_live())
+    }
+
+    /// Waits for a live camera's next frame and appends it to [`Dataset::frames`]; `Ok(None)`
+    /// when the camera stopped or `max_frames` were read. Frames that arrived while the caller
+    /// was busy are skipped (the newest is taken).
+    pub fn next_live_frame(&mut self) -> Result<Option<&FrameRef>, DatasetError> {
+        let Some(v) = self.video.as_ref().filter(|v| v.is_live()) else {
+            return Ok(None);
+        };
+        if self.max_frames.is_some_and(|m| self.frames.len() >= m) {
+            return Ok(None);
+        }
+        let Some((index, timestamp_s)) = v.next_live()? else {
+            return Ok(None);
+        };
+        debug_assert_eq!(index, self.frames.len());
+        self.frames.push(FrameRef {
+            index,
+            timestamp_s,
+            source: FrameSource::VideoFrame(index),
+        });
+        Ok(self.frames.last())
+    }
+
     /// Names a frame in messages: its file, or `BAG#TOPIC@STAMP`.
     pub fn frame_label(&self, frame: &FrameRef) -> PathBuf {
         match (&frame.source, &self.bag) {
@@ -595,6 +674,7 @@ fn open_bag(
         frames,
         poses,
         video: None,
+        max_frames: options.max_frames,
         bag: Some(Arc::new(BagSource {
             bag: b,
             image_topic,

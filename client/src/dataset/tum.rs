@@ -41,6 +41,7 @@ pub(super) fn open(
         poses: None,
         bag: None,
         video: None,
+        max_frames: None,
     })
 }
 

@@ -7,12 +7,17 @@
 //! are decoded in order by one long-lived `ffmpeg -fps_mode passthrough … -pix_fmt rgb24 -`
 //! (no frame dropped or duplicated) into a cache of the last [`CACHE_FRAMES`] frames; a frame
 //! older than the cache restarts the decoder from the start. The intrinsics come from `--calib`.
+//!
+//! A **live camera** (a V4L2 device, `/dev/videoN`) goes through `ffmpeg -f v4l2` the same way,
+//! with two differences: frames are stamped by the host clock when they arrive (seconds since the
+//! Unix epoch), and a reader thread keeps only the newest frame not yet taken, so an odometry
+//! slower than the camera works on fresh frames (the ones skipped are counted, not queued).
 
 use std::collections::VecDeque;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 
 /// Decoded frames kept for reading back (a keyframe is sent some frames after it was tracked).
 pub const CACHE_FRAMES: usize = 96;
@@ -35,6 +40,7 @@ pub struct VideoError {
     pub message: String,
 }
 
+#[derive(Default)]
 struct Decoder {
     child: Option<(Child, ChildStdout)>,
     /// Index of the next frame the running decoder will output.
@@ -52,6 +58,24 @@ pub struct Video {
     pub timestamps: Vec<f64>,
     decoder: Mutex<Decoder>,
     cache_frames: usize,
+    live: Option<Live>,
+}
+
+/// The newest frame of a live camera and the reader's state.
+#[derive(Default)]
+struct LiveSlot {
+    frame: Option<(f64, image::RgbImage)>,
+    /// Why the camera stopped (ffmpeg's last words), once it has.
+    ended: Option<String>,
+    /// Frames that arrived while an older one was still waiting, dropped.
+    skipped: u64,
+}
+
+struct Live {
+    slot: Arc<(Mutex<LiveSlot>, Condvar)>,
+    child: Mutex<Child>,
+    /// Frames handed out so far (the next one's index).
+    taken: Mutex<usize>,
 }
 
 impl std::fmt::Debug for Video {
@@ -147,14 +171,160 @@ impl Video {
             width: w,
             height: h,
             timestamps,
-            decoder: Mutex::new(Decoder {
-                child: None,
-                next: 0,
-                cache: VecDeque::new(),
-                restarts: 0,
-            }),
+            decoder: Mutex::new(Decoder::default()),
             cache_frames: CACHE_FRAMES,
+            live: None,
         })
+    }
+
+    /// A live V4L2 camera at `device` delivering `width`×`height` frames.
+    pub fn open_camera(device: &Path, width: u32, height: u32) -> Result<Self, VideoError> {
+        let size = format!("{width}x{height}");
+        let dev = device.to_string_lossy().into_owned();
+        Self::open_live(
+            device,
+            &["-f", "v4l2", "-video_size", &size, "-i", &dev],
+            width,
+            height,
+        )
+    }
+
+    /// A live source read by `ffmpeg <input_args> … -pix_fmt rgb24 -` (a camera; the tests use a
+    /// file read at its frame rate, `-re -i FILE`), scaled to `width`×`height` if it differs.
+    pub fn open_live(
+        label: &Path,
+        input_args: &[&str],
+        width: u32,
+        height: u32,
+    ) -> Result<Self, VideoError> {
+        let fail = |message: String| VideoError {
+            path: label.to_path_buf(),
+            message,
+        };
+        let scale = format!("scale={width}:{height}");
+        let mut child = Command::new("ffmpeg")
+            .args(["-hide_banner", "-loglevel", "error", "-nostdin"])
+            .args(input_args)
+            .args([
+                "-map", "0:v:0", "-vf", &scale, "-f", "rawvideo", "-pix_fmt", "rgb24", "-",
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| {
+                fail(format!(
+                    "cannot run ffmpeg ({e}); install it (Debian: `apt-get install ffmpeg`)"
+                ))
+            })?;
+        let mut out = child.stdout.take().expect("piped");
+        let mut err = child.stderr.take().expect("piped");
+        let slot: Arc<(Mutex<LiveSlot>, Condvar)> = Arc::default();
+        let reader = slot.clone();
+        let frame_bytes = width as usize * height as usize * 3;
+        std::thread::spawn(move || {
+            let end = loop {
+                let mut buf = vec![0u8; frame_bytes];
+                if let Err(e) = out.read_exact(&mut buf) {
+                    let mut said = String::new();
+                    let _ = err.read_to_string(&mut said);
+                    let said = said.trim();
+                    break if said.is_empty() {
+                        format!("the camera stream ended ({e})")
+                    } else {
+                        format!("ffmpeg: {said}")
+                    };
+                }
+                let t = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64());
+                let img = image::RgbImage::from_raw(width, height, buf).expect("sized above");
+                let (lock, cv) = &*reader;
+                let Ok(mut s) = lock.lock() else { return };
+                if s.frame.replace((t, img)).is_some() {
+                    s.skipped += 1;
+                }
+                cv.notify_all();
+            };
+            let (lock, cv) = &*reader;
+            if let Ok(mut s) = lock.lock() {
+                s.ended = Some(end);
+                cv.notify_all();
+            }
+        });
+        Ok(Self {
+            path: label.to_path_buf(),
+            width,
+            height,
+            timestamps: Vec::new(),
+            decoder: Mutex::new(Decoder::default()),
+            cache_frames: CACHE_FRAMES,
+            live: Some(Live {
+                slot,
+                child: Mutex::new(child),
+                taken: Mutex::new(0),
+            }),
+        })
+    }
+
+    /// Whether this is a live camera (frames come from [`Video::next_live`]).
+    pub fn is_live(&self) -> bool {
+        self.live.is_some()
+    }
+
+    /// Frames a live camera delivered while the previous one was still waiting (dropped).
+    pub fn live_skipped(&self) -> u64 {
+        self.live
+            .as_ref()
+            .and_then(|l| l.slot.0.lock().ok().map(|s| s.skipped))
+            .unwrap_or(0)
+    }
+
+    /// Waits for a live camera's next frame: `(index, host time in s)`, `Ok(None)` once the
+    /// camera has stopped after at least one frame.
+    pub fn next_live(&self) -> Result<Option<(usize, f64)>, VideoError> {
+        let fail = |message: String| VideoError {
+            path: self.path.clone(),
+            message,
+        };
+        let live = self
+            .live
+            .as_ref()
+            .ok_or_else(|| fail("not a live camera".into()))?;
+        let (lock, cv) = &*live.slot;
+        let mut s = lock
+            .lock()
+            .map_err(|_| fail("camera reader poisoned".into()))?;
+        let (t, img) = loop {
+            if let Some(f) = s.frame.take() {
+                break f;
+            }
+            if let Some(end) = &s.ended {
+                let taken = *live.taken.lock().map_err(|_| fail("poisoned".into()))?;
+                return if taken == 0 {
+                    Err(fail(format!("the camera delivered no frame: {end}")))
+                } else {
+                    Ok(None)
+                };
+            }
+            s = cv
+                .wait(s)
+                .map_err(|_| fail("camera reader poisoned".into()))?;
+        };
+        drop(s);
+        let mut taken = live.taken.lock().map_err(|_| fail("poisoned".into()))?;
+        let index = *taken;
+        *taken += 1;
+        let mut d = self
+            .decoder
+            .lock()
+            .map_err(|_| fail("decoder poisoned".into()))?;
+        d.cache.push_back((index, Arc::new(img)));
+        if d.cache.len() > self.cache_frames {
+            d.cache.pop_front();
+        }
+        d.next = index + 1;
+        Ok(Some((index, t)))
     }
 
     /// How many times a frame older than the cache made the decoder start again.
@@ -197,6 +367,23 @@ impl Video {
             path: self.path.clone(),
             message,
         };
+        if self.live.is_some() {
+            let d = self
+                .decoder
+                .lock()
+                .map_err(|_| fail("decoder poisoned".into()))?;
+            return d
+                .cache
+                .iter()
+                .find(|(i, _)| *i == index)
+                .map(|(_, img)| img.clone())
+                .ok_or_else(|| {
+                    fail(format!(
+                        "live frame {index} is no longer held (only the last {} are)",
+                        self.cache_frames
+                    ))
+                });
+        }
         if index >= self.timestamps.len() {
             return Err(fail(format!("frame {index} of {}", self.timestamps.len())));
         }
@@ -254,6 +441,12 @@ impl Video {
 
 impl Drop for Video {
     fn drop(&mut self) {
+        if let Some(live) = &self.live
+            && let Ok(mut c) = live.child.lock()
+        {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
         if let Ok(d) = self.decoder.get_mut()
             && let Some((mut c, _)) = d.child.take()
         {
@@ -392,6 +585,103 @@ mod tests {
         let png = ds.encoded_image(&ds.frames[5]).unwrap();
         let back = image::load_from_memory(&png).unwrap().into_rgb8();
         assert!(back.as_raw() == &ffmpeg_rgb(&images[5]));
+    }
+
+    /// A live source standing in for a camera: the first `n` fr1_rpy frames as a lossless video
+    /// read at its frame rate (`ffmpeg -re`), and FFmpeg's decoding of each source frame.
+    fn live_stand_in(n: usize) -> (tempfile::TempDir, Video, Vec<Vec<u8>>) {
+        let dir = tempfile::tempdir().unwrap();
+        let images = tum_images(n);
+        let mkv = dir.path().join("live.mkv");
+        make_video(&images, 30, &["-c:v", "ffv1", "-pix_fmt", "bgr0"], &mkv);
+        let reference = images.iter().map(|p| ffmpeg_rgb(p)).collect();
+        let m = mkv.to_str().unwrap();
+        let v = Video::open_live(&mkv, &["-re", "-i", m], 640, 480).unwrap();
+        (dir, v, reference)
+    }
+
+    #[test]
+    fn a_live_source_delivers_the_newest_frames_in_order_with_host_times() {
+        if !ffmpeg_available() {
+            return;
+        }
+        let (_dir, v, reference) = live_stand_in(45);
+        let (mut last_source, mut last_t, mut got) = (None::<usize>, 0.0, 0usize);
+        while let Some((i, t)) = v.next_live().unwrap() {
+            assert_eq!(i, got, "indices count the frames handed out");
+            got += 1;
+            assert!(t > last_t, "host times increase");
+            last_t = t;
+            let img = v.frame(i).unwrap();
+            let source = reference
+                .iter()
+                .position(|r| r == img.as_raw())
+                .expect("every live frame is one of the source frames, exactly");
+            assert!(
+                last_source.is_none_or(|s| source > s),
+                "frames come in order"
+            );
+            last_source = Some(source);
+            if got % 3 == 0 {
+                // A slow consumer: the frames that arrive meanwhile are skipped, not queued.
+                std::thread::sleep(std::time::Duration::from_millis(120));
+            }
+        }
+        assert_eq!(
+            got as u64 + v.live_skipped(),
+            45,
+            "every frame delivered or counted as skipped"
+        );
+        assert!(v.live_skipped() > 0);
+        assert_eq!(last_source, Some(44), "the newest frame is never lost");
+        // A source that cannot start says so.
+        let bad = Video::open_live(Path::new("x"), &["-i", "/nonexistent.mkv"], 640, 480).unwrap();
+        let e = bad.next_live().unwrap_err().to_string();
+        assert!(e.contains("no frame") && e.contains("nonexistent"), "{e}");
+    }
+
+    #[test]
+    fn the_odometry_runs_on_a_live_source_and_sends_its_frames_pixels() {
+        if !ffmpeg_available() {
+            return;
+        }
+        let (_dir, source, reference) = live_stand_in(60);
+        let calib = crate::dataset::tests::shared_data().join("tum_fr1_rpy/camera.txt");
+        let camera = crate::dataset::calib::read_calibration_file(&calib).unwrap();
+        let ds = crate::dataset::live_dataset(source, camera, Some(40)).unwrap();
+        assert_eq!(ds.kind, crate::dataset::DatasetKind::Camera);
+        let mut runner =
+            crate::vo::VoRunner::new(ds, crate::vo::config::VoConfig::default()).unwrap();
+        let mut steps = 0;
+        let mut sent = Vec::new();
+        while runner.step().unwrap().is_some() {
+            steps += 1;
+            sent.extend(runner.take_stable_keyframes().unwrap());
+        }
+        runner.finish();
+        sent.extend(runner.take_stable_keyframes().unwrap());
+        let frames = &runner.dataset.frames;
+        assert!(
+            steps <= 40 && steps == frames.len(),
+            "{steps} steps, {} frames",
+            frames.len()
+        );
+        assert!(
+            frames
+                .windows(2)
+                .all(|w| w[1].timestamp_s > w[0].timestamp_s)
+        );
+        assert_eq!(runner.trajectory().len(), steps);
+        assert!(!sent.is_empty());
+        // Each keyframe sent is one of the source frames, pixel for pixel (PNG).
+        for k in &sent {
+            let img = image::load_from_memory(&k.image).unwrap().into_rgb8();
+            assert!(
+                reference.iter().any(|r| r == img.as_raw()),
+                "keyframe {}",
+                k.frame_index
+            );
+        }
     }
 
     #[test]

@@ -92,6 +92,7 @@ pub fn run(args: VoArgs) -> anyhow::Result<()> {
         &crate::dataset::OpenOptions {
             calib: args.calib.clone(),
             topics: args.topics.choice(),
+            max_frames: args.topics.max_frames,
             ..Default::default()
         },
         &args.out,

@@ -63,13 +63,16 @@ impl VoRunner {
         })
     }
 
-    /// Frames not yet processed.
+    /// Frames not yet processed (of those known: a live camera's keep coming).
     pub fn remaining(&self) -> usize {
         self.dataset.frames.len() - self.next
     }
 
     /// Load and track the next frame; `Ok(None)` when the sequence is done.
     pub fn step(&mut self) -> Result<Option<FrameOutcome>, VoError> {
+        if self.next == self.dataset.frames.len() && self.dataset.is_live() {
+            self.dataset.next_live_frame()?;
+        }
         let Some(frame) = self.dataset.frames.get(self.next).cloned() else {
             return Ok(None);
         };
@@ -152,12 +155,12 @@ pub fn run_dataset(
 ) -> Result<(Trajectory, Option<ProximityStats>), VoError> {
     let ds = dataset::open_with(dataset_path, options)?;
     let proximity = cfg.proximity.enabled;
-    let total = ds.frames.len();
     let mut runner = VoRunner::new(ds, cfg)?;
     let mut done = 0;
     while runner.step()?.is_some() {
         done += 1;
-        progress(done, total);
+        // A live camera's frames grow as they arrive.
+        progress(done, runner.dataset.frames.len());
     }
     let traj = runner.finish();
     dataset::write_tum_trajectory(out, &traj)?;
