@@ -342,6 +342,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
     let bag_depth = args.depth && ds.bag.is_some();
     let max_dt = args.max_pose_dt;
     let sid = session_id.clone();
+    let ds = std::sync::Arc::new(ds);
     let producer = tokio::spawn(async move {
         for (f, pose) in selected {
             let depth = match &depth_index {
@@ -378,7 +379,11 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                 }
                 None => None,
             };
-            let image = ds.encoded_image(&f)?;
+            // Reading (and for bags decoding) a frame blocks: off the runtime's workers.
+            let image = {
+                let (ds, f) = (std::sync::Arc::clone(&ds), f.clone());
+                tokio::task::spawn_blocking(move || ds.encoded_image(&f)).await??
+            };
             let kf = pb::Keyframe {
                 session_id: sid.clone(),
                 keyframe_id: f.index as u64,

@@ -61,6 +61,14 @@ def test_a_stream_is_acknowledged_and_closes_a_loop_with_a_trajectory_update(ser
         assert np.allclose(loopd.pose_from_wire(sent)[:3, 3], kfs[0].world_from_camera[:3])
         statuses = {l.status for l in c.loops(s.id)}
         assert "accepted" in statuses
+        # A place query with a frame between keyframes 5 and 6 (fr1_rpy frame 16; keyframes are
+        # every third frame, sent on the way out and again on the way back) finds one of them,
+        # confirmed by the server's verification as the same place.
+        near = {5, 6, len(kfs) - 1 - 5, len(kfs) - 1 - 6}
+        hits = c.query_place(s.map, tum[16][1].read_bytes(), loopd.Intrinsics(**INTRINSICS),
+                             top_k=3)
+        assert hits and hits[0].keyframe_id in near, hits[0]
+        assert hits[0].same_place and hits[0].inliers > 0, hits[0]
 
 
 def test_an_invalid_keyframe_raises_with_the_servers_message(server, tum):
