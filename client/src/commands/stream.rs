@@ -119,17 +119,7 @@ impl StreamArgs {
 
 /// The pose of the trajectory sample nearest to `t` within `max_dt`.
 fn pose_at(poses: &[(f64, Isometry3<f64>)], t: f64, max_dt: f64) -> Option<Isometry3<f64>> {
-    let i = poses.partition_point(|(s, _)| *s < t);
-    let mut best: Option<(f64, Isometry3<f64>)> = None;
-    for j in [i.wrapping_sub(1), i] {
-        if let Some((s, p)) = poses.get(j) {
-            let dt = (s - t).abs();
-            if dt <= max_dt && best.is_none_or(|(b, _)| dt < b) {
-                best = Some((dt, *p));
-            }
-        }
-    }
-    best.map(|(_, p)| p)
+    dataset::nearest_in_time(poses, t, max_dt, |(s, _)| *s).map(|(_, p)| *p)
 }
 
 fn pose_from_wire(p: &pb::Pose) -> Isometry3<f64> {
@@ -356,17 +346,7 @@ pub async fn run_async(args: StreamArgs) -> anyhow::Result<LinkStats> {
                         })
                 }
                 Some(index) => {
-                    let i = index.partition_point(|(t, _)| *t < f.timestamp_s);
-                    let best = [i.checked_sub(1), Some(i)]
-                        .into_iter()
-                        .flatten()
-                        .filter_map(|j| index.get(j))
-                        .min_by(|a, b| {
-                            (a.0 - f.timestamp_s)
-                                .abs()
-                                .total_cmp(&(b.0 - f.timestamp_s).abs())
-                        })
-                        .filter(|(t, _)| (t - f.timestamp_s).abs() <= max_dt);
+                    let best = dataset::nearest_in_time(index, f.timestamp_s, max_dt, |(t, _)| *t);
                     match best {
                         Some((_, path)) => Some(pb::keyframe::Depth::DepthImage(pb::DepthImage {
                             png: tokio::fs::read(path)

@@ -89,15 +89,6 @@ pub struct FrameRef {
 }
 
 impl FrameRef {
-    /// A frame read from an image file.
-    pub fn file(index: usize, timestamp_s: f64, image_path: PathBuf) -> Self {
-        Self {
-            index,
-            timestamp_s,
-            source: FrameSource::File(image_path),
-        }
-    }
-
     /// The image file, `None` for a bag message.
     pub fn image_path(&self) -> Option<&Path> {
         match &self.source {
@@ -248,73 +239,69 @@ pub fn open(path: &Path, calib_override: Option<&Path>) -> Result<Dataset, Datas
 /// folder as [`open`] does (then `options.poses` / `options.depth` are ignored: the commands
 /// read poses and depth of folders from their own files).
 pub fn open_with(path: &Path, options: &OpenOptions) -> Result<Dataset, DatasetError> {
-    let calib_override = options.calib.as_deref();
-    if path.to_str().is_some_and(|p| p.starts_with("/dev/video")) {
-        return open_camera(path, calib_override, options.max_frames);
-    }
-    if video::looks_like_video(path) {
-        let camera = calib_override
-            .map(calib::read_calibration_file)
-            .transpose()?
-            .ok_or_else(|| DatasetError::WrongLayout {
-                path: path.to_path_buf(),
-                message: "a video carries no calibration: pass --calib FILE \
-                          (`fx fy cx cy [k1 k2 p1 p2 [k3]]`)"
-                    .into(),
-            })?;
-        let v = video::Video::open(path)?;
-        let mut ds = Dataset {
-            kind: DatasetKind::Video,
-            root: path.to_path_buf(),
-            camera,
-            frames: v
-                .timestamps
-                .iter()
-                .enumerate()
-                .map(|(index, t)| FrameRef {
-                    index,
-                    timestamp_s: *t,
-                    source: FrameSource::VideoFrame(index),
-                })
-                .collect(),
-            poses: None,
-            bag: None,
-            video: Some(Arc::new(v)),
-            max_frames: options.max_frames,
-        };
-        finish(&mut ds)?;
-        return Ok(ds);
-    }
-    let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
-    if bag::looks_like_bag(path) {
-        let override_calib = calib_override
-            .map(calib::read_calibration_file)
-            .transpose()?;
-        let mut ds = open_bag(path, override_calib, options)?;
-        finish(&mut ds)?;
-        return Ok(ds);
-    }
-    if !meta.is_dir() {
-        return Err(DatasetError::WrongLayout {
-            path: path.to_path_buf(),
-            message: "expected a dataset folder or a .bag, .db3 or .mcap file".into(),
-        });
-    }
-    let override_calib = calib_override
+    let override_calib = options
+        .calib
+        .as_deref()
         .map(calib::read_calibration_file)
         .transpose()?;
-    let mut ds = if path.join("rgb.txt").is_file() {
-        tum::open(path, override_calib.as_ref())?
-    } else if let Some(cam0) = euroc::find_cam0(path) {
-        euroc::open(&cam0, override_calib.as_ref())?
-    } else if kitti::looks_like(path) {
-        kitti::open(path, override_calib.as_ref())?
+    if path.to_str().is_some_and(|p| p.starts_with("/dev/video")) {
+        return open_camera(path, override_calib, options.max_frames);
+    }
+    let mut ds = if video::looks_like_video(path) {
+        open_video(path, override_calib)?
+    } else if bag::looks_like_bag(path) {
+        open_bag(path, override_calib, options)?
     } else {
-        folder::open(path, override_calib.as_ref())?
+        let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
+        if !meta.is_dir() {
+            return Err(DatasetError::WrongLayout {
+                path: path.to_path_buf(),
+                message: "expected a dataset folder or a .bag, .db3 or .mcap file".into(),
+            });
+        }
+        if path.join("rgb.txt").is_file() {
+            tum::open(path, override_calib.as_ref())?
+        } else if let Some(cam0) = euroc::find_cam0(path) {
+            euroc::open(&cam0, override_calib.as_ref())?
+        } else if kitti::looks_like(path) {
+            kitti::open(path, override_calib.as_ref())?
+        } else {
+            folder::open(path, override_calib.as_ref())?
+        }
     };
     ds.max_frames = options.max_frames;
     finish(&mut ds)?;
     Ok(ds)
+}
+
+/// A video file: frames and times from the container, the calibration from `--calib`.
+fn open_video(path: &Path, calib: Option<CameraCalibration>) -> Result<Dataset, DatasetError> {
+    let camera = calib.ok_or_else(|| DatasetError::WrongLayout {
+        path: path.to_path_buf(),
+        message: "a video carries no calibration: pass --calib FILE \
+                  (`fx fy cx cy [k1 k2 p1 p2 [k3]]`)"
+            .into(),
+    })?;
+    let v = video::Video::open(path)?;
+    Ok(Dataset {
+        kind: DatasetKind::Video,
+        root: path.to_path_buf(),
+        camera,
+        frames: v
+            .timestamps
+            .iter()
+            .enumerate()
+            .map(|(index, t)| FrameRef {
+                index,
+                timestamp_s: *t,
+                source: FrameSource::VideoFrame(index),
+            })
+            .collect(),
+        poses: None,
+        bag: None,
+        video: Some(Arc::new(v)),
+        max_frames: None,
+    })
 }
 
 /// Common checks: non-empty, files exist, timestamps increase, image size known; at most
@@ -370,7 +357,7 @@ fn finish(ds: &mut Dataset) -> Result<(), DatasetError> {
 /// A live V4L2 camera: calibration (with the image size) from `--calib`, frames as they come.
 fn open_camera(
     path: &Path,
-    calib: Option<&Path>,
+    calib: Option<CameraCalibration>,
     max_frames: Option<usize>,
 ) -> Result<Dataset, DatasetError> {
     if !path.exists() {
@@ -382,8 +369,6 @@ fn open_camera(
         });
     }
     let camera = calib
-        .map(calib::read_calibration_file)
-        .transpose()?
         .filter(|c| c.width > 0 && c.height > 0)
         .ok_or_else(|| DatasetError::WrongLayout {
             path: path.to_path_buf(),
@@ -569,17 +554,7 @@ impl Dataset {
         let Some((topic, frames)) = &b.depth else {
             return Ok(None);
         };
-        let i = frames.partition_point(|f| f.timestamp_s < timestamp_s);
-        let best = [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| frames.get(j))
-            .min_by(|a, c| {
-                (a.timestamp_s - timestamp_s)
-                    .abs()
-                    .total_cmp(&(c.timestamp_s - timestamp_s).abs())
-            })
-            .filter(|f| (f.timestamp_s - timestamp_s).abs() <= max_dt);
+        let best = nearest_in_time(frames, timestamp_s, max_dt, |f| f.timestamp_s);
         let Some(f) = best else { return Ok(None) };
         let err = |m: String| self.bag_error(*topic, f.timestamp_s, m);
         let bytes = b.bag.read(f.at)?;
@@ -610,6 +585,23 @@ impl Dataset {
     pub fn load_gray(&self, frame: &FrameRef) -> Result<image::GrayImage, DatasetError> {
         Ok(self.load_image(frame)?.into_luma8())
     }
+}
+
+/// The element of `items` (sorted by `stamp`, seconds) nearest in time to `t` and at most
+/// `max_dt` from it; the earlier of two equally near.
+pub fn nearest_in_time<T>(
+    items: &[T],
+    t: f64,
+    max_dt: f64,
+    stamp: impl Fn(&T) -> f64,
+) -> Option<&T> {
+    let i = items.partition_point(|x| stamp(x) < t);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| items.get(j))
+        .min_by(|a, b| (stamp(a) - t).abs().total_cmp(&(stamp(b) - t).abs()))
+        .filter(|x| (stamp(x) - t).abs() <= max_dt)
 }
 
 fn encode_png(img: &image::DynamicImage) -> Result<Vec<u8>, String> {
@@ -674,7 +666,7 @@ fn open_bag(
         frames,
         poses,
         video: None,
-        max_frames: options.max_frames,
+        max_frames: None,
         bag: Some(Arc::new(BagSource {
             bag: b,
             image_topic,

@@ -14,6 +14,7 @@
 //! slower than the camera works on fresh frames (the ones skipped are counted, not queued).
 
 use std::collections::VecDeque;
+use std::ffi::OsStr;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
@@ -43,10 +44,54 @@ pub struct VideoError {
 #[derive(Default)]
 struct Decoder {
     child: Option<(Child, ChildStdout)>,
-    /// Index of the next frame the running decoder will output.
+    /// Index of the next frame the running decoder will output (of a live camera: hand out).
     next: usize,
     cache: VecDeque<(usize, Arc<image::RgbImage>)>,
     restarts: usize,
+}
+
+impl Decoder {
+    fn cached(&self, index: usize) -> Option<Arc<image::RgbImage>> {
+        self.cache
+            .iter()
+            .find(|(i, _)| *i == index)
+            .map(|(_, img)| img.clone())
+    }
+
+    /// Keeps frame `next` in the cache (at most `capacity` frames) and moves on to the next.
+    fn keep(&mut self, img: image::RgbImage, capacity: usize) {
+        self.cache.push_back((self.next, Arc::new(img)));
+        if self.cache.len() > capacity {
+            self.cache.pop_front();
+        }
+        self.next += 1;
+    }
+}
+
+/// `ffmpeg -hide_banner -loglevel error -nostdin <input> -map 0:v:0 <output> -f rawvideo
+/// -pix_fmt rgb24 -`, its stdout piped.
+fn spawn_ffmpeg(
+    label: &Path,
+    input: &[&OsStr],
+    output: &[&str],
+    stderr: Stdio,
+) -> Result<Child, VideoError> {
+    Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-nostdin"])
+        .args(input)
+        .args(["-map", "0:v:0"])
+        .args(output)
+        .args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .map_err(|e| VideoError {
+            path: label.to_path_buf(),
+            message: format!(
+                "cannot run ffmpeg ({e}); install it (Debian: `apt-get install ffmpeg`)"
+            ),
+        })
 }
 
 /// An opened video: size, frame timestamps, and its decoder.
@@ -74,8 +119,6 @@ struct LiveSlot {
 struct Live {
     slot: Arc<(Mutex<LiveSlot>, Condvar)>,
     child: Mutex<Child>,
-    /// Frames handed out so far (the next one's index).
-    taken: Mutex<usize>,
 }
 
 impl std::fmt::Debug for Video {
@@ -88,47 +131,38 @@ impl std::fmt::Debug for Video {
     }
 }
 
-fn run_tool(path: &Path, tool: &str, args: &[&str]) -> Result<String, VideoError> {
+/// `ffprobe`'s CSV lines of `entries` (e.g. `stream=width,height`) of the first video stream.
+fn probe_video_stream(path: &Path, entries: &str) -> Result<String, VideoError> {
     let fail = |message: String| VideoError {
         path: path.to_path_buf(),
         message,
     };
-    let out = Command::new(tool)
-        .args(args)
-        .arg(path)
-        .stdin(Stdio::null())
-        .output()
-        .map_err(|e| {
-            fail(format!(
-                "cannot run `{tool}` ({e}): videos are decoded by FFmpeg; install it (Debian: \
-                 `apt-get install ffmpeg`)"
-            ))
-        })?;
-    if !out.status.success() {
-        return Err(fail(format!(
-            "{tool} failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        )));
-    }
-    String::from_utf8(out.stdout).map_err(|_| fail(format!("{tool} printed non-UTF-8")))
-}
-
-/// `ffprobe`'s CSV lines of `entries` (e.g. `stream=width,height`) of the first video stream.
-fn probe_video_stream(path: &Path, entries: &str) -> Result<String, VideoError> {
-    run_tool(
-        path,
-        "ffprobe",
-        &[
+    let out = Command::new("ffprobe")
+        .args([
             "-v",
             "error",
             "-select_streams",
             "v:0",
             "-show_entries",
             entries,
-            "-of",
-            "csv=p=0",
-        ],
-    )
+        ])
+        .args(["-of", "csv=p=0"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| {
+            fail(format!(
+                "cannot run `ffprobe` ({e}): videos are decoded by FFmpeg; install it (Debian: \
+                 `apt-get install ffmpeg`)"
+            ))
+        })?;
+    if !out.status.success() {
+        return Err(fail(format!(
+            "ffprobe failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    String::from_utf8(out.stdout).map_err(|_| fail("ffprobe printed non-UTF-8".into()))
 }
 
 impl Video {
@@ -197,26 +231,9 @@ impl Video {
         width: u32,
         height: u32,
     ) -> Result<Self, VideoError> {
-        let fail = |message: String| VideoError {
-            path: label.to_path_buf(),
-            message,
-        };
         let scale = format!("scale={width}:{height}");
-        let mut child = Command::new("ffmpeg")
-            .args(["-hide_banner", "-loglevel", "error", "-nostdin"])
-            .args(input_args)
-            .args([
-                "-map", "0:v:0", "-vf", &scale, "-f", "rawvideo", "-pix_fmt", "rgb24", "-",
-            ])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| {
-                fail(format!(
-                    "cannot run ffmpeg ({e}); install it (Debian: `apt-get install ffmpeg`)"
-                ))
-            })?;
+        let input: Vec<&OsStr> = input_args.iter().map(OsStr::new).collect();
+        let mut child = spawn_ffmpeg(label, &input, &["-vf", &scale], Stdio::piped())?;
         let mut out = child.stdout.take().expect("piped");
         let mut err = child.stderr.take().expect("piped");
         let slot: Arc<(Mutex<LiveSlot>, Condvar)> = Arc::default();
@@ -262,7 +279,6 @@ impl Video {
             live: Some(Live {
                 slot,
                 child: Mutex::new(child),
-                taken: Mutex::new(0),
             }),
         })
     }
@@ -295,13 +311,17 @@ impl Video {
         let mut s = lock
             .lock()
             .map_err(|_| fail("camera reader poisoned".into()))?;
+        let decoder = || {
+            self.decoder
+                .lock()
+                .map_err(|_| fail("decoder poisoned".into()))
+        };
         let (t, img) = loop {
             if let Some(f) = s.frame.take() {
                 break f;
             }
             if let Some(end) = &s.ended {
-                let taken = *live.taken.lock().map_err(|_| fail("poisoned".into()))?;
-                return if taken == 0 {
+                return if decoder()?.next == 0 {
                     Err(fail(format!("the camera delivered no frame: {end}")))
                 } else {
                     Ok(None)
@@ -312,18 +332,9 @@ impl Video {
                 .map_err(|_| fail("camera reader poisoned".into()))?;
         };
         drop(s);
-        let mut taken = live.taken.lock().map_err(|_| fail("poisoned".into()))?;
-        let index = *taken;
-        *taken += 1;
-        let mut d = self
-            .decoder
-            .lock()
-            .map_err(|_| fail("decoder poisoned".into()))?;
-        d.cache.push_back((index, Arc::new(img)));
-        if d.cache.len() > self.cache_frames {
-            d.cache.pop_front();
-        }
-        d.next = index + 1;
+        let mut d = decoder()?;
+        let index = d.next;
+        d.keep(img, self.cache_frames);
         Ok(Some((index, t)))
     }
 
@@ -333,30 +344,13 @@ impl Video {
     }
 
     fn spawn(&self) -> Result<(Child, ChildStdout), VideoError> {
-        let mut child = Command::new("ffmpeg")
-            .args(["-hide_banner", "-loglevel", "error", "-nostdin", "-i"])
-            .arg(&self.path)
-            .args([
-                "-map",
-                "0:v:0",
-                "-fps_mode",
-                "passthrough",
-                "-f",
-                "rawvideo",
-                "-pix_fmt",
-                "rgb24",
-                "-",
-            ])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .map_err(|e| VideoError {
-                path: self.path.clone(),
-                message: format!(
-                    "cannot run ffmpeg ({e}); install it (Debian: `apt-get install ffmpeg`)"
-                ),
-            })?;
+        let input = [OsStr::new("-i"), self.path.as_os_str()];
+        let mut child = spawn_ffmpeg(
+            &self.path,
+            &input,
+            &["-fps_mode", "passthrough"],
+            Stdio::inherit(),
+        )?;
         let out = child.stdout.take().expect("piped");
         Ok((child, out))
     }
@@ -372,17 +366,12 @@ impl Video {
                 .decoder
                 .lock()
                 .map_err(|_| fail("decoder poisoned".into()))?;
-            return d
-                .cache
-                .iter()
-                .find(|(i, _)| *i == index)
-                .map(|(_, img)| img.clone())
-                .ok_or_else(|| {
-                    fail(format!(
-                        "live frame {index} is no longer held (only the last {} are)",
-                        self.cache_frames
-                    ))
-                });
+            return d.cached(index).ok_or_else(|| {
+                fail(format!(
+                    "live frame {index} is no longer held (only the last {} are)",
+                    self.cache_frames
+                ))
+            });
         }
         if index >= self.timestamps.len() {
             return Err(fail(format!("frame {index} of {}", self.timestamps.len())));
@@ -391,8 +380,8 @@ impl Video {
             .decoder
             .lock()
             .map_err(|_| fail("decoder poisoned".into()))?;
-        if let Some((_, img)) = d.cache.iter().find(|(i, _)| *i == index) {
-            return Ok(img.clone());
+        if let Some(img) = d.cached(index) {
+            return Ok(img);
         }
         if index < d.next || d.child.is_none() {
             if let Some((mut c, _)) = d.child.take() {
@@ -425,15 +414,8 @@ impl Video {
                     self.timestamps.len()
                 ))
             })?;
-            let img = Arc::new(
-                image::RgbImage::from_raw(self.width, self.height, buf).expect("sized above"),
-            );
-            let n = d.next;
-            d.cache.push_back((n, img));
-            if d.cache.len() > self.cache_frames {
-                d.cache.pop_front();
-            }
-            d.next += 1;
+            let img = image::RgbImage::from_raw(self.width, self.height, buf).expect("sized above");
+            d.keep(img, self.cache_frames);
         }
         Ok(d.cache.back().expect("just decoded").1.clone())
     }

@@ -89,24 +89,17 @@ pub fn to_dynamic_image(img: &Image) -> Result<image::DynamicImage, PixelError> 
     for r in &rows {
         flat.extend_from_slice(r);
     }
+    if matches!(img.encoding.as_str(), "bgr8" | "bgra8") {
+        for px in flat.chunks_exact_mut(bpp) {
+            px.swap(0, 2);
+        }
+    }
     let (w, h) = (img.width, img.height);
     let dynamic = match img.encoding.as_str() {
-        "rgb8" | "8UC3" => {
+        "rgb8" | "bgr8" | "8UC3" => {
             image::RgbImage::from_raw(w, h, flat).map(image::DynamicImage::ImageRgb8)
         }
-        "bgr8" => {
-            for px in flat.chunks_exact_mut(3) {
-                px.swap(0, 2);
-            }
-            image::RgbImage::from_raw(w, h, flat).map(image::DynamicImage::ImageRgb8)
-        }
-        "rgba8" | "8UC4" => {
-            image::RgbaImage::from_raw(w, h, flat).map(image::DynamicImage::ImageRgba8)
-        }
-        "bgra8" => {
-            for px in flat.chunks_exact_mut(4) {
-                px.swap(0, 2);
-            }
+        "rgba8" | "bgra8" | "8UC4" => {
             image::RgbaImage::from_raw(w, h, flat).map(image::DynamicImage::ImageRgba8)
         }
         "mono8" | "8UC1" => {

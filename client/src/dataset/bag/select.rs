@@ -93,23 +93,43 @@ pub fn image_topic(bag: &Bag, choice: &TopicChoice) -> Result<usize, super::BagE
     if let Some(name) = &choice.image {
         return named(bag, name, &kinds, "an image topic");
     }
-    let candidates: Vec<&TopicInfo> = bag
+    let candidates = bag
         .topics
         .iter()
         .filter(|t| kinds.contains(&t.kind) && !t.name.contains("depth") && t.count > 0)
         .collect();
-    match candidates.as_slice() {
-        [one] => named(bag, &one.name, &kinds, "an image topic"),
-        [] => Err(fail(
+    only_one(
+        bag,
+        candidates,
+        &kinds,
+        "an image topic",
+        "image topics",
+        "--image-topic",
+    )?
+    .ok_or_else(|| {
+        fail(
             bag,
             "no sensor_msgs/Image or CompressedImage topic with messages",
-        )),
+        )
+    })
+}
+
+/// The only topic of `candidates` (checked by [`named`] as `what`), `None` when there is none;
+/// several are an error that lists them and names the `flag` that chooses.
+fn only_one(
+    bag: &Bag,
+    candidates: Vec<&TopicInfo>,
+    kinds: &[MessageKind],
+    what: &str,
+    plural: &str,
+    flag: &str,
+) -> Result<Option<usize>, super::BagError> {
+    match candidates.as_slice() {
+        [one] => named(bag, &one.name, kinds, what).map(Some),
+        [] => Ok(None),
         many => Err(fail(
             bag,
-            format!(
-                "several image topics: {}; choose one with --image-topic",
-                list(many)
-            ),
+            format!("several {plural}: {}; choose one with {flag}", list(many)),
         )),
     }
 }
@@ -133,23 +153,19 @@ pub fn camera_info_topic(
     if bag.topic(&sibling).is_some() {
         return named(bag, &sibling, &kinds, "a sensor_msgs/CameraInfo topic").map(Some);
     }
-    let all: Vec<&TopicInfo> = bag
+    let all = bag
         .topics
         .iter()
         .filter(|t| t.kind == MessageKind::CameraInfo)
         .collect();
-    match all.as_slice() {
-        [one] => named(bag, &one.name, &kinds, "a camera info topic").map(Some),
-        [] => Ok(None),
-        many => Err(fail(
-            bag,
-            format!(
-                "several camera info topics and none at {sibling}: {}; choose one with \
-                 --camera-info-topic",
-                list(many)
-            ),
-        )),
-    }
+    only_one(
+        bag,
+        all,
+        &kinds,
+        "a camera info topic",
+        &format!("camera info topics and none at {sibling}"),
+        "--camera-info-topic",
+    )
 }
 
 /// The image topic's frames, by header stamp, in stamp order.
@@ -385,12 +401,7 @@ pub fn tf_chain(
         ));
     };
     let nearest = |s: &[(f64, Isometry3<f64>)], t: f64| {
-        let i = s.partition_point(|(u, _)| *u < t);
-        [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| s.get(j))
-            .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+        crate::dataset::nearest_in_time(s, t, f64::INFINITY, |(u, _)| *u)
             .map(|(_, p)| *p)
             .expect("dynamic links have samples")
     };
@@ -415,25 +426,25 @@ pub fn depth_topic(bag: &Bag, choice: &TopicChoice) -> Result<usize, super::BagE
     if let Some(name) = &choice.depth {
         return named(bag, name, &kinds, "a sensor_msgs/Image depth topic");
     }
-    let all: Vec<&TopicInfo> = bag
+    let all = bag
         .topics
         .iter()
         .filter(|t| t.kind == MessageKind::Image && t.name.contains("depth"))
         .collect();
-    match all.as_slice() {
-        [one] => named(bag, &one.name, &kinds, "a depth topic"),
-        [] => Err(fail(
+    only_one(
+        bag,
+        all,
+        &kinds,
+        "a depth topic",
+        "depth topics",
+        "--depth-topic",
+    )?
+    .ok_or_else(|| {
+        fail(
             bag,
             "no Image topic with `depth` in its name; pass --depth-topic",
-        )),
-        many => Err(fail(
-            bag,
-            format!(
-                "several depth topics: {}; choose one with --depth-topic",
-                list(many)
-            ),
-        )),
-    }
+        )
+    })
 }
 
 /// Whether a topic holds ROS 1 or CDR messages (for decoding its payloads).
