@@ -116,6 +116,7 @@ fn main() {
                     intrinsics: Some(k),
                     map: String::new(),
                     odometry_noise: None,
+                    ..Default::default()
                 };
                 sessions.push(client.create_session(r).await.unwrap().into_inner().id);
             }

@@ -41,6 +41,7 @@ async fn session(c: &mut LoopClosureClient<Channel>, map: &str) -> String {
         intrinsics: Some(frames::intrinsics()),
         map: map.into(),
         odometry_noise: None,
+        ..Default::default()
     })
     .await
     .unwrap()

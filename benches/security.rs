@@ -78,6 +78,7 @@ async fn round(secure: bool, frames: &[(f64, Vec<u8>)], n: usize) -> f64 {
             intrinsics: Some(frames::intrinsics()),
             map: "bench".into(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .unwrap()

@@ -48,6 +48,11 @@ enum Command {
     /// Bearer tokens: create, list, revoke (on the data directory, or a server's admin API).
     #[command(subcommand)]
     Token(loopd::cli::token::TokenCommand),
+    /// Maps on the data directory: list, export to an archive, import one, inspect one.
+    #[command(subcommand)]
+    Map(loopd::cli::map::MapCommand),
+    /// Copy the whole store into one file, consistently, also while the server runs.
+    Backup(loopd::cli::map::BackupArgs),
     /// Ask the local server's /readyz (or /livez), over TLS when configured: exit 0 when healthy
     /// (for container HEALTHCHECKs and exec probes).
     Healthcheck(Box<loopd::cli::healthcheck::HealthcheckArgs>),
@@ -137,6 +142,14 @@ fn main() -> anyhow::Result<()> {
         Command::Token(cmd) => {
             init_logging(LogFormat::Text, "warn");
             loopd::cli::token::run(cmd)
+        }
+        Command::Map(cmd) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd::cli::map::run(cmd)
+        }
+        Command::Backup(args) => {
+            init_logging(LogFormat::Text, "warn");
+            loopd::cli::map::backup(args)
         }
     }
 }

@@ -107,7 +107,82 @@ pub fn new_session(req: &NewSession) -> Result<()> {
             " (leave odometry_noise out for the server's default)",
         )?;
     }
+    if let Some(a) = &req.anchor {
+        if req.map.is_none() {
+            return Err(Error::invalid(
+                "map",
+                "is required with map_from_session: name the map the reference session is in",
+            ));
+        }
+        pose("map_from_session.pose", &a.map_from_session.pose)?;
+        finite_positive(
+            "map_from_session",
+            &[("scale", a.map_from_session.scale)],
+            "",
+        )?;
+    }
     intrinsics("intrinsics", &req.intrinsics)
+}
+
+/// Most labels a map may carry.
+pub const MAX_MAP_METADATA: usize = 64;
+
+/// A map's labels: at most [`MAX_MAP_METADATA`], keys 1 to 64 characters, values up to 1 024.
+pub fn map_metadata(field: &str, m: &crate::domain::MapMetadata) -> Result<()> {
+    if m.len() > MAX_MAP_METADATA {
+        return Err(Error::invalid(
+            field,
+            format!("has {} labels; at most {MAX_MAP_METADATA}", m.len()),
+        ));
+    }
+    for (k, v) in m {
+        if k.trim().is_empty() || k.chars().count() > 64 {
+            return Err(Error::invalid(
+                format!("{field}.{k}"),
+                "a label's key must be 1 to 64 characters, not only white space",
+            ));
+        }
+        if v.chars().count() > 1024 {
+            return Err(Error::invalid(
+                format!("{field}.{k}"),
+                "a label's value must be at most 1024 characters",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A new map: a name and valid labels.
+pub fn new_map(req: &crate::domain::NewMap) -> Result<()> {
+    if !is_name(&req.name) {
+        return Err(Error::invalid(
+            "name",
+            "must be 1 to 200 characters, not only white space",
+        ));
+    }
+    map_metadata("metadata", &req.metadata)
+}
+
+/// A map update: a valid new name and labels where given, and at least one of them.
+pub fn map_update(u: &crate::domain::MapUpdate) -> Result<()> {
+    if u.name.is_none() && u.metadata.is_none() {
+        return Err(Error::invalid(
+            "name",
+            "give a new `name`, new `metadata`, or both",
+        ));
+    }
+    if let Some(n) = &u.name
+        && !is_name(n)
+    {
+        return Err(Error::invalid(
+            "name",
+            "must be 1 to 200 characters, not only white space",
+        ));
+    }
+    match &u.metadata {
+        Some(m) => map_metadata("metadata", m),
+        None => Ok(()),
+    }
 }
 
 /// A name of people's choosing (session, map, token): 1 to 200 characters (Unicode scalar

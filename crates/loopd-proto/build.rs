@@ -12,6 +12,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "loopd/v1/common.proto",
         "loopd/v1/sessions.proto",
         "loopd/v1/keyframes.proto",
+        "loopd/v1/maps.proto",
         "loopd/v1/pipeline.proto",
         "loopd/v1/loop_closure.proto",
         "loopd/v1/admin.proto",

@@ -3,4 +3,5 @@
 
 pub mod graph;
 pub mod healthcheck;
+pub mod map;
 pub mod token;

@@ -275,7 +275,8 @@ fn record_json(t: &TokenRecord) -> serde_json::Value {
     })
 }
 
-fn open(at: &DataDir, create: bool) -> anyhow::Result<Store> {
+/// The store of a data directory (`create`: a new one may be made).
+pub(crate) fn open(at: &DataDir, create: bool) -> anyhow::Result<Store> {
     let config = Config::resolve(&Overrides {
         config: at.config.clone(),
         data_dir: at.data_dir.clone(),

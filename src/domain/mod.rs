@@ -30,6 +30,19 @@ pub struct NewSession {
     pub map: Option<String>,
     /// The client's odometry noise; `None`: the server's `odometry_sigma`.
     pub odometry_noise: Option<OdometryNoise>,
+    /// An initial alignment to the map (relocalisation); `None`: aligned by its first
+    /// inter-session loop.
+    pub anchor: Option<SessionAnchor>,
+}
+
+/// Where a new session starts in its map: `map_from_session` into the world frame of
+/// `reference_session_id`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionAnchor {
+    /// A session of the same map.
+    pub reference_session_id: String,
+    /// Maps the new session's world coordinates into the reference's.
+    pub map_from_session: Sim3Pose,
 }
 
 /// Standard deviations of a client's odometry between consecutive keyframes, which weight its
@@ -316,6 +329,13 @@ pub struct PlaceHit {
     pub same_place: bool,
     /// keyframe_from_query when verified.
     pub keyframe_from_query: Option<Sim3Pose>,
+    /// Relocalisation: the query camera's pose in the map frame, `map_from_camera` =
+    /// map_from_session ∘ world_from_keyframe (latest revision) ∘ keyframe_from_query, when
+    /// verified with a metric transform. Metric where the map is (depth-lifted sessions).
+    pub map_from_camera: Option<Sim3Pose>,
+    /// The session whose world frame `map_from_camera` is in: the reference session of the
+    /// hit's aligned component (the hit's own session when it is not aligned to any other).
+    pub map_frame_session_id: String,
     /// RANSAC inliers.
     pub inliers: u32,
     /// Why verification refused it.
@@ -366,11 +386,75 @@ pub struct MapSession {
     pub keyframes: u64,
 }
 
+/// Labels a map carries for people and tools (`site = "lab"`), at most
+/// [`crate::validate::MAX_MAP_METADATA`] entries.
+pub type MapMetadata = std::collections::BTreeMap<String, String>;
+
+/// What a map is and how much it holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapSummary {
+    /// Name (unique on the server).
+    pub name: String,
+    /// Creation time, seconds since the Unix epoch.
+    pub created_at: f64,
+    /// Labels given at creation or by an update.
+    pub metadata: MapMetadata,
+    /// Sessions in the map.
+    pub sessions: u64,
+    /// Keyframes of its sessions.
+    pub keyframes: u64,
+    /// Loops recorded for its sessions (every status).
+    pub loops: u64,
+    /// Bytes of its keyframes' images and depth, descriptors and local features as stored.
+    pub stored_bytes: u64,
+}
+
+/// A new map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewMap {
+    /// Its name.
+    pub name: String,
+    /// Its labels.
+    pub metadata: MapMetadata,
+}
+
+/// Changes to a map: a new name, new labels (replacing the old ones), or both.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MapUpdate {
+    /// Rename to this (sessions, and tokens limited to the map, follow).
+    pub name: Option<String>,
+    /// Replace the labels with these.
+    pub metadata: Option<MapMetadata>,
+}
+
+/// What deleting a map removed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MapDeleted {
+    /// Sessions deleted.
+    pub sessions: u64,
+    /// Keyframes deleted.
+    pub keyframes: u64,
+}
+
+/// A session moved to another map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionMoved {
+    /// The map it left.
+    pub from_map: String,
+    /// The map it is in now.
+    pub to_map: String,
+    /// Loops it had with the old map's sessions (and its own), deleted: its keyframes are queried
+    /// again against the new map.
+    pub loops_removed: u64,
+}
+
 /// A map with its sessions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MapInfo {
     /// Name.
     pub map: String,
+    /// Its labels, creation time and sizes.
+    pub summary: MapSummary,
     /// Sessions, oldest first.
     pub sessions: Vec<MapSession>,
     /// Accepted loops between different sessions.

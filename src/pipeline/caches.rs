@@ -76,6 +76,8 @@ pub(crate) struct Caches {
     pub selection: HashMap<String, SelectionState>,
     /// Accepted loops of each map (cleared when one is accepted).
     pub accepted: HashMap<String, Vec<AcceptedLoop>>,
+    /// The context's map generation these caches were filled in.
+    pub generation: u64,
 }
 
 impl Default for Caches {
@@ -89,6 +91,7 @@ impl Default for Caches {
             odometry: HashMap::new(),
             selection: HashMap::new(),
             accepted: HashMap::new(),
+            generation: 0,
         }
     }
 }

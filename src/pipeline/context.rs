@@ -42,6 +42,9 @@ pub(crate) struct Context {
     /// Images decoded at ingestion, until the worker describes them (each keyframe image is
     /// decoded once; after a restart the worker decodes the stored bytes).
     decoded: Mutex<HashMap<(String, u64), Arc<DynamicImage>>>,
+    /// Bumped whenever a session leaves a map (deleted, moved, its map renamed or deleted): the
+    /// workers drop their caches of sessions and maps when they see a new value.
+    generation: std::sync::atomic::AtomicU64,
 }
 
 impl Context {
@@ -66,6 +69,7 @@ impl Context {
             room: tokio::sync::Notify::new(),
             indices: Mutex::new(HashMap::new()),
             decoded: Mutex::new(HashMap::new()),
+            generation: std::sync::atomic::AtomicU64::new(0),
         }
     }
 
@@ -185,7 +189,19 @@ impl Context {
     /// the session's descriptors).
     pub fn forget_session(&self, session_id: &str) {
         lock(&self.backlog).remove(session_id);
-        lock(&self.indices).clear();
         lock(&self.decoded).retain(|(s, _), _| s != session_id);
+        self.maps_changed();
+    }
+
+    /// Sessions changed maps: every map index is rebuilt on next use and the workers' caches
+    /// are dropped.
+    pub fn maps_changed(&self) {
+        lock(&self.indices).clear();
+        self.generation.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// The value of the map generation ([`Self::maps_changed`]).
+    pub fn generation(&self) -> u64 {
+        self.generation.load(Ordering::SeqCst)
     }
 }

@@ -306,6 +306,18 @@ impl Pipeline {
         self.ctx.forget_session(session_id);
     }
 
+    /// Sessions changed maps (moved, or their map renamed): the map indices and the workers'
+    /// caches are rebuilt, `maps` are optimised again and `sessions` queried again.
+    pub fn maps_changed(&self, sessions: &[String], maps: &[String]) {
+        self.ctx.maps_changed();
+        for m in maps {
+            self.request_optimisation(m);
+        }
+        for s in sessions {
+            self.notify(s);
+        }
+    }
+
     /// Stops the threads after their current step (each step is one committed transaction).
     pub fn stop(&self) {
         self.ctx.request_stop();

@@ -24,6 +24,10 @@ pub(crate) fn run(ctx: &Context) {
                 ctx.observe("optimise", t.elapsed().as_secs_f64());
                 tracing::info!(map = %map, sessions = n, seconds = t.elapsed().as_secs_f64(), "pose graph optimised");
             }
+            // A session left the map meanwhile (moved or deleted): the change queued it again.
+            Err(e @ crate::error::Error::NotFound { .. }) => {
+                tracing::info!(map = %map, reason = %e, "optimisation dropped: the map changed")
+            }
             Err(e) => tracing::error!(map = %map, error = %e, "pose graph optimisation failed"),
         }
         ctx.maps.done(&map, false);
@@ -34,7 +38,7 @@ pub(crate) fn run(ctx: &Context) {
 fn optimise_map(ctx: &Context, map: &str) -> Result<usize> {
     let mut updated = 0;
     for graph in map_graphs(&ctx.store, &ctx.config.optimisation, map)? {
-        updated += optimise_graph(ctx, graph)?;
+        updated += optimise_graph(ctx, map, graph)?;
     }
     Ok(updated)
 }
@@ -84,7 +88,7 @@ pub(crate) fn map_graphs(
 }
 
 /// Solves one component's graph and commits the new revisions; returns the sessions updated.
-fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
+fn optimise_graph(ctx: &Context, map: &str, graph: MapGraph) -> Result<usize> {
     let cfg = &ctx.config.optimisation;
     let result = pose_graph::optimize_from(
         &graph.nodes,
@@ -98,6 +102,7 @@ fn optimise_graph(ctx: &Context, graph: MapGraph) -> Result<usize> {
     // kill lands inside an optimisation.
     super::fault_delay("LOOPD_FAULT_OPTIMISE_DELAY_MS");
     ctx.store.commit_optimisation(
+        Some(map),
         &revisions,
         &graph.summary(&result),
         graph.loop_ids.iter().copied().max().unwrap_or(0),

@@ -2,10 +2,11 @@
 //! optionally verified (the query image lifted with its sparse depth, keyframes with their
 //! neighbours).
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use loopd_features::FeatureSet;
-use loopd_geometry::SE3;
+use loopd_geometry::{SE3, Sim3};
 
 use super::caches::Caches;
 use super::context::Context;
@@ -24,7 +25,7 @@ use crate::loops::verify::{
 /// Runs a place query against its map.
 pub(crate) fn query_place(ctx: &Context, req: &PlaceQuery) -> Result<Vec<PlaceHit>> {
     let m = ctx.models()?;
-    if ctx.store.sessions(Some(&req.map))?.is_empty() {
+    if ctx.store.map_summary(&req.map)?.is_none() {
         return Err(Error::NotFound {
             kind: "map",
             id: req.map.clone(),
@@ -52,6 +53,8 @@ pub(crate) fn query_place(ctx: &Context, req: &PlaceQuery) -> Result<Vec<PlaceHi
             verified: false,
             same_place: false,
             keyframe_from_query: None,
+            map_from_camera: None,
+            map_frame_session_id: String::new(),
             inliers: 0,
             reason: String::new(),
         })
@@ -100,12 +103,22 @@ fn verify_hits(
         camera: &camera,
     };
     let mut caches = Caches::default();
+    let mut frames = MapFrames::new(ctx, &req.map)?;
     for (hit, h) in out.iter_mut().zip(hits) {
         let mj = lifted(ctx, &mut caches, &h.key.session_id, h.key.ordinal)?;
         let v = verify_lifted(query, mj.view(), &matcher, p)?;
         hit.verified = v.accepted;
         hit.inliers = v.inliers as u32;
         hit.keyframe_from_query = v.match_from_query.as_ref().map(convert::sim3_pose);
+        if let (true, Some(keyframe_from_query)) = (v.accepted, &v.match_from_query)
+            && let Some((frame, map_from_keyframe)) =
+                frames.map_from_keyframe(&h.key.session_id, h.key.keyframe_id)?
+        {
+            hit.map_from_camera = Some(convert::sim3_pose(
+                &map_from_keyframe.compose(keyframe_from_query),
+            ));
+            hit.map_frame_session_id = frame;
+        }
         let reason = match two_view_fallback(&v, f, &mj.features, &matcher, p)? {
             Some(c) => {
                 hit.same_place = c.accepted;
@@ -121,4 +134,66 @@ fn verify_hits(
         };
     }
     Ok(())
+}
+
+/// The map frame of each session of a map: its alignment and its latest trajectory, read once
+/// per query.
+struct MapFrames<'a> {
+    ctx: &'a Context,
+    /// map_from_session and the reference session of every aligned session.
+    aligned: HashMap<String, (String, Sim3)>,
+    /// Latest world_from_camera Sim(3) of each keyframe, per session read so far.
+    poses: HashMap<String, HashMap<u64, Sim3>>,
+}
+
+impl<'a> MapFrames<'a> {
+    fn new(ctx: &'a Context, map: &str) -> Result<Self> {
+        let aligned = ctx
+            .store
+            .alignments(map)?
+            .into_iter()
+            .map(|a| {
+                (
+                    a.session_id,
+                    (a.reference_session_id, convert::sim3(&a.map_from_session)),
+                )
+            })
+            .collect();
+        Ok(Self {
+            ctx,
+            aligned,
+            poses: HashMap::new(),
+        })
+    }
+
+    /// The frame's session and map_from_keyframe = map_from_session ∘ world_from_keyframe.
+    fn map_from_keyframe(&mut self, sid: &str, keyframe_id: u64) -> Result<Option<(String, Sim3)>> {
+        if !self.poses.contains_key(sid) {
+            let t = super::trajectory(&self.ctx.store, sid)?;
+            let poses = t
+                .poses
+                .iter()
+                .map(|p| {
+                    (
+                        p.keyframe_id,
+                        convert::sim3(&crate::domain::Sim3Pose {
+                            pose: p.world_from_camera,
+                            scale: p.scale,
+                        }),
+                    )
+                })
+                .collect();
+            self.poses.insert(sid.to_string(), poses);
+        }
+        let Some(world_from_keyframe) = self.poses[sid].get(&keyframe_id) else {
+            return Ok(None);
+        };
+        Ok(Some(match self.aligned.get(sid) {
+            Some((reference, map_from_session)) => (
+                reference.clone(),
+                map_from_session.compose(world_from_keyframe),
+            ),
+            None => (sid.to_string(), *world_from_keyframe),
+        }))
+    }
 }

@@ -92,7 +92,9 @@ pub(crate) fn query(
     };
     let row = query_row(sid, q.keyframe_id, model, &outcome);
     let json = serde_json::to_string(&state)?;
-    let loop_id = ctx.store.record_query(&row, &json, new_loop.as_ref())?;
+    let loop_id = ctx
+        .store
+        .record_query(&info.map, &row, &json, new_loop.as_ref())?;
     caches.selection.insert(sid.to_string(), state);
     ctx.metrics.keyframes_queried.inc();
     if let (Some(mut l), Some(id)) = (new_loop, loop_id) {

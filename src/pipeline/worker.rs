@@ -30,6 +30,12 @@ pub(crate) fn run(ctx: &Context) {
 /// One step: describe up to [`BATCH`] keyframes, then query up to [`BATCH`] that are ready.
 /// Returns whether more work is left.
 fn step(ctx: &Context, caches: &mut Caches, sid: &str) -> Result<bool> {
+    let generation = ctx.generation();
+    if caches.generation != generation {
+        // A session changed maps: what is cached of sessions, maps and selections may be stale.
+        *caches = Caches::default();
+        caches.generation = generation;
+    }
     let info = caches.session(ctx, sid)?;
     let model = ctx.model_id();
     let ids = ctx.store.undescribed(sid, &model, BATCH)?;

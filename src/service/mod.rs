@@ -8,6 +8,7 @@
 mod auth;
 mod hash;
 mod limits;
+mod maps;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -20,8 +21,7 @@ use crate::auth::{Access, Principal};
 use crate::config::PipelineConfig;
 use crate::domain::{
     Ack, ClientPoseUpdate, Event, ImageFormat, Intrinsics, KeyframeInfo, KeyframeInput, LoopRecord,
-    LoopStatus, MapInfo, MapSession, NewSession, PipelineStatus, PlaceHit, PlaceQuery, Pose,
-    Session, ThresholdReport, Trajectory,
+    NewSession, PipelineStatus, PlaceHit, PlaceQuery, Session, ThresholdReport, Trajectory,
 };
 use crate::error::{Error, Result};
 use crate::events::EventHub;
@@ -217,17 +217,7 @@ impl Service {
         validate::new_session(&req)?;
         let id = new_id();
         let map = req.map.clone().unwrap_or_else(|| id.clone());
-        // Refused the same way whether the map exists or not: nothing about other maps leaks.
-        who.check(&map, Access::Write).map_err(|_| {
-            Error::PermissionDenied(match &who {
-                Principal::Token(t) if !t.maps.is_empty() => format!(
-                    "this {} token may create sessions only in the maps {}; name one in `map`",
-                    t.role,
-                    t.maps.join(", ")
-                ),
-                _ => format!("a {} token may not create sessions", who.role()),
-            })
-        })?;
+        Self::check_create(who, &map, "sessions")?;
         let session = Session {
             map,
             id,
@@ -240,10 +230,26 @@ impl Service {
         };
         let store = self.store.clone();
         let s = session.clone();
-        blocking(move || store.create_session(&s)).await?;
+        let anchor = req.anchor;
+        blocking(move || store.create_session(&s, anchor.as_ref())).await?;
         self.cache_session(&session);
         tracing::info!(session = %session.id, name = %session.name, map = %session.map, "session created");
         Ok(session)
+    }
+
+    /// May `who` create `what` (sessions, maps) in map `map`? Refused the same way whether the
+    /// map exists or not: nothing about other maps leaks.
+    fn check_create(who: &Principal, map: &str, what: &str) -> Result<()> {
+        who.check(map, Access::Write).map_err(|_| {
+            Error::PermissionDenied(match &who {
+                Principal::Token(t) if !t.maps.is_empty() => format!(
+                    "this {} token may create {what} only in the maps {}; name one in `map`",
+                    t.role,
+                    t.maps.join(", ")
+                ),
+                _ => format!("a {} token may not create {what}", who.role()),
+            })
+        })
     }
 
     /// Remembers the session's map and intrinsics; returns them.
@@ -565,74 +571,6 @@ impl Service {
                 backend: p.backend().as_str().to_string(),
                 descriptor_model: p.model_id(),
                 descriptor_dim: p.models().and_then(|m| m.place.dense_dim()).unwrap_or(0) as u32,
-            })
-        })
-        .await
-    }
-
-    /// A map: its sessions and their alignment.
-    pub async fn map(&self, who: &Principal, map: &str) -> Result<MapInfo> {
-        Self::authorize(who, map, Access::Read, "map", map)?;
-        let store = self.store.clone();
-        let name = map.to_string();
-        blocking(move || {
-            let sessions = store.sessions(Some(&name))?;
-            if sessions.is_empty() {
-                return Err(Error::NotFound {
-                    kind: "map",
-                    id: name,
-                });
-            }
-            let aligns: HashMap<String, crate::domain::Alignment> = store
-                .alignments(&name)?
-                .into_iter()
-                .map(|a| (a.session_id.clone(), a))
-                .collect();
-            let (mut inter, mut places) = (0u64, 0u64);
-            let counted = [
-                LoopStatus::Accepted,
-                LoopStatus::DownWeighted,
-                LoopStatus::Place,
-            ];
-            for l in store.map_loops(&name, &counted)? {
-                if l.session_id != l.match_session_id {
-                    match l.status {
-                        LoopStatus::Place => places += 1,
-                        _ => inter += 1,
-                    }
-                }
-            }
-            let references: std::collections::HashSet<&str> = aligns
-                .values()
-                .map(|a| a.reference_session_id.as_str())
-                .collect();
-            let out = sessions
-                .iter()
-                .map(|s| {
-                    let a = aligns.get(&s.id);
-                    let is_ref = references.contains(s.id.as_str());
-                    MapSession {
-                        session_id: s.id.clone(),
-                        name: s.name.clone(),
-                        aligned: a.is_some() || is_ref,
-                        map_from_session: a.map(|a| a.map_from_session).or_else(|| {
-                            is_ref.then_some(crate::domain::Sim3Pose {
-                                pose: Pose::from_array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
-                                scale: 1.0,
-                            })
-                        }),
-                        reference_session_id: a
-                            .map(|a| a.reference_session_id.clone())
-                            .unwrap_or_else(|| s.id.clone()),
-                        keyframes: s.keyframe_count,
-                    }
-                })
-                .collect();
-            Ok(MapInfo {
-                map: name,
-                sessions: out,
-                inter_session_loops: inter,
-                inter_session_places: places,
             })
         })
         .await

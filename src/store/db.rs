@@ -1,5 +1,6 @@
-//! The connections: one writer behind a mutex, a small pool of read-only connections, each
-//! with WAL, `synchronous = FULL` and foreign keys on; the schema migrated on open.
+//! The connections: one writer behind a mutex (with `secure_delete`), a small pool of read-only
+//! connections, each with WAL, `synchronous = FULL` and foreign keys on; the schema migrated on
+//! open.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -58,15 +59,20 @@ impl Store {
         let flags = if read_only {
             OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX
         } else {
+            // URI names for ATTACH (`file:…?mode=ro`) of map archives.
             OpenFlags::SQLITE_OPEN_READ_WRITE
                 | OpenFlags::SQLITE_OPEN_CREATE
                 | OpenFlags::SQLITE_OPEN_NO_MUTEX
+                | OpenFlags::SQLITE_OPEN_URI
         };
         let conn = Connection::open_with_flags(path, flags)
             .map_err(|e| Error::Storage(format!("cannot open {}: {e}", path.display())))?;
         conn.busy_timeout(std::time::Duration::from_secs(30))?;
         if !read_only {
             conn.pragma_update(None, "journal_mode", "WAL")?;
+            // Deleted rows (a deleted map's images) are overwritten with zeros, not left in free
+            // pages.
+            conn.pragma_update(None, "secure_delete", "ON")?;
         }
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", "ON")?;

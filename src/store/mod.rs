@@ -5,8 +5,10 @@
 //! mutex (SQLite has a single writer anyway); reads use a small pool of their own connections so
 //! they never wait for a write.
 
+mod archive;
 mod codec;
 mod db;
+mod maps;
 mod optimisation;
 mod pipeline;
 mod rows;
@@ -17,12 +19,14 @@ use rusqlite::{OptionalExtension, params};
 
 use crate::domain::{
     ClientPoseUpdate, Depth, ImageFormat, KeyframeInfo, KeyframePose, LoopRecord, Session,
-    Trajectory,
+    SessionAnchor, Trajectory,
 };
 use crate::error::{Error, Result};
 
 pub use crate::domain::Alignment;
+pub use archive::{ARCHIVE_FORMAT, ARCHIVE_VERSION, ArchiveInfo};
 pub use db::{DATABASE_FILE, Store, unix_now};
+pub use maps::Renamed;
 pub use pipeline::{
     KeyframeFeatures, OdometryRow, PipelineCounts, QueryRow, QueuedKeyframe, SessionBacklog,
     StoredDescriptor,
@@ -52,8 +56,10 @@ fn is_foreign_key_violation(e: &rusqlite::Error) -> bool {
 }
 
 impl Store {
-    /// Stores a new session, creating its map if needed.
-    pub fn create_session(&self, s: &Session) -> Result<()> {
+    /// Stores a new session, creating its map if needed, with its initial alignment when
+    /// `anchor` is given (the reference must be a session of the same map; an anchor to a
+    /// session that is itself aligned is composed into that session's reference frame).
+    pub fn create_session(&self, s: &Session, anchor: Option<&SessionAnchor>) -> Result<()> {
         self.write(|c| {
             let tx = c.transaction()?;
             tx.execute("INSERT OR IGNORE INTO maps(name, created_at) VALUES (?1, ?2)", params![s.map, s.created_at])?;
@@ -70,6 +76,9 @@ impl Store {
                     s.odometry_noise.map(|n| n.log_scale)
                 ],
             )?;
+            if let Some(a) = anchor {
+                maps::anchor_session(&tx, s, a)?;
+            }
             tx.commit()?;
             Ok(())
         })
@@ -86,44 +95,31 @@ impl Store {
     }
 
     /// Deletes a session and everything stored for it; returns the number of keyframes deleted,
-    /// or `None` if there was no such session.
+    /// or `None` if there was no such session. A map created for the session alone (named after
+    /// it) goes with it once empty. The freed pages are zeroed ([`Self::checkpoint`]).
     pub fn delete_session(&self, id: &str) -> Result<Option<u64>> {
-        self.write(|c| {
+        let n = self.write(|c| {
             let tx = c.transaction()?;
-            let exists: Option<i64> = tx
-                .query_row("SELECT 1 FROM sessions WHERE id = ?1", [id], |r| r.get(0))
+            let map: Option<String> = tx
+                .query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| r.get(0))
                 .optional()?;
-            if exists.is_none() {
+            let Some(map) = map else {
                 return Ok(None);
+            };
+            let n = maps::delete_session_rows(&tx, id)?;
+            if map == id {
+                tx.execute(
+                    "DELETE FROM maps WHERE name = ?1 AND NOT EXISTS (SELECT 1 FROM sessions WHERE map = ?1)",
+                    [id],
+                )?;
             }
-            let n: u64 = tx.query_row(
-                "SELECT COUNT(*) FROM keyframes WHERE session_id = ?1",
-                [id],
-                |r| r.get(0),
-            )?;
-            // Sessions aligned to this one lose their alignment (their component is rebuilt).
-            tx.execute(
-                "DELETE FROM session_alignments WHERE session_id = ?1 OR reference_session_id = ?1",
-                [id],
-            )?;
-            for table in [
-                "optimised_poses",
-                "descriptors",
-                "local_features",
-                "place_queries",
-                "pipeline_state",
-                "client_poses",
-            ] {
-                tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
-            }
-            for table in ["trajectory_revisions", "loops", "keyframes"] {
-                tx.execute(&format!("DELETE FROM {table} WHERE session_id = ?1"), [id])?;
-            }
-            tx.execute("DELETE FROM loops WHERE match_session_id = ?1", [id])?;
-            tx.execute("DELETE FROM sessions WHERE id = ?1", [id])?;
             tx.commit()?;
             Ok(Some(n))
-        })
+        })?;
+        if n.is_some() {
+            self.checkpoint();
+        }
+        Ok(n)
     }
 
     /// Inserts a keyframe in one transaction, unless one with its id exists already, in which case
@@ -238,6 +234,7 @@ impl Store {
         poses: &[KeyframePose],
     ) -> Result<u64> {
         let revs = self.commit_optimisation(
+            None,
             &[(session_id.to_string(), poses.to_vec())],
             reason,
             0,

@@ -6,7 +6,19 @@ use rusqlite::params;
 use super::db::{Store, unix_now};
 use super::rows::pose_at;
 use crate::domain::{Alignment, KeyframePose, LoopRecord, LoopStatus, Sim3Pose};
-use crate::error::Result;
+use crate::error::{Error, Result};
+
+/// Whether session `id` is (still) in `map`.
+pub(super) fn in_map(c: &rusqlite::Connection, id: &str, map: &str) -> rusqlite::Result<bool> {
+    use rusqlite::OptionalExtension;
+    Ok(
+        c.query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| {
+            r.get::<_, String>(0)
+        })
+        .optional()?
+        .is_some_and(|m| m == map),
+    )
+}
 
 impl Store {
     /// Loops of every session of a map with the given status, oldest first.
@@ -68,8 +80,12 @@ impl Store {
 
     /// Stores new revisions of several sessions (a joint optimisation) atomically, with the
     /// loop statuses it decided and the alignments it set; returns the revision numbers.
+    /// With `map`, every session written must still be in it: a session moved to another map
+    /// while its old map was being optimised is refused as [`Error::NotFound`] (nothing is
+    /// written; the move queued both maps again).
     pub fn commit_optimisation(
         &self,
+        map: Option<&str>,
         revisions: &[(String, Vec<KeyframePose>)],
         reason: &str,
         through_loop_id: u64,
@@ -78,6 +94,17 @@ impl Store {
     ) -> Result<Vec<u64>> {
         self.write(|c| {
             let tx = c.transaction()?;
+            if let Some(map) = map {
+                let ids = revisions
+                    .iter()
+                    .map(|(s, _)| s.as_str())
+                    .chain(alignments.iter().flat_map(|a| [a.session_id.as_str(), a.reference_session_id.as_str()]));
+                for id in ids {
+                    if !in_map(&tx, id, map)? {
+                        return Err(Error::NotFound { kind: "session in map", id: format!("{id} in {map}") });
+                    }
+                }
+            }
             let now = unix_now();
             let mut out = Vec::new();
             for (session_id, poses) in revisions {

@@ -14,7 +14,7 @@ use rusqlite::{OptionalExtension, params};
 use super::db::{Store, unix_now};
 use super::rows::pose_at;
 use crate::domain::{Depth, ImageFormat, LoopRecord, Pose, Sim3Pose};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::loops::QueryDecision;
 
 /// One keyframe's odometry as stored.
@@ -362,14 +362,27 @@ impl Store {
 
     /// Records a place query with the selection state it left, and the loop it produced, in one
     /// transaction; returns the loop's id (the store assigns it: `new_loop.id` is ignored).
+    /// The query was made against `map`: if its session (or the loop's match) is no longer in
+    /// it (moved or deleted meanwhile), nothing is written and [`Error::NotFound`] says so.
     pub fn record_query(
         &self,
+        map: &str,
         q: &QueryRow,
         state_json: &str,
         new_loop: Option<&LoopRecord>,
     ) -> Result<Option<u64>> {
         self.write(|c| {
             let tx = c.transaction()?;
+            let ids = std::iter::once(q.session_id.as_str())
+                .chain(new_loop.map(|l| l.match_session_id.as_str()));
+            for id in ids {
+                if !super::optimisation::in_map(&tx, id, map)? {
+                    return Err(Error::NotFound {
+                        kind: "session in map",
+                        id: format!("{id} in {map}"),
+                    });
+                }
+            }
             let now = unix_now();
             tx.execute(
                 "INSERT OR REPLACE INTO place_queries(session_id, keyframe_id, model_id, match_session_id,

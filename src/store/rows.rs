@@ -337,3 +337,23 @@ pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
     })?;
     Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
 }
+
+/// The stored alignment of session `id`, if any.
+pub fn alignment(c: &Connection, id: &str) -> Result<Option<crate::domain::Alignment>> {
+    Ok(c.query_row(
+        "SELECT session_id, reference_session_id, tx, ty, tz, qx, qy, qz, qw, scale
+             FROM session_alignments WHERE session_id = ?1",
+        [id],
+        |r| {
+            Ok(crate::domain::Alignment {
+                session_id: r.get(0)?,
+                reference_session_id: r.get(1)?,
+                map_from_session: crate::domain::Sim3Pose {
+                    pose: pose_at(r, 2)?,
+                    scale: r.get(9)?,
+                },
+            })
+        },
+    )
+    .optional()?)
+}

@@ -188,6 +188,11 @@ const MIGRATIONS: &[&str] = &[
     ALTER TABLE client_poses ADD COLUMN scale REAL NOT NULL DEFAULT 1.0;
     ALTER TABLE client_poses ADD COLUMN pose_updated_at REAL;
     "#,
+    // 8: maps as objects of their own (issue 38): labels given at creation or by an update, as a
+    // JSON object of strings.
+    r#"
+    ALTER TABLE maps ADD COLUMN metadata TEXT NOT NULL DEFAULT '{}';
+    "#,
 ];
 
 /// Brings the database to the newest schema version.
@@ -252,6 +257,13 @@ mod tests {
             s.odometry_noise, None,
             "sessions from before version 4 declared none"
         );
+
+        let metadata: String = c
+            .query_row("SELECT metadata FROM maps WHERE name = 'm'", [], |r| {
+                r.get(0)
+            })
+            .unwrap();
+        assert_eq!(metadata, "{}", "maps from before version 8 carry no labels");
 
         c.pragma_update(None, "user_version", MIGRATIONS.len() as i64 + 1)
             .unwrap();

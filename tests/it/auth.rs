@@ -115,6 +115,9 @@ fn rpc_rule(name: &str) -> Option<Rule> {
         "StreamKeyframes" | "AddKeyframe" => Rule::Write,
         "QueryPlace" => Rule::Query,
         "CreateToken" | "ListTokens" | "RevokeToken" => Rule::Admin,
+        "ListMaps" => Rule::List,
+        "CreateMap" => Rule::Create,
+        "UpdateMap" | "DeleteMap" | "MergeMaps" | "MoveSession" => Rule::Delete,
         _ => return None,
     })
 }
@@ -134,6 +137,12 @@ fn route_rule(method: &str, path: &str) -> Option<Rule> {
         ("get", "/v1/tokens") | ("post", "/v1/tokens") | ("delete", "/v1/tokens/{id}") => {
             Rule::Admin
         }
+        ("get", "/v1/maps") => Rule::List,
+        ("post", "/v1/maps") => Rule::Create,
+        ("patch", "/v1/maps/{id}")
+        | ("delete", "/v1/maps/{id}")
+        | ("post", "/v1/maps/{id}/merge")
+        | ("post", "/v1/sessions/{id}/move") => Rule::Delete,
         ("get", p) if p.starts_with("/v1/sessions/{id}") || p == "/v1/maps/{id}" => Rule::Read,
         _ => return None,
     })
@@ -287,6 +296,7 @@ async fn create(c: &mut Admin, name: &str, map: &str) -> Result<pb::Session, ton
         intrinsics: Some(common::tum_intrinsics()),
         map: map.into(),
         odometry_noise: None,
+        ..Default::default()
     };
     let t = c.token.clone();
     c.api
@@ -341,6 +351,7 @@ async fn call_rpc(w: &World, name: &str, token: Option<&str>, session: &str, map
                 intrinsics: Some(common::tum_intrinsics()),
                 map: map.into(),
                 odometry_noise: None,
+                ..Default::default()
             };
             outcome(c.api.create_session(t!(req)).await)
         }
@@ -479,8 +490,81 @@ async fn call_rpc(w: &World, name: &str, token: Option<&str>, session: &str, map
                     .await,
             )
         }
+        "ListMaps" => outcome(c.api.list_maps(t!(pb::ListMapsRequest {})).await),
+        // Exists already: an allowed caller gets ALREADY_EXISTS (not a refusal).
+        "CreateMap" => outcome(
+            c.api
+                .create_map(t!(pb::CreateMapRequest {
+                    name: map.into(),
+                    ..Default::default()
+                }))
+                .await,
+        ),
+        "UpdateMap" => outcome(
+            c.api
+                .update_map(t!(pb::UpdateMapRequest {
+                    map: map.into(),
+                    replace_metadata: true,
+                    ..Default::default()
+                }))
+                .await,
+        ),
+        // An allowed call (handed a scratch session) deletes or merges a scratch map, not lab.
+        "DeleteMap" => {
+            let target = scratch_map(w, session, map).await;
+            outcome(
+                c.api
+                    .delete_map(t!(pb::DeleteMapRequest {
+                        map: target,
+                        vacuum: false,
+                    }))
+                    .await,
+            )
+        }
+        "MergeMaps" => {
+            let from = scratch_map(w, session, "yard").await;
+            outcome(
+                c.api
+                    .merge_maps(t!(pb::MergeMapsRequest {
+                        map: map.into(),
+                        from,
+                    }))
+                    .await,
+            )
+        }
+        "MoveSession" => outcome(
+            c.api
+                .move_session(t!(pb::MoveSessionRequest {
+                    session_id: sid,
+                    map: "moved".into(),
+                }))
+                .await,
+        ),
         other => panic!("no call written for rpc {other}"),
     }
+}
+
+/// For a destructive map call: a fresh empty map made by the admin when the call is expected to
+/// succeed (`session` is a scratch session, neither lab's nor the ghost), else `map`.
+async fn scratch_map(w: &World, session: &str, map: &str) -> String {
+    if session == w.lab || session == w.ghost {
+        return map.to_string();
+    }
+    let mut admin = client(&w.server, w.tokens[&Caller::Admin].as_deref()).await;
+    let name = format!("scratch-{session}");
+    let t = admin.token.clone();
+    admin
+        .api
+        .create_map(with_token(
+            pb::CreateMapRequest {
+                name: name.clone(),
+                ..Default::default()
+            },
+            t.as_deref(),
+        ))
+        .await
+        .unwrap();
+    name
 }
 
 /// A request for an unscoped viewer token.
@@ -581,9 +665,10 @@ async fn every_rpc_answers_each_caller_as_its_rule_says() {
         list(Caller::Viewer).await,
         BTreeSet::from(["lab".to_string()])
     );
+    // (MoveSession moved a scratch session into `moved`.)
     assert_eq!(
         list(Caller::Admin).await,
-        BTreeSet::from(["lab".to_string(), "yard".to_string()])
+        BTreeSet::from(["lab".to_string(), "moved".to_string(), "yard".to_string()])
     );
     assert!(!w.yard.is_empty());
     eprintln!("{checked} rpc × caller cells checked");
@@ -603,7 +688,18 @@ async fn call_route(
     let base = format!("http://{}", w.server.http_addr);
     let mut url_path = path.replace("{kf}", &w.kf.keyframe_id.to_string());
     let admin_token = w.tokens[&Caller::Admin].as_deref();
-    if path.starts_with("/v1/maps/") {
+    let destructive = matches!(
+        (method, path),
+        ("delete", "/v1/maps/{id}") | ("post", "/v1/maps/{id}/merge")
+    );
+    let scratch = if destructive {
+        scratch_map(w, session, if method == "delete" { map } else { "yard" }).await
+    } else {
+        String::new()
+    };
+    if (method, path) == ("delete", "/v1/maps/{id}") {
+        url_path = url_path.replace("{id}", &scratch);
+    } else if path.starts_with("/v1/maps/") {
         url_path = url_path.replace("{id}", map);
     } else if path.starts_with("/v1/tokens/") {
         // A throwaway token to revoke, made by the admin.
@@ -636,12 +732,17 @@ async fn call_route(
         })),
         ("post", "/v1/query") => Some(serde_json::json!({"map": map, "image_base64": image})),
         ("post", "/v1/tokens") => Some(serde_json::json!({"name": "made", "role": "viewer"})),
+        ("post", "/v1/maps") => Some(serde_json::json!({"name": map})),
+        ("patch", "/v1/maps/{id}") => Some(serde_json::json!({"metadata": {}})),
+        ("post", "/v1/maps/{id}/merge") => Some(serde_json::json!({"from": scratch})),
+        ("post", "/v1/sessions/{id}/move") => Some(serde_json::json!({"map": "moved"})),
         _ => None,
     };
     let mut req = match method {
         "get" => http.get(&url),
         "post" => http.post(&url),
         "delete" => http.delete(&url),
+        "patch" => http.patch(&url),
         m => panic!("no client for method {m}"),
     };
     if let Some(b) = &body {

@@ -429,6 +429,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             intrinsics: Some(k),
             map: String::new(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -443,6 +444,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             intrinsics: Some(k),
             map: String::new(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -458,6 +460,7 @@ async fn malformed_sessions_and_parameters_are_refused() {
             intrinsics: Some(tum_intrinsics()),
             map: String::new(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .unwrap_err();

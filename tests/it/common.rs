@@ -167,6 +167,7 @@ pub async fn create_session_with_noise(
             intrinsics: Some(tum_intrinsics()),
             map: String::new(),
             odometry_noise,
+            ..Default::default()
         })
         .await
         .map(|r| r.into_inner())
@@ -184,6 +185,7 @@ pub async fn create_session_in_map(
             intrinsics: Some(tum_intrinsics()),
             map: map.into(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .expect("create session")

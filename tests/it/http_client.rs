@@ -53,6 +53,10 @@ impl Client {
         self.request(Method::DELETE, url)
     }
 
+    pub fn patch(&self, url: impl AsRef<str>) -> RequestBuilder {
+        self.request(Method::PATCH, url)
+    }
+
     /// `GET url` as JSON (panics on a transport error or a body that is not JSON).
     pub async fn get_json<T: DeserializeOwned>(&self, url: impl AsRef<str>) -> T {
         self.get(url).send().await.unwrap().json().await.unwrap()

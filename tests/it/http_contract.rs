@@ -170,6 +170,95 @@ async fn every_json_response_matches_its_documented_schema() {
         "/v1/query",
     )
     .await;
+    // Maps: create (and again: the conflict's error body), list, update, move a session into
+    // it, delete.
+    let map = json!({"name": "contract-map", "metadata": {"site": "lab"}});
+    call(
+        http.post(format!("{base}/v1/maps")).json(&map),
+        &spec,
+        "post",
+        "/v1/maps",
+    )
+    .await;
+    call(
+        http.post(format!("{base}/v1/maps")).json(&map),
+        &spec,
+        "post",
+        "/v1/maps",
+    )
+    .await;
+    call(
+        http.get(format!("{base}/v1/maps")),
+        &spec,
+        "get",
+        "/v1/maps",
+    )
+    .await;
+    let second = call(
+        http.post(format!("{base}/v1/sessions")).json(&json!({
+            "name": "moved",
+            "intrinsics": {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "distortion": [],
+                           "width": 640, "height": 480}
+        })),
+        &spec,
+        "post",
+        "/v1/sessions",
+    )
+    .await;
+    let moved = second["id"].as_str().unwrap();
+    call(
+        http.post(format!("{base}/v1/sessions/{moved}/move"))
+            .json(&json!({"map": "contract-map"})),
+        &spec,
+        "post",
+        "/v1/sessions/{id}/move",
+    )
+    .await;
+    call(
+        http.patch(format!("{base}/v1/maps/contract-map"))
+            .json(&json!({"metadata": {}})),
+        &spec,
+        "patch",
+        "/v1/maps/{id}",
+    )
+    .await;
+    call(
+        http.get(format!("{base}/v1/maps/contract-map")),
+        &spec,
+        "get",
+        "/v1/maps/{id}",
+    )
+    .await;
+    let other = json!({"name": "contract-map-2"});
+    call(
+        http.post(format!("{base}/v1/maps")).json(&other),
+        &spec,
+        "post",
+        "/v1/maps",
+    )
+    .await;
+    call(
+        http.post(format!("{base}/v1/maps/contract-map/merge"))
+            .json(&json!({"from": "contract-map-2"})),
+        &spec,
+        "post",
+        "/v1/maps/{id}/merge",
+    )
+    .await;
+    call(
+        http.delete(format!("{base}/v1/maps/contract-map?vacuum=true")),
+        &spec,
+        "delete",
+        "/v1/maps/{id}",
+    )
+    .await;
+    call(
+        http.delete(format!("{base}/v1/maps/contract-map")),
+        &spec,
+        "delete",
+        "/v1/maps/{id}",
+    )
+    .await;
     let url = format!("{base}/v1/sessions/{id}");
     call(http.delete(url), &spec, "delete", "/v1/sessions/{id}").await;
     server.shutdown().await;

@@ -55,6 +55,7 @@ async fn a_robot_over_its_rate_is_slowed_down_and_loses_nothing() {
             intrinsics: Some(common::tum_intrinsics()),
             map: "lab".into(),
             odometry_noise: None,
+            ..Default::default()
         })
         .await
         .unwrap()

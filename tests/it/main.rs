@@ -12,6 +12,7 @@ mod http_api;
 mod http_client;
 mod http_contract;
 mod limits;
+mod maps;
 mod persistence;
 mod pipeline;
 

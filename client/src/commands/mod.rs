@@ -30,6 +30,7 @@ pub async fn create_session(
         }),
         map: map.unwrap_or_default(),
         odometry_noise,
+        ..Default::default()
     };
     let s = client
         .create_session(req)

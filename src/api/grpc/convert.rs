@@ -69,6 +69,22 @@ pub fn new_session(r: pb::CreateSessionRequest) -> Result<domain::NewSession> {
             rotation_rad: n.rotation_rad,
             log_scale: n.log_scale,
         }),
+        anchor: match (r.map_from_session, r.reference_session_id.is_empty()) {
+            (None, true) => None,
+            (Some(s), false) => Some(domain::SessionAnchor {
+                reference_session_id: r.reference_session_id,
+                map_from_session: domain::Sim3Pose {
+                    pose: pose(s.pose, "map_from_session.pose")?,
+                    scale: s.scale,
+                },
+            }),
+            _ => {
+                return Err(Error::invalid(
+                    "map_from_session",
+                    "and reference_session_id go together: give both, or neither",
+                ));
+            }
+        },
     })
 }
 
@@ -290,6 +306,20 @@ pub fn map_out(m: &domain::MapInfo) -> pb::Map {
             .collect(),
         inter_session_loops: m.inter_session_loops,
         inter_session_places: m.inter_session_places,
+        summary: Some(map_summary_out(&m.summary)),
+    }
+}
+
+/// Map summary to wire.
+pub fn map_summary_out(m: &domain::MapSummary) -> pb::MapSummary {
+    pb::MapSummary {
+        name: m.name.clone(),
+        created_at: m.created_at,
+        metadata: m.metadata.clone().into_iter().collect(),
+        sessions: m.sessions,
+        keyframes: m.keyframes,
+        loops: m.loops,
+        stored_bytes: m.stored_bytes,
     }
 }
 
@@ -342,6 +372,8 @@ pub fn place_hits_out(hits: &[domain::PlaceHit]) -> pb::QueryPlaceResponse {
                 verified: h.verified,
                 same_place: h.same_place,
                 keyframe_from_query: h.keyframe_from_query.as_ref().map(sim3_out),
+                map_from_camera: h.map_from_camera.as_ref().map(sim3_out),
+                map_frame_session_id: h.map_frame_session_id.clone(),
                 inliers: h.inliers,
                 reason: h.reason.clone(),
             })

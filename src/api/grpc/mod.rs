@@ -276,6 +276,114 @@ impl LoopClosure for GrpcApi {
         self.timed("GetMap", t, r)
     }
 
+    async fn list_maps(
+        &self,
+        req: Request<pb::ListMapsRequest>,
+    ) -> Result<Response<pb::ListMapsResponse>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let r = self
+            .service
+            .list_maps(&who)
+            .await
+            .map(|v| pb::ListMapsResponse {
+                maps: v.iter().map(convert::map_summary_out).collect(),
+            });
+        self.timed("ListMaps", t, r)
+    }
+
+    async fn create_map(
+        &self,
+        req: Request<pb::CreateMapRequest>,
+    ) -> Result<Response<pb::MapSummary>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let q = req.into_inner();
+        let r = self
+            .service
+            .create_map(
+                &who,
+                crate::domain::NewMap {
+                    name: q.name,
+                    metadata: q.metadata.into_iter().collect(),
+                },
+            )
+            .await
+            .map(|m| convert::map_summary_out(&m));
+        self.timed("CreateMap", t, r)
+    }
+
+    async fn update_map(
+        &self,
+        req: Request<pb::UpdateMapRequest>,
+    ) -> Result<Response<pb::MapSummary>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let q = req.into_inner();
+        let update = crate::domain::MapUpdate {
+            name: q.name,
+            metadata: q.replace_metadata.then(|| q.metadata.into_iter().collect()),
+        };
+        let r = self
+            .service
+            .update_map(&who, &q.map, update)
+            .await
+            .map(|m| convert::map_summary_out(&m));
+        self.timed("UpdateMap", t, r)
+    }
+
+    async fn delete_map(
+        &self,
+        req: Request<pb::DeleteMapRequest>,
+    ) -> Result<Response<pb::DeleteMapResponse>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let q = req.into_inner();
+        let r = self
+            .service
+            .delete_map(&who, &q.map, q.vacuum)
+            .await
+            .map(|d| pb::DeleteMapResponse {
+                deleted_sessions: d.sessions,
+                deleted_keyframes: d.keyframes,
+            });
+        self.timed("DeleteMap", t, r)
+    }
+
+    async fn merge_maps(
+        &self,
+        req: Request<pb::MergeMapsRequest>,
+    ) -> Result<Response<pb::MapSummary>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let q = req.into_inner();
+        let r = self
+            .service
+            .merge_maps(&who, &q.map, &q.from)
+            .await
+            .map(|m| convert::map_summary_out(&m));
+        self.timed("MergeMaps", t, r)
+    }
+
+    async fn move_session(
+        &self,
+        req: Request<pb::MoveSessionRequest>,
+    ) -> Result<Response<pb::MoveSessionResponse>, Status> {
+        let t = Instant::now();
+        let who = self.caller(&req).await?;
+        let q = req.into_inner();
+        let r = self
+            .service
+            .move_session(&who, &q.session_id, &q.map)
+            .await
+            .map(|m| pb::MoveSessionResponse {
+                from_map: m.from_map,
+                to_map: m.to_map,
+                loops_removed: m.loops_removed,
+            });
+        self.timed("MoveSession", t, r)
+    }
+
     async fn query_place(
         &self,
         req: Request<pb::QueryPlaceRequest>,

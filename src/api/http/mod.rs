@@ -22,7 +22,7 @@ use serde::Deserialize;
 use base64::Engine;
 
 use crate::auth::{NewToken, Principal};
-use crate::domain::{Depth, KeyframeInput, NewSession, PlaceQuery};
+use crate::domain::{Depth, KeyframeInput, MapUpdate, NewMap, NewSession, PlaceQuery};
 use crate::error::Error;
 use crate::service::Service;
 pub use status::{ApiError, status_code};
@@ -48,7 +48,13 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/sessions/{id}/loops"),
     ("get", "/v1/sessions/{id}/threshold"),
     ("get", "/v1/sessions/{id}/pipeline"),
+    ("post", "/v1/sessions/{id}/move"),
+    ("get", "/v1/maps"),
+    ("post", "/v1/maps"),
     ("get", "/v1/maps/{id}"),
+    ("patch", "/v1/maps/{id}"),
+    ("delete", "/v1/maps/{id}"),
+    ("post", "/v1/maps/{id}/merge"),
     ("post", "/v1/query"),
     ("get", "/v1/tokens"),
     ("post", "/v1/tokens"),
@@ -136,7 +142,13 @@ pub fn router(service: Arc<Service>, options: HttpOptions) -> Router {
         .route("/v1/sessions/{id}/loops", get(loops))
         .route("/v1/sessions/{id}/threshold", get(threshold))
         .route("/v1/sessions/{id}/pipeline", get(pipeline_status))
-        .route("/v1/maps/{id}", get(map))
+        .route("/v1/sessions/{id}/move", axum::routing::post(move_session))
+        .route("/v1/maps", get(list_maps).post(create_map))
+        .route("/v1/maps/{id}/merge", axum::routing::post(merge_maps))
+        .route(
+            "/v1/maps/{id}",
+            get(map).patch(update_map).delete(delete_map),
+        )
         .route("/v1/query", axum::routing::post(query_place))
         .route("/v1/tokens", get(list_tokens).post(create_token))
         .route("/v1/tokens/{id}", axum::routing::delete(revoke_token))
@@ -248,6 +260,23 @@ async fn create_session(
                 intrinsics: b.intrinsics.into(),
                 map: b.map,
                 odometry_noise: b.odometry_noise.map(Into::into),
+                anchor: match (b.map_from_session, b.reference_session_id) {
+                    (None, None) => None,
+                    (Some(s), Some(r)) => Some(crate::domain::SessionAnchor {
+                        reference_session_id: r,
+                        map_from_session: crate::domain::Sim3Pose {
+                            pose: s.pose.into(),
+                            scale: s.scale,
+                        },
+                    }),
+                    _ => {
+                        return Err(Error::invalid(
+                            "map_from_session",
+                            "and reference_session_id go together: give both, or neither",
+                        )
+                        .into());
+                    }
+                },
             },
         )
         .await?;
@@ -456,6 +485,100 @@ async fn map(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     Ok(Json(types::Map::from(&s.map(&who, &id).await?)).into_response())
+}
+
+async fn list_maps(State(s): State<AppState>, Caller(who): Caller) -> ApiResult<Response> {
+    let maps = s.list_maps(&who).await?;
+    Ok(Json(types::MapList {
+        maps: maps.iter().map(Into::into).collect(),
+    })
+    .into_response())
+}
+
+async fn create_map(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    body: Result<Json<types::CreateMap>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let m = s
+        .create_map(
+            &who,
+            NewMap {
+                name: b.name,
+                metadata: b.metadata,
+            },
+        )
+        .await?;
+    Ok((StatusCode::CREATED, Json(types::MapSummary::from(&m))).into_response())
+}
+
+async fn update_map(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+    body: Result<Json<types::UpdateMap>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let m = s
+        .update_map(
+            &who,
+            &id,
+            MapUpdate {
+                name: b.name,
+                metadata: b.metadata,
+            },
+        )
+        .await?;
+    Ok(Json(types::MapSummary::from(&m)).into_response())
+}
+
+#[derive(Deserialize)]
+struct DeleteMapQuery {
+    #[serde(default)]
+    vacuum: bool,
+}
+
+async fn delete_map(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+    q: Result<Query<DeleteMapQuery>, QueryRejection>,
+) -> ApiResult<Response> {
+    let Query(q) = q.map_err(query_error)?;
+    let d = s.delete_map(&who, &id, q.vacuum).await?;
+    Ok(Json(types::MapDeleted {
+        deleted_sessions: d.sessions,
+        deleted_keyframes: d.keyframes,
+    })
+    .into_response())
+}
+
+async fn merge_maps(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+    body: Result<Json<types::MergeMaps>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let m = s.merge_maps(&who, &id, &b.from).await?;
+    Ok(Json(types::MapSummary::from(&m)).into_response())
+}
+
+async fn move_session(
+    State(s): State<AppState>,
+    Caller(who): Caller,
+    Path(id): Path<String>,
+    body: Result<Json<types::MoveSession>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<Response> {
+    let Json(b) = body.map_err(json_error)?;
+    let m = s.move_session(&who, &id, &b.map).await?;
+    Ok(Json(types::SessionMoved {
+        from_map: m.from_map,
+        to_map: m.to_map,
+        loops_removed: m.loops_removed,
+    })
+    .into_response())
 }
 
 async fn query_place(

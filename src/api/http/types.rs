@@ -32,7 +32,7 @@ impl From<Pose> for domain::Pose {
 }
 
 /// `Sim3`: a pose and a scale.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Sim3 {
     pub pose: Pose,
     pub scale: f64,
@@ -370,10 +370,91 @@ pub struct MapSession {
     pub keyframes: u64,
 }
 
+/// `MapSummary`.
+#[derive(Debug, Serialize)]
+pub struct MapSummary {
+    pub name: String,
+    pub created_at: f64,
+    pub metadata: domain::MapMetadata,
+    pub sessions: u64,
+    pub keyframes: u64,
+    pub loops: u64,
+    pub stored_bytes: u64,
+}
+
+impl From<&domain::MapSummary> for MapSummary {
+    fn from(m: &domain::MapSummary) -> Self {
+        Self {
+            name: m.name.clone(),
+            created_at: m.created_at,
+            metadata: m.metadata.clone(),
+            sessions: m.sessions,
+            keyframes: m.keyframes,
+            loops: m.loops,
+            stored_bytes: m.stored_bytes,
+        }
+    }
+}
+
+/// `GET /v1/maps`.
+#[derive(Debug, Serialize)]
+pub struct MapList {
+    pub maps: Vec<MapSummary>,
+}
+
+/// `POST /v1/maps`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreateMap {
+    pub name: String,
+    #[serde(default)]
+    pub metadata: domain::MapMetadata,
+}
+
+/// `PATCH /v1/maps/{id}`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UpdateMap {
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub metadata: Option<domain::MapMetadata>,
+}
+
+/// `DELETE /v1/maps/{id}`.
+#[derive(Debug, Serialize)]
+pub struct MapDeleted {
+    pub deleted_sessions: u64,
+    pub deleted_keyframes: u64,
+}
+
+/// `POST /v1/maps/{id}/merge`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MergeMaps {
+    pub from: String,
+}
+
+/// `POST /v1/sessions/{id}/move`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MoveSession {
+    pub map: String,
+}
+
+/// The answer of `POST /v1/sessions/{id}/move`.
+#[derive(Debug, Serialize)]
+pub struct SessionMoved {
+    pub from_map: String,
+    pub to_map: String,
+    pub loops_removed: u64,
+}
+
 /// `Map`.
 #[derive(Debug, Serialize)]
 pub struct Map {
     pub map: String,
+    pub summary: MapSummary,
     pub sessions: Vec<MapSession>,
     pub inter_session_loops: u64,
     pub inter_session_places: u64,
@@ -383,6 +464,7 @@ impl From<&domain::MapInfo> for Map {
     fn from(m: &domain::MapInfo) -> Self {
         Self {
             map: m.map.clone(),
+            summary: (&m.summary).into(),
             sessions: m
                 .sessions
                 .iter()
@@ -410,6 +492,8 @@ pub struct PlaceHit {
     pub verified: bool,
     pub same_place: bool,
     pub keyframe_from_query: Option<Sim3>,
+    pub map_from_camera: Option<Sim3>,
+    pub map_frame_session_id: String,
     pub inliers: u32,
     pub reason: String,
 }
@@ -423,6 +507,8 @@ impl From<&domain::PlaceHit> for PlaceHit {
             verified: h.verified,
             same_place: h.same_place,
             keyframe_from_query: h.keyframe_from_query.as_ref().map(Into::into),
+            map_from_camera: h.map_from_camera.as_ref().map(Into::into),
+            map_frame_session_id: h.map_frame_session_id.clone(),
             inliers: h.inliers,
             reason: h.reason.clone(),
         }
@@ -444,6 +530,10 @@ pub struct CreateSession {
     pub map: Option<String>,
     #[serde(default)]
     pub odometry_noise: Option<OdometryNoise>,
+    #[serde(default)]
+    pub map_from_session: Option<Sim3>,
+    #[serde(default)]
+    pub reference_session_id: Option<String>,
 }
 
 /// One sparse depth sample of a request.

@@ -159,7 +159,7 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
         .hits;
     let verified: Vec<&pb::PlaceHit> = hits.iter().filter(|h| h.verified).collect();
     assert!(!verified.is_empty(), "no hit verified: {hits:#?}");
-    for h in verified {
+    for h in verified.iter().copied() {
         let got = iso(h
             .keyframe_from_query
             .as_ref()
@@ -178,6 +178,137 @@ async fn an_inter_session_loop_aligns_two_sessions_and_a_place_query_verifies() 
             "query -> keyframe {} is {dt:.3} m / {dr:.2} deg from the ground truth",
             h.keyframe_id
         );
+        // Relocalisation in the map frame (a's world, the ground truth's): map_from_camera is
+        // the query's ground-truth pose, whichever session's keyframe verified it.
+        let m = h
+            .map_from_camera
+            .as_ref()
+            .expect("a verified hit's map_from_camera");
+        assert_eq!(
+            h.map_frame_session_id, a,
+            "the map frame is the reference session's"
+        );
+        let (dt, dr) = iso_error(&iso(m.pose.as_ref().unwrap()), &iso(&q.pose));
+        eprintln!(
+            "relocalised via {} keyframe {}: {dt:.4} m, {dr:.2} deg, scale {:.4} from the ground truth",
+            if h.session_id == a { "a" } else { "b" },
+            h.keyframe_id,
+            m.scale
+        );
+        assert!(
+            dt < 0.10 && dr < 5.0 && (m.scale - 1.0).abs() < 0.1,
+            "map_from_camera via keyframe {} is {dt:.3} m / {dr:.2} deg / scale {:.3} from the ground truth",
+            h.keyframe_id,
+            m.scale
+        );
     }
+
+    // A robot restarting at frame 125 joins the map anchored at that pose: session c's world is
+    // the camera frame of frame 125 (its odometry starts at the identity there), its alignment
+    // the relocalised map_from_camera. Its later keyframes land where the ground truth puts them
+    // in the map frame, and its inter-session loops are true.
+    let anchor = verified[0];
+    let c = client
+        .create_session(pb::CreateSessionRequest {
+            name: "c".into(),
+            intrinsics: Some(tum_intrinsics()),
+            map: "desk".into(),
+            map_from_session: anchor.map_from_camera,
+            reference_session_id: anchor.map_frame_session_id.clone(),
+            ..Default::default()
+        })
+        .await
+        .expect("an anchored session")
+        .into_inner()
+        .id;
+    let world_c = iso(&q.pose).inverse();
+    let kc: Vec<pb::Keyframe> = (126..=150)
+        .step_by(2)
+        .map(|i| with_depth(&c, &frames[i], &world_c))
+        .collect();
+    let nc = kc.len() as u64;
+    stream(&mut client, kc).await;
+    wait_for(&mut client, &c, 1800, "session c's queries", |s| {
+        s.idle && s.queried + 1 >= nc
+    })
+    .await;
+    let map = client
+        .get_map(pb::GetMapRequest { map: "desk".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    let sc = map.sessions.iter().find(|s| s.session_id == c).unwrap();
+    assert!(sc.aligned && sc.reference_session_id == a, "{sc:?}");
+    let al = sc.map_from_session.as_ref().unwrap();
+    let (at, ar) = iso_error(&iso(al.pose.as_ref().unwrap()), &world_c.inverse());
+    let tc = client
+        .get_trajectory(pb::GetTrajectoryRequest {
+            session_id: c.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let a_c = iso(al.pose.as_ref().unwrap());
+    let sq: Vec<f64> = tc
+        .poses
+        .iter()
+        .map(|p| {
+            let w = p.world_from_camera.as_ref().unwrap();
+            let m = a_c.rotation * (al.scale * nalgebra::Vector3::new(w.tx, w.ty, w.tz))
+                + a_c.translation.vector;
+            let g = &frames[p.keyframe_id as usize].pose;
+            (m - nalgebra::Vector3::new(g.tx, g.ty, g.tz)).norm_squared()
+        })
+        .collect();
+    let rms = (sq.iter().sum::<f64>() / sq.len() as f64).sqrt();
+    let c_inter: Vec<pb::Loop> = list_loops(&mut client, &c)
+        .await
+        .into_iter()
+        .filter(|l| l.session_id == c && l.match_session_id != c && l.status != "rejected")
+        .collect();
+    eprintln!(
+        "anchored session c: alignment {at:.4} m / {ar:.2} deg from the ground truth, keyframes \
+         {rms:.4} m RMS from the ground truth in the map frame, {} inter-session loops",
+        c_inter.len()
+    );
+    assert!(
+        !c_inter.is_empty(),
+        "the anchored session closes no loop with the map"
+    );
+    assert!(
+        rms < 0.05,
+        "the anchored session is {rms:.3} m RMS from the ground truth"
+    );
+    for l in &c_inter {
+        let m = l.match_from_query.as_ref().unwrap();
+        let (dt, dr) = iso_error(
+            &iso(m.pose.as_ref().unwrap()),
+            &(gt_pose(l.match_keyframe_id).inverse() * gt_pose(l.query_keyframe_id)),
+        );
+        assert!(
+            dt < 0.10 && dr < 5.0,
+            "c's loop {l:?} is {dt:.3} m / {dr:.2} deg off"
+        );
+    }
+
+    // The map survives export and import into another server: same loops, trajectories,
+    // alignment and place-query answers; deleting it there leaves no index entry.
+    let query = pb::QueryPlaceRequest {
+        map: "desk".into(),
+        image: q.jpeg.clone(),
+        intrinsics: Some(tum_intrinsics()),
+        top_k: 3,
+        verify: false,
+        ..Default::default()
+    };
+    super::map_archive::export_import_keeps_the_map(
+        &server,
+        &mut client,
+        &cfg,
+        "desk",
+        query,
+        &g.inverse(),
+    )
+    .await;
     server.shutdown().await;
 }

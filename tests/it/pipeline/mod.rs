@@ -13,6 +13,7 @@
 mod aliasing;
 mod client_run;
 mod inter_session;
+mod map_archive;
 mod optimisation_crash;
 mod readiness;
 mod support;

@@ -93,6 +93,7 @@ two_view_min_inliers = 40
                 intrinsics: Some(intrinsics.clone()),
                 map: "gardens".into(),
                 odometry_noise: None,
+                ..Default::default()
             })
             .await
             .expect("create session")
