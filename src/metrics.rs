@@ -85,6 +85,17 @@ pub struct Metrics {
     pub backlog: Family<StageLabel, Gauge>,
     /// Keyframes waiting for a pipeline stage, by session (set when `/metrics` is read).
     pub session_backlog: Family<SessionStageLabel, Gauge>,
+    /// Rows deleted by retention policies, by kind.
+    pub retention_pruned: Family<KindLabel, Counter>,
+    /// The database file and its free pages, bytes (set when `/metrics` is read).
+    pub store_bytes: Family<KindLabel, Gauge>,
+}
+
+/// A `kind` label (`revisions`, `poses`; `file`, `free`).
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct KindLabel {
+    /// What is counted.
+    pub kind: String,
 }
 
 /// Registers `metric` under `name` and returns the handle kept to update it.
@@ -208,6 +219,26 @@ impl Metrics {
             "Keyframes of a session stored but not yet through a pipeline stage (describe, query)",
             Family::<SessionStageLabel, Gauge>::default(),
         );
+        let retention_pruned = register(
+            &mut r,
+            "retention_pruned",
+            "Rows deleted by retention policies: trajectory revisions and their poses",
+            Family::<KindLabel, Counter>::default(),
+        );
+        let store_bytes = register(
+            &mut r,
+            "store_bytes",
+            "The database file (kind=file) and its free pages, reusable space left by deletions \
+             and retention (kind=free), bytes",
+            Family::<KindLabel, Gauge>::default(),
+        );
+        for kind in ["revisions", "poses"] {
+            retention_pruned
+                .get_or_create(&KindLabel {
+                    kind: kind.to_string(),
+                })
+                .inc_by(0);
+        }
         // Series of closed label sets start at zero, so that a dashboard's rate() sees the first
         // event and "none yet" reads 0 instead of no data.
         for status in crate::domain::LoopStatus::ALL {
@@ -250,6 +281,28 @@ impl Metrics {
             limited,
             backlog,
             session_backlog,
+            retention_pruned,
+            store_bytes,
+        }
+    }
+
+    /// Counts `n` rows of `kind` deleted by a retention policy.
+    pub fn pruned(&self, kind: &str, n: u64) {
+        self.retention_pruned
+            .get_or_create(&KindLabel {
+                kind: kind.to_string(),
+            })
+            .inc_by(n);
+    }
+
+    /// Sets the store size gauges: the file and its free pages, bytes.
+    pub fn set_store_bytes(&self, file: u64, free: u64) {
+        for (kind, v) in [("file", file), ("free", free)] {
+            self.store_bytes
+                .get_or_create(&KindLabel {
+                    kind: kind.to_string(),
+                })
+                .set(v as i64);
         }
     }
 

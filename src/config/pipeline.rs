@@ -192,6 +192,9 @@ pub struct OptimisationConfig {
     pub odometry_gate_chi2: f64,
     /// LM iterations.
     pub max_iterations: usize,
+    /// Retention: trajectory revisions kept per session, newest first (0: every revision).
+    /// Older ones are deleted after each optimisation; the latest is always kept.
+    pub keep_revisions: u64,
 }
 
 /// `pipeline.backend`: which place-recognition backend describes keyframes.

@@ -87,6 +87,22 @@ pub struct Session {
     pub odometry_noise: Option<OdometryNoise>,
 }
 
+impl Session {
+    /// A session as created: no keyframes, revision 0.
+    pub fn new(id: &str, name: &str, map: &str, intrinsics: Intrinsics, created_at: f64) -> Self {
+        Session {
+            id: id.to_string(),
+            name: name.to_string(),
+            map: map.to_string(),
+            intrinsics,
+            created_at,
+            keyframe_count: 0,
+            trajectory_revision: 0,
+            odometry_noise: None,
+        }
+    }
+}
+
 /// One sparse depth sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DepthPoint {

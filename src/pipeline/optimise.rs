@@ -110,6 +110,12 @@ fn optimise_graph(ctx: &Context, map: &str, graph: MapGraph) -> Result<usize> {
         &graph.new_alignments,
     )?;
     ctx.metrics.optimisations.inc();
+    if cfg.keep_revisions > 0 {
+        let ids: Vec<String> = revisions.iter().map(|(s, _)| s.clone()).collect();
+        let (r, p) = ctx.store.prune_revisions(&ids, cfg.keep_revisions)?;
+        ctx.metrics.pruned("revisions", r);
+        ctx.metrics.pruned("poses", p);
+    }
     for (sid, _) in &revisions {
         let t = trajectory(&ctx.store, sid)?;
         ctx.events.publish(sid, Event::TrajectoryUpdated(t));

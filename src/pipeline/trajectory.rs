@@ -96,3 +96,88 @@ pub(crate) fn session_graph_inputs(
     };
     Ok((kfs, rel, revision, latest))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::{Depth, ImageFormat, Intrinsics, Pose, Session};
+    use crate::store::StoredKeyframe;
+
+    fn pose(x: f64) -> Pose {
+        Pose::from_array([x, 0.1 * x, 0.0, 0.0, 0.0, 0.0, 1.0])
+    }
+
+    /// Retention keeps what the pose graph reads: with revisions 1–6 and keyframes sent with
+    /// applied revisions 0, 0, 0, 2, 2, 3, pruning to the newest 2 deletes revision 1 and every
+    /// pose of revision 2 but keyframe 2's (the odometry edge 2 → 3 reads it); the graph's inputs
+    /// (relatives, latest revision and poses) and the trajectory are the same before and after.
+    #[test]
+    fn pruning_revisions_keeps_the_graph_inputs() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        let intrinsics = Intrinsics::pinhole(500.0, 500.0, 320.0, 240.0, 640, 480);
+        let s = Session::new("s", "s", "m", intrinsics, 0.0);
+        store.create_session(&s, None).unwrap();
+        let applied = [0, 0, 0, 2, 2, 3];
+        for (k, a) in applied.iter().enumerate() {
+            store
+                .insert_keyframe(&StoredKeyframe {
+                    session_id: "s".into(),
+                    keyframe_id: k as u64,
+                    timestamp: k as f64,
+                    world_from_camera: pose(k as f64),
+                    image_format: ImageFormat::Jpeg,
+                    image: vec![k as u8; 8],
+                    depth: Depth::None,
+                    applied_revision: *a,
+                    content_hash: vec![k as u8],
+                    received_at: 0.0,
+                })
+                .unwrap();
+        }
+        for r in 1..=6 {
+            let poses: Vec<KeyframePose> = (0..6)
+                .map(|k| KeyframePose {
+                    keyframe_id: k,
+                    timestamp: k as f64,
+                    world_from_camera: pose(k as f64 + 0.01 * r as f64),
+                    scale: 1.0 + 0.001 * r as f64,
+                })
+                .collect();
+            assert_eq!(store.add_revision("s", "test", &poses).unwrap(), r);
+        }
+        let before = session_graph_inputs(&store, "s").unwrap();
+        let trajectory_before = trajectory(&store, "s").unwrap();
+        let (revisions, poses) = store.prune_revisions(&["s".to_string()], 2).unwrap();
+        assert_eq!(
+            (revisions, poses),
+            (1, 6 + 5),
+            "revision 1, and revision 2 but one pose"
+        );
+        assert!(store.revision_poses("s", 1).unwrap().is_empty());
+        let kept: Vec<u64> = store.revision_poses("s", 2).unwrap().into_keys().collect();
+        assert_eq!(kept, [2]);
+        assert_eq!(
+            store.revision_poses("s", 3).unwrap().len(),
+            6,
+            "at and above the newest applied"
+        );
+        let after = session_graph_inputs(&store, "s").unwrap();
+        assert_eq!(
+            format!("{:?}", after.1),
+            format!("{:?}", before.1),
+            "odometry relatives"
+        );
+        assert_eq!(after.2, before.2);
+        assert_eq!(
+            format!("{:?}", after.3.get(&5)),
+            format!("{:?}", before.3.get(&5))
+        );
+        assert_eq!(trajectory(&store, "s").unwrap(), trajectory_before);
+        // Pruning again changes nothing.
+        assert_eq!(
+            store.prune_revisions(&["s".to_string()], 2).unwrap(),
+            (0, 0)
+        );
+    }
+}

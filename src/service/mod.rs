@@ -154,6 +154,9 @@ impl Service {
     /// The metrics exposition, with the backlog gauges read from the store first (when loop
     /// closure is on: without a backend nothing is ever described).
     pub async fn render_metrics(&self) -> Result<String> {
+        let store = self.store.clone();
+        let (file, free) = blocking(move || store.file_bytes()).await?;
+        self.metrics.set_store_bytes(file, free);
         if self.pipeline.models().is_some() {
             let store = self.store.clone();
             let model = self.pipeline.model_id();

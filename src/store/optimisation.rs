@@ -169,4 +169,87 @@ impl Store {
             Ok(rows)
         })
     }
+
+    /// Retention: deletes the poses of trajectory revisions of `sessions` older than their
+    /// newest `keep`, in one transaction, and the revisions left without poses; returns the
+    /// revisions and poses deleted. The latest revision always stays, and so does what the
+    /// odometry edges read from older ones ([`crate::loops::graph::odometry_relatives`]): where
+    /// keyframe `b` was sent with `applied_revision = r` and the keyframe before it, `a`, with
+    /// another, `a`'s pose in `r`. A client that applies corrections only moves to newer
+    /// revisions, so nothing at or above the newest one it applied is pruned either.
+    pub fn prune_revisions(&self, sessions: &[String], keep: u64) -> Result<(u64, u64)> {
+        let keep = keep.max(1) as i64;
+        self.write(|c| {
+            let tx = c.transaction()?;
+            let (mut revisions, mut poses) = (0u64, 0u64);
+            for sid in sessions {
+                let (latest, applied): (Option<i64>, i64) = tx.query_row(
+                    "SELECT (SELECT MAX(revision) FROM trajectory_revisions WHERE session_id = ?1),
+                            (SELECT COALESCE(MAX(applied_revision), 0) FROM client_poses WHERE session_id = ?1)",
+                    [sid],
+                    |r| Ok((r.get(0)?, r.get(1)?)),
+                )?;
+                let Some(latest) = latest else { continue };
+                let mut below = latest - keep + 1;
+                if applied > 0 {
+                    below = below.min(applied);
+                }
+                tx.execute_batch(
+                    "CREATE TEMP TABLE IF NOT EXISTS needed_poses (revision INTEGER, keyframe_id INTEGER,
+                         PRIMARY KEY (revision, keyframe_id));
+                     DELETE FROM temp.needed_poses;",
+                )?;
+                tx.execute(
+                    "INSERT OR IGNORE INTO temp.needed_poses
+                     SELECT applied_revision, prev_id FROM (
+                         SELECT applied_revision,
+                                LAG(keyframe_id) OVER (ORDER BY keyframe_id) AS prev_id,
+                                LAG(applied_revision) OVER (ORDER BY keyframe_id) AS prev_rev
+                         FROM client_poses WHERE session_id = ?1)
+                     WHERE prev_id IS NOT NULL AND applied_revision > 0 AND applied_revision != prev_rev",
+                    [sid],
+                )?;
+                poses += tx.execute(
+                    "DELETE FROM optimised_poses WHERE session_id = ?1 AND revision < ?2
+                       AND (revision, keyframe_id) NOT IN (SELECT revision, keyframe_id FROM temp.needed_poses)",
+                    params![sid, below],
+                )? as u64;
+                revisions += tx.execute(
+                    "DELETE FROM trajectory_revisions WHERE session_id = ?1 AND revision < ?2
+                       AND revision NOT IN (SELECT revision FROM optimised_poses WHERE session_id = ?1)",
+                    params![sid, below],
+                )? as u64;
+            }
+            tx.execute_batch("DROP TABLE IF EXISTS temp.needed_poses")?;
+            tx.commit()?;
+            Ok((revisions, poses))
+        })
+    }
+
+    /// Size of the database file and of its free pages (space deleted rows left for reuse),
+    /// bytes.
+    pub fn file_bytes(&self) -> Result<(u64, u64)> {
+        self.read(|c| {
+            let page: i64 = c.query_row("PRAGMA page_size", [], |r| r.get(0))?;
+            let pages: i64 = c.query_row("PRAGMA page_count", [], |r| r.get(0))?;
+            let free: i64 = c.query_row("PRAGMA freelist_count", [], |r| r.get(0))?;
+            Ok(((page * pages) as u64, (page * free) as u64))
+        })
+    }
+
+    /// Pages of one table (or index) in bytes and its rows (SQLite's `dbstat`; reads every page
+    /// of the table, for benches and tools, not for every request).
+    pub fn table_bytes(&self, table: &str) -> Result<(u64, u64)> {
+        self.read(|c| {
+            let bytes: i64 = c.query_row(
+                "SELECT COALESCE(SUM(pgsize), 0) FROM dbstat WHERE name = ?1",
+                [table],
+                |r| r.get(0),
+            )?;
+            let rows: i64 = c.query_row(&format!("SELECT COUNT(*) FROM \"{table}\""), [], |r| {
+                r.get(0)
+            })?;
+            Ok((bytes as u64, rows as u64))
+        })
+    }
 }

@@ -246,6 +246,13 @@ async fn a_map_is_created_listed_renamed_moved_and_deleted_over_both_apis() {
         .await
         .unwrap();
     assert_eq!(empty.status().as_u16(), 400);
+    let null = http
+        .patch(format!("{base}/v1/maps/lab-2026"))
+        .json(&json!({"metadata": null}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(null.status().as_u16(), 400, "null is not a set of labels");
 
     // Move b to `yard` over HTTP.
     let r = http

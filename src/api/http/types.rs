@@ -411,14 +411,21 @@ pub struct CreateMap {
     pub metadata: domain::MapMetadata,
 }
 
-/// `PATCH /v1/maps/{id}`.
+/// `PATCH /v1/maps/{id}`: each field may be left out, but not given as `null`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UpdateMap {
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub name: Option<String>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present")]
     pub metadata: Option<domain::MapMetadata>,
+}
+
+/// An optional field that, when present, holds a `T` (a JSON `null` is refused).
+fn present<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(
+    d: D,
+) -> Result<Option<T>, D::Error> {
+    T::deserialize(d).map(Some)
 }
 
 /// `DELETE /v1/maps/{id}`.

@@ -20,7 +20,9 @@ struct MapState {
     sessions: Vec<SessionRow>,
     loops: Vec<LoopRow>,
     trajectories: Vec<pb::Trajectory>,
-    hits: Vec<(String, u64, f64)>,
+    /// (keyframe id, score bits) of the hits, sorted: sessions b and c hold the same frames, so
+    /// equal scores tie and the index may rank (or cut at top_k) either session's copy first.
+    hits: Vec<(u64, u64)>,
 }
 
 async fn state(
@@ -57,15 +59,16 @@ async fn state(
                 .into_inner(),
         );
     }
-    let hits = client
+    let mut hits: Vec<(u64, u64)> = client
         .query_place(query.clone())
         .await
         .expect("query place")
         .into_inner()
         .hits
         .into_iter()
-        .map(|h| (h.session_id, h.keyframe_id, h.score))
+        .map(|h| (h.keyframe_id, h.score.to_bits()))
         .collect();
+    hits.sort();
     MapState {
         sessions: m
             .sessions
