@@ -12,6 +12,9 @@ use super::db::{Store, unix_now};
 use crate::domain::{MapDeleted, MapMetadata, MapSummary, Session, SessionAnchor, SessionMoved};
 use crate::error::{Error, Result};
 
+/// How long a checkpoint after a deletion waits for readers of an older snapshot.
+pub const CHECKPOINT_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Per-map counts and sizes, one row per map (`?1` NULL: every map).
 const SUMMARY_SQL: &str = "
     SELECT m.name, m.created_at, m.metadata,
@@ -341,18 +344,23 @@ impl Store {
 
     /// Copies every page of the write-ahead log into the database file and truncates the log
     /// (`wal_checkpoint(TRUNCATE)`), so that content overwritten by `secure_delete` leaves no
-    /// older copy in the log. Readers still holding an old snapshot make it give up (logged).
+    /// older copy in the log. It runs on a connection of its own that waits at most
+    /// [`CHECKPOINT_WAIT`] for readers of an older snapshot (a backup, an export), so writers are
+    /// held up no longer than that; if they are still reading it gives up (logged) and the
+    /// deleted pages leave the log at a later checkpoint.
     pub fn checkpoint(&self) {
-        let r = self.write(|c| {
+        let r = (|| -> Result<i64> {
+            let c = rusqlite::Connection::open(self.path())?;
+            c.busy_timeout(CHECKPOINT_WAIT)?;
             Ok(c.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
                 r.get::<_, i64>(0)
             })?)
-        });
+        })();
         match r {
             Ok(0) => {}
             Ok(_) => tracing::warn!(
                 "the write-ahead log could not be truncated (a reader holds an old snapshot); \
-                 deleted pages leave the log at the next checkpoint"
+                 deleted pages leave the log at a later checkpoint"
             ),
             Err(e) => tracing::warn!(error = %e, "checkpoint failed"),
         }
