@@ -124,6 +124,26 @@ pub fn new_session(req: &NewSession) -> Result<()> {
     intrinsics("intrinsics", &req.intrinsics)
 }
 
+/// A new session's anchor from its two request fields, which go together: both, or neither.
+pub fn session_anchor(
+    map_from_session: Option<crate::domain::Sim3Pose>,
+    reference_session_id: Option<String>,
+) -> Result<Option<crate::domain::SessionAnchor>> {
+    match (map_from_session, reference_session_id) {
+        (None, None) => Ok(None),
+        (Some(map_from_session), Some(reference_session_id)) => {
+            Ok(Some(crate::domain::SessionAnchor {
+                reference_session_id,
+                map_from_session,
+            }))
+        }
+        _ => Err(Error::invalid(
+            "map_from_session",
+            "and reference_session_id go together: give both, or neither",
+        )),
+    }
+}
+
 /// Most labels a map may carry.
 pub const MAX_MAP_METADATA: usize = 64;
 

@@ -262,33 +262,15 @@ impl Service {
         let store = self.store.clone();
         let (a, b) = (into.to_string(), from.to_string());
         let (moved, summary) = blocking(move || {
-            let moved = store.merge_maps(&a, &b)?.ok_or_else(|| {
-                if store.map_summary(&a).ok().flatten().is_none() {
-                    map_not_found(&a)
-                } else {
-                    map_not_found(&b)
-                }
-            })?;
+            let moved = store.merge_maps(&a, &b)?;
             let summary = store.map_summary(&a)?.ok_or_else(|| map_not_found(&a))?;
             Ok((moved, summary))
         })
         .await?;
-        // The moved sessions are queried again; the others have nothing to do.
-        let sessions: Vec<String> = {
-            let store = self.store.clone();
-            let a = into.to_string();
-            blocking(move || {
-                Ok(store
-                    .sessions(Some(&a))?
-                    .into_iter()
-                    .map(|s| s.id)
-                    .collect())
-            })
-            .await?
-        };
-        self.forget_cached_sessions(&sessions);
+        // The moved sessions are queried again against `into`.
+        self.forget_cached_sessions(&moved);
         self.pipeline
-            .maps_changed(&sessions, &[into.to_string(), from.to_string()]);
+            .maps_changed(&moved, &[into.to_string(), from.to_string()]);
         tracing::info!(into = %into, from = %from, sessions = moved.len(), "maps merged");
         Ok(summary)
     }

@@ -9,6 +9,7 @@
 use rusqlite::{OptionalExtension, Transaction, params};
 
 use super::db::{Store, unix_now};
+use super::rows::session_map;
 use crate::domain::{MapDeleted, MapMetadata, MapSummary, Session, SessionAnchor, SessionMoved};
 use crate::error::{Error, Result};
 
@@ -91,13 +92,7 @@ fn session_ids(c: &rusqlite::Connection, name: &str) -> rusqlite::Result<Vec<Str
 
 /// Writes the initial alignment of new session `s` (inside the caller's transaction).
 pub(super) fn anchor_session(tx: &Transaction<'_>, s: &Session, a: &SessionAnchor) -> Result<()> {
-    let map: Option<String> = tx
-        .query_row(
-            "SELECT map FROM sessions WHERE id = ?1",
-            [&a.reference_session_id],
-            |r| r.get(0),
-        )
-        .optional()?;
+    let map = session_map(tx, &a.reference_session_id)?;
     if map.as_deref() != Some(s.map.as_str()) {
         return Err(Error::invalid(
             "reference_session_id",
@@ -133,10 +128,7 @@ fn move_session_rows(
     id: &str,
     to: &str,
 ) -> rusqlite::Result<Option<SessionMoved>> {
-    let from: Option<String> = tx
-        .query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| r.get(0))
-        .optional()?;
-    let Some(from) = from else {
+    let Some(from) = session_map(tx, id)? else {
         return Ok(None);
     };
     if from == to {
@@ -323,22 +315,26 @@ impl Store {
     }
 
     /// Merges map `from` into map `into` in one transaction: every session of `from` is moved
-    /// ([`Self::move_session`]) and `from` deleted. Returns the sessions moved; `None` when
-    /// either map does not exist.
-    pub fn merge_maps(&self, into: &str, from: &str) -> Result<Option<Vec<SessionMoved>>> {
+    /// ([`Self::move_session`]) and `from` deleted. Returns the ids of the sessions moved;
+    /// [`Error::NotFound`] names a map that does not exist.
+    pub fn merge_maps(&self, into: &str, from: &str) -> Result<Vec<String>> {
         self.write(|c| {
             let tx = c.transaction()?;
-            if !(map_exists(&tx, into)? && map_exists(&tx, from)?) {
-                return Ok(None);
+            for name in [into, from] {
+                if !map_exists(&tx, name)? {
+                    return Err(Error::NotFound {
+                        kind: "map",
+                        id: name.to_string(),
+                    });
+                }
             }
             let ids = session_ids(&tx, from)?;
-            let mut out = Vec::new();
             for id in &ids {
-                out.extend(move_session_rows(&tx, id, into)?);
+                move_session_rows(&tx, id, into)?;
             }
             tx.execute("DELETE FROM maps WHERE name = ?1", [from])?;
             tx.commit()?;
-            Ok(Some(out))
+            Ok(ids)
         })
     }
 

@@ -100,10 +100,7 @@ impl Store {
     pub fn delete_session(&self, id: &str) -> Result<Option<u64>> {
         let n = self.write(|c| {
             let tx = c.transaction()?;
-            let map: Option<String> = tx
-                .query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| r.get(0))
-                .optional()?;
-            let Some(map) = map else {
+            let Some(map) = rows::session_map(&tx, id)? else {
                 return Ok(None);
             };
             let n = maps::delete_session_rows(&tx, id)?;

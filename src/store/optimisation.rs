@@ -4,20 +4,13 @@
 use rusqlite::params;
 
 use super::db::{Store, unix_now};
-use super::rows::pose_at;
-use crate::domain::{Alignment, KeyframePose, LoopRecord, LoopStatus, Sim3Pose};
+use super::rows::{ALIGNMENT_COLUMNS, alignment_row, session_map};
+use crate::domain::{Alignment, KeyframePose, LoopRecord, LoopStatus};
 use crate::error::{Error, Result};
 
 /// Whether session `id` is (still) in `map`.
 pub(super) fn in_map(c: &rusqlite::Connection, id: &str, map: &str) -> rusqlite::Result<bool> {
-    use rusqlite::OptionalExtension;
-    Ok(
-        c.query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| {
-            r.get::<_, String>(0)
-        })
-        .optional()?
-        .is_some_and(|m| m == map),
-    )
+    Ok(session_map(c, id)?.is_some_and(|m| m == map))
 }
 
 impl Store {
@@ -150,21 +143,12 @@ impl Store {
     /// Alignments of the sessions of a map.
     pub fn alignments(&self, map: &str) -> Result<Vec<Alignment>> {
         self.read(|c| {
-            let mut stmt = c.prepare(
-                "SELECT a.session_id, a.reference_session_id, a.tx, a.ty, a.tz, a.qx, a.qy, a.qz, a.qw, a.scale
-                 FROM session_alignments a JOIN sessions s ON s.id = a.session_id WHERE s.map = ?1",
-            )?;
+            let mut stmt = c.prepare(&format!(
+                "SELECT {ALIGNMENT_COLUMNS}
+                 FROM session_alignments a JOIN sessions s ON s.id = a.session_id WHERE s.map = ?1"
+            ))?;
             let rows = stmt
-                .query_map([map], |r| {
-                    Ok(Alignment {
-                        session_id: r.get(0)?,
-                        reference_session_id: r.get(1)?,
-                        map_from_session: Sim3Pose {
-                            pose: pose_at(r, 2)?,
-                            scale: r.get(9)?,
-                        },
-                    })
-                })?
+                .query_map([map], alignment_row)?
                 .collect::<rusqlite::Result<Vec<_>>>()?;
             Ok(rows)
         })

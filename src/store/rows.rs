@@ -338,22 +338,34 @@ pub fn loops(c: &Connection, session_id: &str) -> Result<Vec<LoopRecord>> {
     Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
 }
 
+/// Columns of `session_alignments` (aliased `a`) that [`alignment_row`] reads.
+pub(super) const ALIGNMENT_COLUMNS: &str =
+    "a.session_id, a.reference_session_id, a.tx, a.ty, a.tz, a.qx, a.qy, a.qz, a.qw, a.scale";
+
+/// An alignment from a row of [`ALIGNMENT_COLUMNS`].
+pub(super) fn alignment_row(r: &Row<'_>) -> rusqlite::Result<crate::domain::Alignment> {
+    Ok(crate::domain::Alignment {
+        session_id: r.get(0)?,
+        reference_session_id: r.get(1)?,
+        map_from_session: crate::domain::Sim3Pose {
+            pose: pose_at(r, 2)?,
+            scale: r.get(9)?,
+        },
+    })
+}
+
 /// The stored alignment of session `id`, if any.
 pub fn alignment(c: &Connection, id: &str) -> Result<Option<crate::domain::Alignment>> {
     Ok(c.query_row(
-        "SELECT session_id, reference_session_id, tx, ty, tz, qx, qy, qz, qw, scale
-             FROM session_alignments WHERE session_id = ?1",
+        &format!("SELECT {ALIGNMENT_COLUMNS} FROM session_alignments a WHERE a.session_id = ?1"),
         [id],
-        |r| {
-            Ok(crate::domain::Alignment {
-                session_id: r.get(0)?,
-                reference_session_id: r.get(1)?,
-                map_from_session: crate::domain::Sim3Pose {
-                    pose: pose_at(r, 2)?,
-                    scale: r.get(9)?,
-                },
-            })
-        },
+        alignment_row,
     )
     .optional()?)
+}
+
+/// The map of session `id`, or `None` when there is no such session.
+pub(super) fn session_map(c: &Connection, id: &str) -> rusqlite::Result<Option<String>> {
+    c.query_row("SELECT map FROM sessions WHERE id = ?1", [id], |r| r.get(0))
+        .optional()
 }

@@ -69,22 +69,16 @@ pub fn new_session(r: pb::CreateSessionRequest) -> Result<domain::NewSession> {
             rotation_rad: n.rotation_rad,
             log_scale: n.log_scale,
         }),
-        anchor: match (r.map_from_session, r.reference_session_id.is_empty()) {
-            (None, true) => None,
-            (Some(s), false) => Some(domain::SessionAnchor {
-                reference_session_id: r.reference_session_id,
-                map_from_session: domain::Sim3Pose {
+        anchor: crate::validate::session_anchor(
+            match r.map_from_session {
+                Some(s) => Some(domain::Sim3Pose {
                     pose: pose(s.pose, "map_from_session.pose")?,
                     scale: s.scale,
-                },
-            }),
-            _ => {
-                return Err(Error::invalid(
-                    "map_from_session",
-                    "and reference_session_id go together: give both, or neither",
-                ));
-            }
-        },
+                }),
+                None => None,
+            },
+            Some(r.reference_session_id).filter(|id| !id.is_empty()),
+        )?,
     })
 }
 

@@ -260,23 +260,13 @@ async fn create_session(
                 intrinsics: b.intrinsics.into(),
                 map: b.map,
                 odometry_noise: b.odometry_noise.map(Into::into),
-                anchor: match (b.map_from_session, b.reference_session_id) {
-                    (None, None) => None,
-                    (Some(s), Some(r)) => Some(crate::domain::SessionAnchor {
-                        reference_session_id: r,
-                        map_from_session: crate::domain::Sim3Pose {
-                            pose: s.pose.into(),
-                            scale: s.scale,
-                        },
+                anchor: crate::validate::session_anchor(
+                    b.map_from_session.map(|s| crate::domain::Sim3Pose {
+                        pose: s.pose.into(),
+                        scale: s.scale,
                     }),
-                    _ => {
-                        return Err(Error::invalid(
-                            "map_from_session",
-                            "and reference_session_id go together: give both, or neither",
-                        )
-                        .into());
-                    }
-                },
+                    b.reference_session_id,
+                )?,
             },
         )
         .await?;
